@@ -1,0 +1,167 @@
+"""A motion library: the clips of a dataset file, with weights and labels, on one character.
+
+A dataset file (TOML, or YAML with the same fields) lists clips:
+
+    name = "locomotion"
+    [[clips]]
+    file = "data:motions/deepmimic/motions/humanoid3d_walk.txt"   # data: = the shared corpus
+    weight = 1.0
+    style = "normal"          # optional labels
+    content = "walk"
+    mirror = false            # also add the left/right mirror image
+    map = "bandai_namco"      # retarget map for BVH clips (resources/retarget/<map>.toml)
+
+Relative paths are relative to the dataset file; ``data:`` paths to ``$SMP_DATA_DIR``;
+``embedded:`` paths to the clips shipped inside the pybullet wheel.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from core.character.humanoid import CharacterSpec, humanoid
+from core.errors import DataError
+from core.motion.features import FEATURE_FPS, WINDOW, motion_windows
+from core.motion.motion import Motion
+
+_CLIP_KEYS = {"file", "weight", "style", "content", "mirror", "map", "name", "start", "end"}
+_TOP_KEYS = {"name", "description", "clips", "fps"}
+
+
+@dataclass(frozen=True)
+class ClipEntry:
+    motion: Motion
+    weight: float
+    style: str | None = None
+    content: str | None = None
+    source: str = ""
+
+
+@dataclass
+class MotionLibrary:
+    """Clips resampled to the feature rate, with normalized sampling weights."""
+
+    name: str
+    clips: list[ClipEntry]
+    spec: CharacterSpec = field(repr=False)
+    fps: float = FEATURE_FPS
+
+    @property
+    def weights(self) -> np.ndarray:
+        w = np.array([c.weight for c in self.clips], dtype=float)
+        return w / w.sum()
+
+    @property
+    def styles(self) -> list[str]:
+        return sorted({c.style for c in self.clips if c.style})
+
+    @property
+    def total_seconds(self) -> float:
+        return float(sum(c.motion.duration for c in self.clips))
+
+    def windows(self, window: int = WINDOW, stride: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every feature window of every clip: ``(N, window, C)``, clip index and style index (-1: none)."""
+        styles = self.styles
+        xs, clip_ids, style_ids = [], [], []
+        for i, c in enumerate(self.clips):
+            w = motion_windows(c.motion, self.spec, window=window, fps=self.fps, stride=stride)
+            xs.append(w)
+            clip_ids.append(np.full(len(w), i))
+            style_ids.append(np.full(len(w), styles.index(c.style) if c.style else -1))
+        return np.concatenate(xs), np.concatenate(clip_ids), np.concatenate(style_ids)
+
+    def sample(self, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Random (clip index, start time) pairs: clips by weight, times uniform on each clip."""
+        idx = rng.choice(len(self.clips), size=n, p=self.weights)
+        dur = np.array([self.clips[i].motion.duration for i in idx])
+        return idx, rng.random(n) * dur
+
+    def summary(self) -> dict:
+        return {"name": self.name, "clips": len(self.clips), "seconds": round(self.total_seconds, 2),
+                "styles": self.styles, "sources": [c.source for c in self.clips]}
+
+
+def resolve_clip_path(raw: str, base: Path) -> Path:
+    from core.motion.embedded import embedded_motion_dir
+    from core.paths import data_dir
+
+    if raw.startswith("data:"):
+        root = data_dir()
+        if root is None:
+            raise DataError(raw, "the shared motion corpus is not available; set SMP_DATA_DIR to its folder")
+        return root / raw[len("data:"):]
+    if raw.startswith("embedded:"):
+        root = embedded_motion_dir()
+        if root is None:
+            raise DataError(raw, "the embedded clips (pybullet_data) are not installed; run the setup script")
+        return root / raw[len("embedded:"):]
+    p = Path(raw).expanduser()
+    return p if p.is_absolute() else base / p
+
+
+def load_dataset_file(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise DataError(path, "dataset file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(path, f"cannot read the dataset file ({exc})") from None
+    if path.suffix.lower() in (".yaml", ".yml"):
+        import yaml
+
+        try:
+            doc = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise DataError(path, f"not valid YAML: {exc}") from None
+    else:
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise DataError(path, f"not valid TOML: {exc}") from None
+    if not isinstance(doc, dict):
+        raise DataError(path, "expected a table with a 'clips' list")
+    unknown = set(doc) - _TOP_KEYS
+    if unknown:
+        raise DataError(path, f"unknown field(s) {sorted(unknown)}; allowed: {sorted(_TOP_KEYS)}")
+    clips = doc.get("clips")
+    if not isinstance(clips, list) or not clips:
+        raise DataError(path, "'clips' must be a non-empty list of clip tables", where="field 'clips'")
+    for i, c in enumerate(clips):
+        where = f"clip {i + 1}"
+        if not isinstance(c, dict):
+            raise DataError(path, "each clip must be a table with at least 'file'", where=where)
+        bad = set(c) - _CLIP_KEYS
+        if bad:
+            raise DataError(path, f"unknown field(s) {sorted(bad)}; allowed: {sorted(_CLIP_KEYS)}", where=where)
+        if not isinstance(c.get("file"), str):
+            raise DataError(path, "'file' must be a path string", where=where)
+        w = c.get("weight", 1.0)
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not np.isfinite(w) or w <= 0:
+            raise DataError(path, f"'weight' must be a positive number, got {w!r}", where=where)
+    return doc
+
+
+def load_library(path: str | Path, spec: CharacterSpec | None = None, fps: float = FEATURE_FPS) -> MotionLibrary:
+    """Build a library from a dataset file, loading (and retargeting) every clip."""
+    from core.motion.loaders import load_any
+
+    path = Path(path)
+    spec = spec or humanoid()
+    doc = load_dataset_file(path)
+    entries: list[ClipEntry] = []
+    for c in doc["clips"]:
+        file = resolve_clip_path(c["file"], path.parent)
+        m = load_any(file, spec, c.get("map"))
+        if "start" in c or "end" in c:
+            m = m.sliced(int(c.get("start", 0)), c.get("end"))
+        m = m.resampled(fps)
+        w = float(c.get("weight", 1.0))
+        label = dict(style=c.get("style"), content=c.get("content"), source=str(file))
+        entries.append(ClipEntry(m, w, **label))
+        if c.get("mirror", False):
+            entries.append(ClipEntry(m.mirrored(spec), w, **label))
+    return MotionLibrary(name=str(doc.get("name", path.stem)), clips=entries, spec=spec, fps=fps)

@@ -1,0 +1,60 @@
+"""The project's own motion format: one ``.npz`` of plain arrays plus a JSON header.
+
+Loaded with ``allow_pickle=False``, so a file from a stranger cannot run code.
+"""
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from core.errors import DataError
+from core.files import atomic_write_bytes
+from core.motion.motion import Motion
+
+FORMAT = "smp-motion"
+VERSION = 1
+SUFFIX = ".npz"
+
+
+def save_motion(motion: Motion, path: str | Path) -> Path:
+    path = Path(path)
+    header = {"format": FORMAT, "version": VERSION, "fps": motion.fps, "loop": motion.loop,
+              "name": motion.name, "character_id": motion.character_id, "meta": motion.meta}
+    buf = io.BytesIO()
+    np.savez(buf, header=np.frombuffer(json.dumps(header).encode("utf-8"), dtype=np.uint8),
+             root_pos=motion.root_pos, root_rot=motion.root_rot, joint_rot=motion.joint_rot)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def load_motion_npz(path: str | Path) -> Motion:
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            names = set(z.files)
+            need = {"header", "root_pos", "root_rot", "joint_rot"}
+            if not need <= names:
+                raise DataError(path, f"missing arrays {sorted(need - names)}; not an SMP motion file")
+            header = json.loads(bytes(z["header"].astype(np.uint8)).decode("utf-8"))
+            arrays = {k: np.array(z[k], dtype=float) for k in ("root_pos", "root_rot", "joint_rot")}
+    except DataError:
+        raise
+    except FileNotFoundError:
+        raise DataError(path, "file not found") from None
+    except (OSError, ValueError, zipfile.BadZipFile, UnicodeDecodeError, json.JSONDecodeError, EOFError) as exc:
+        raise DataError(path, f"not a readable SMP motion file ({exc})") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise DataError(path, f"header field 'format' must be {FORMAT!r}", where="header")
+    if header.get("version") != VERSION:
+        raise DataError(path, f"unsupported version {header.get('version')!r}; this build reads {VERSION}",
+                        where="header field 'version'")
+    try:
+        m = Motion(fps=float(header["fps"]), loop=str(header["loop"]), name=str(header.get("name", "")),
+                   character_id=str(header["character_id"]), meta=dict(header.get("meta", {})), **arrays)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise DataError(path, f"bad header ({exc})", where="header") from None
+    return m.validated(str(path))

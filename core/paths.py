@@ -1,0 +1,28 @@
+"""Where the project finds its resources and the optional shared motion corpus."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+RESOURCES = PROJECT_ROOT / "resources"
+
+
+def data_dir() -> Path | None:
+    """The shared motion corpus: ``$SMP_DATA_DIR``, else ``../shared/data`` beside the repo.
+
+    Returns None when neither exists (a user's fresh clone).
+    """
+    env = os.environ.get("SMP_DATA_DIR")
+    if env:
+        p = Path(env).expanduser()
+        return p if p.is_dir() else None
+    p = PROJECT_ROOT.parent / "shared" / "data"
+    return p if p.is_dir() else None
+
+
+def cache_dir() -> Path:
+    """A writable cache folder owned by the project (the corpus itself may be read-only)."""
+    p = Path(os.environ.get("SMP_CACHE_DIR", PROJECT_ROOT / "cache"))
+    p.mkdir(parents=True, exist_ok=True)
+    return p
