@@ -163,14 +163,22 @@ class Motion:
         jrot = jrot[:, order]
         return replace(self, root_pos=pos, root_rot=rot, joint_rot=jrot, name=f"{self.name}_mirror" if self.name else "")
 
-    def aligned_to_ground(self, spec: CharacterSpec, percentile: float = 2.0) -> "Motion":
-        """Shift the clip vertically so the feet touch the floor.
+    def aligned_to_ground(self, spec: CharacterSpec) -> "Motion":
+        """Shift the clip vertically so a planted foot rests on the floor.
 
-        Uses a low percentile of the per-frame lowest foot point rather than the minimum, so
-        one glitchy frame of mocap cannot lift the whole clip off the floor.
+        The floor is the median height of the lowest foot over the frames where that foot
+        is planted (moving slower than 0.5 m/s), which ignores flight phases, heel strikes
+        and the odd glitchy frame; frames that then sink are lifted by
+        :meth:`without_floor_penetration`.
         """
-        low = self.foot_heights(spec).min(axis=1)
-        dz = float(np.percentile(low, percentile))
+        bp, br = self.body_states(spec)
+        h = foot_bottom_heights(spec, bp, br)
+        low_foot = np.argmin(h, axis=1)
+        xy = bp[:, spec.foot_indices, :2]
+        speed = np.linalg.norm(_forward_diff(xy), axis=-1) * self.fps
+        low = h[np.arange(self.num_frames), low_foot]
+        planted = speed[np.arange(self.num_frames), low_foot] < 0.5
+        dz = float(np.median(low[planted])) if planted.sum() >= 3 else float(np.percentile(low, 2.0))
         pos = self.root_pos.copy()
         pos[:, 2] -= dz
         return replace(self, root_pos=pos)
