@@ -1,0 +1,758 @@
+"""BVH (Biovision Hierarchy) motion files: a strict, robust parser for any skeleton.
+
+The parser accepts the de facto standard layout (``HIERARCHY`` with nested ``ROOT`` /
+``JOINT`` / ``End Site`` blocks, then ``MOTION``, ``Frames:``, ``Frame Time:`` and one line of
+channel values per frame) for any joint names, any nesting, any per-joint channel set of
+0..6 channels in any order, and several roots.  Every problem with the input is raised as a
+:class:`core.errors.DataError` naming the file, the line (and frame) and what was expected;
+no other exception type escapes :func:`parse_bvh` or :func:`load_bvh`.
+
+Conventions
+-----------
+* Values are kept in the file's units (centimetres, inches, ...) and the file's world axes.
+* Quaternions are ``(w, x, y, z)``, Hamilton convention, rotating column vectors
+  (``v' = q v q*``).
+* Rotation channels are degrees and are applied in the order listed, as intrinsic
+  rotations: ``CHANNELS 3 Zrotation Xrotation Yrotation`` gives ``R = Rz @ Rx @ Ry``.
+* Position channels replace the matching component of the joint's ``OFFSET`` (usually only
+  the root has them; any joint may, and they may come before or after the rotations).
+* Joints are numbered in file order (depth first), so a joint's parent always has a smaller
+  index; ``End Site`` blocks are not joints, their offsets are kept in
+  ``BvhSkeleton.end_sites``.
+* The frame columns follow joint order, and within a joint the order of its ``CHANNELS``.
+"""
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from core.errors import DataError
+
+__all__ = [
+    "BvhSkeleton",
+    "BvhClip",
+    "load_bvh",
+    "parse_bvh",
+    "rest_global_positions",
+    "CHANNEL_NAMES",
+    "MAX_DEPTH",
+]
+
+#: The six channel names BVH knows, in their canonical spelling.
+CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
+_CANONICAL_CHANNEL = {n.lower(): n for n in CHANNEL_NAMES}
+_AXIS = {"X": 0, "Y": 1, "Z": 2}
+
+#: Deepest joint nesting accepted (the parser is iterative; this bounds silly inputs).
+MAX_DEPTH = 256
+#: Most joints accepted in one hierarchy.
+MAX_JOINTS = 100_000
+#: Most frame values (frames x channels) accepted in one clip (~4 GiB of float64).
+MAX_VALUES = 500_000_000
+
+_FLOAT_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
+_NONFINITE_RE = re.compile(r"[+-]?(?:nan|inf|infinity)\Z", re.IGNORECASE)
+_FRAMES_RE = re.compile(r"\s*frames\s*:\s*(.*?)\s*\Z", re.IGNORECASE)
+_FRAME_TIME_RE = re.compile(r"\s*frame\s+time\s*:\s*(.*?)\s*\Z", re.IGNORECASE)
+_TOKEN_RE = re.compile(r"[{}]|[^\s{}]+")
+
+
+# ----------------------------------------------------------------------------------------
+# data classes
+# ----------------------------------------------------------------------------------------
+
+
+def _frozen_array(a, dtype=np.float64) -> np.ndarray:
+    """A read-only float array; an array that is already read-only is kept, not copied."""
+    if isinstance(a, np.ndarray) and a.dtype == dtype and not a.flags.writeable:
+        return a
+    arr = np.array(a, dtype=dtype, copy=True)
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class BvhSkeleton:
+    """A BVH hierarchy.
+
+    ``names``: joints in file order (End Sites excluded); ``parents``: parent index per joint,
+    -1 for a root; ``offsets``: (J, 3) OFFSETs in file units; ``channels``: per joint its
+    channel names in file order (canonical spelling, e.g. ``"Zrotation"``); ``end_sites``:
+    joint index -> (3,) End Site offset.
+    """
+
+    names: tuple[str, ...]
+    parents: tuple[int, ...]
+    offsets: np.ndarray
+    channels: tuple[tuple[str, ...], ...]
+    end_sites: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        names = tuple(str(n) for n in self.names)
+        parents = tuple(int(p) for p in self.parents)
+        channels = tuple(tuple(str(c) for c in ch) for ch in self.channels)
+        offsets = _frozen_array(self.offsets)
+        j = len(names)
+        if offsets.shape != (j, 3):
+            raise ValueError(f"offsets must have shape ({j}, 3), got {offsets.shape}")
+        if len(parents) != j or len(channels) != j:
+            raise ValueError("names, parents and channels must have one entry per joint")
+        for i, p in enumerate(parents):
+            if not -1 <= p < i:
+                raise ValueError(f"joint {i} has parent {p}; parents must precede children")
+        for ch in channels:
+            for c in ch:
+                if c not in CHANNEL_NAMES:
+                    raise ValueError(f"unknown channel name {c!r}")
+        ends = {}
+        for k, v in dict(self.end_sites).items():
+            k = int(k)
+            if not 0 <= k < j:
+                raise ValueError(f"end site attached to unknown joint {k}")
+            v = _frozen_array(v)
+            if v.shape != (3,):
+                raise ValueError("end site offsets must have shape (3,)")
+            ends[k] = v
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "parents", parents)
+        object.__setattr__(self, "channels", channels)
+        object.__setattr__(self, "offsets", offsets)
+        object.__setattr__(self, "end_sites", ends)
+        starts, n = [], 0
+        for ch in channels:
+            starts.append(n)
+            n += len(ch)
+        object.__setattr__(self, "_starts", tuple(starts))
+        object.__setattr__(self, "_num_channels", n)
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.names)
+
+    @property
+    def num_channels(self) -> int:
+        """Total channels, i.e. values per frame line."""
+        return self._num_channels  # type: ignore[attr-defined]
+
+    @property
+    def channel_starts(self) -> tuple[int, ...]:
+        """Per joint, the column of its first channel in a frame row."""
+        return self._starts  # type: ignore[attr-defined]
+
+    def index(self, name: str) -> int:
+        """The index of the joint called ``name`` (ValueError if there is none)."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise ValueError(f"no joint named {name!r}") from None
+
+    def children(self, j: int) -> tuple[int, ...]:
+        return tuple(i for i, p in enumerate(self.parents) if p == j)
+
+    def channel_label(self, column: int) -> str:
+        """``"Joint.Channel"`` for a frame column (for messages)."""
+        for j in range(self.num_joints - 1, -1, -1):
+            if self._starts[j] <= column and self.channels[j]:  # type: ignore[attr-defined]
+                k = column - self._starts[j]  # type: ignore[attr-defined]
+                if k < len(self.channels[j]):
+                    return f"{self.names[j]}.{self.channels[j][k]}"
+        return f"column {column + 1}"
+
+
+@dataclass(frozen=True, eq=False)
+class BvhClip:
+    """A parsed BVH file: skeleton, frame time (seconds) and raw frame values.
+
+    ``frames`` is (T, skeleton.num_channels), float64, exactly as written in the file
+    (degrees for rotations, file units for positions).
+    """
+
+    source: str
+    skeleton: BvhSkeleton
+    frame_time: float
+    frames: np.ndarray
+
+    def __post_init__(self) -> None:
+        frames = _frozen_array(self.frames)
+        if frames.ndim != 2 or frames.shape[1] != self.skeleton.num_channels:
+            raise ValueError(
+                f"frames must have shape (T, {self.skeleton.num_channels}), got {frames.shape}"
+            )
+        ft = float(self.frame_time)
+        if not (np.isfinite(ft) and ft > 0):
+            raise ValueError(f"frame_time must be positive and finite, got {ft}")
+        object.__setattr__(self, "frames", frames)
+        object.__setattr__(self, "frame_time", ft)
+        object.__setattr__(self, "source", str(self.source))
+
+    # -- timing ------------------------------------------------------------------------
+    @property
+    def fps(self) -> float:
+        """Frames per second, ``1 / frame_time`` (not rounded: 0.0333333 gives 30.00003)."""
+        return 1.0 / self.frame_time
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.frames.shape[0])
+
+    @property
+    def duration(self) -> float:
+        """``num_frames * frame_time`` seconds (each frame lasts one frame time)."""
+        return self.num_frames * self.frame_time
+
+    # -- channels -> transforms ----------------------------------------------------------
+    def local_rotations(self) -> np.ndarray:
+        """(T, J, 4) local rotation quaternions (w, x, y, z) from the rotation channels.
+
+        Rotations compose in listed order as intrinsic rotations; joints without rotation
+        channels get the identity.
+        """
+        return np.ascontiguousarray(self._local_rotations_cm().transpose(2, 1, 0))
+
+    def local_translations(self) -> np.ndarray:
+        """(T, J, 3) local translations: the OFFSET, with position channels replacing the
+        components they carry."""
+        return np.ascontiguousarray(self._local_translations_cm().transpose(2, 1, 0))
+
+    def global_transforms(self) -> tuple[np.ndarray, np.ndarray]:
+        """World positions (T, J, 3) and rotations (T, J, 4) of every joint, in the file's
+        world frame and units."""
+        gp, gq = _forward_kinematics_cm(
+            self.skeleton.parents, self._local_translations_cm(), self._local_rotations_cm()
+        )
+        return (np.ascontiguousarray(gp.transpose(2, 1, 0)),
+                np.ascontiguousarray(gq.transpose(2, 1, 0)))
+
+    # component-major internals: (4 or 3, J, T), so every per-joint row is contiguous
+    def _local_rotations_cm(self) -> np.ndarray:
+        sk = self.skeleton
+        t = self.num_frames
+        cols = np.ascontiguousarray(self.frames.T)
+        out = np.zeros((4, sk.num_joints, t))
+        out[0] = 1.0
+        for j, chans in enumerate(sk.channels):
+            start = sk.channel_starts[j]
+            q = None
+            for k, c in enumerate(chans):
+                if not c.endswith("rotation"):
+                    continue
+                half = np.deg2rad(cols[start + k]) * 0.5
+                q = _qmul_axis(q, _AXIS[c[0]], np.cos(half), np.sin(half), t)
+            if q is not None:
+                w, x, y, z = q
+                inv = 1.0 / np.sqrt(w * w + x * x + y * y + z * z)
+                out[0, j], out[1, j], out[2, j], out[3, j] = w * inv, x * inv, y * inv, z * inv
+        return out
+
+    def _local_translations_cm(self) -> np.ndarray:
+        sk = self.skeleton
+        out = np.empty((3, sk.num_joints, self.num_frames))
+        out[...] = sk.offsets.T[:, :, None]
+        for j, chans in enumerate(sk.channels):
+            start = sk.channel_starts[j]
+            for k, c in enumerate(chans):
+                if c.endswith("position"):
+                    out[_AXIS[c[0]], j] = self.frames[:, start + k]
+        return out
+
+    def end_site_positions(self) -> dict[int, np.ndarray]:
+        """Joint index -> (T, 3) world position of that joint's End Site."""
+        pos, rot = self.global_transforms()
+        return {
+            j: pos[:, j] + _qrotate(rot[:, j], np.broadcast_to(off, (self.num_frames, 3)))
+            for j, off in self.skeleton.end_sites.items()
+        }
+
+
+def rest_global_positions(skeleton: BvhSkeleton) -> np.ndarray:
+    """(J, 3) world positions of the joints with every rotation zero and every translation
+    equal to its OFFSET (the hierarchy as written)."""
+    off = np.asarray(skeleton.offsets, dtype=np.float64)
+    out = np.zeros_like(off)
+    for j, p in enumerate(skeleton.parents):
+        out[j] = off[j] if p < 0 else out[p] + off[j]
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# quaternion helpers (private; w, x, y, z; Hamilton)
+# ----------------------------------------------------------------------------------------
+
+
+def _qrotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4): v + 2w(u x v) + 2u x (u x v)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    out = np.empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]) + (3,))
+    out[..., 0] = vx + w * tx + (y * tz - z * ty)
+    out[..., 1] = vy + w * ty + (z * tx - x * tz)
+    out[..., 2] = vz + w * tz + (x * ty - y * tx)
+    return out
+
+
+def _qmul_axis(q, axis: int, c: np.ndarray, s: np.ndarray, t: int):
+    """q * (c, s * e_axis) for component tuples q = (w, x, y, z); q None means identity."""
+    if q is None:
+        zero = np.zeros(t)
+        return (c, s, zero, zero.copy()) if axis == 0 else (
+            (c, zero, s, zero.copy()) if axis == 1 else (c, zero, zero.copy(), s))
+    w, x, y, z = q
+    if axis == 0:
+        return (w * c - x * s, w * s + x * c, y * c + z * s, z * c - y * s)
+    if axis == 1:
+        return (w * c - y * s, x * c - z * s, w * s + y * c, z * c + x * s)
+    return (w * c - z * s, x * c + y * s, y * c - x * s, w * s + z * c)
+
+
+def _forward_kinematics_cm(parents, lp: np.ndarray, lq: np.ndarray):
+    """Component-major FK: lp (3, J, T), lq (4, J, T) -> world gp (3, J, T), gq (4, J, T).
+    Parents precede children."""
+    gp = np.empty_like(lp)
+    gq = np.empty_like(lq)
+    for j, p in enumerate(parents):
+        if p < 0:
+            gp[:, j] = lp[:, j]
+            gq[:, j] = lq[:, j]
+            continue
+        w, x, y, z = gq[0, p], gq[1, p], gq[2, p], gq[3, p]
+        vx, vy, vz = lp[0, j], lp[1, j], lp[2, j]
+        tx = 2.0 * (y * vz - z * vy)
+        ty = 2.0 * (z * vx - x * vz)
+        tz = 2.0 * (x * vy - y * vx)
+        gp[0, j] = gp[0, p] + vx + w * tx + (y * tz - z * ty)
+        gp[1, j] = gp[1, p] + vy + w * ty + (z * tx - x * tz)
+        gp[2, j] = gp[2, p] + vz + w * tz + (x * ty - y * tx)
+        bw, bx, by, bz = lq[0, j], lq[1, j], lq[2, j], lq[3, j]
+        gq[0, j] = w * bw - x * bx - y * by - z * bz
+        gq[1, j] = w * bx + x * bw + y * bz - z * by
+        gq[2, j] = w * by - x * bz + y * bw + z * bx
+        gq[3, j] = w * bz + x * by - y * bx + z * bw
+    return gp, gq
+
+
+# ----------------------------------------------------------------------------------------
+# loading
+# ----------------------------------------------------------------------------------------
+
+
+def load_bvh(path: str | Path) -> BvhClip:
+    """Read and parse a BVH file; every problem is a DataError naming the file."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise DataError(p, "file not found") from None
+    except IsADirectoryError:
+        raise DataError(p, "is a directory, not a BVH file") from None
+    except (OSError, ValueError) as e:  # permission, I/O error, bad path characters
+        raise DataError(p, f"cannot read file ({e.__class__.__name__}: {e})") from None
+    text = _decode(data, str(p))
+    return parse_bvh(text, source=str(p))
+
+
+def _decode(data: bytes, source: str) -> str:
+    """UTF-8 (with or without BOM); else Latin-1 when the bytes still look like text."""
+    bad = re.search(rb"[\x00-\x08\x0e-\x1f\x7f]", data)
+    if bad:
+        line = data.count(b"\n", 0, bad.start()) + 1
+        raise DataError(
+            source,
+            f"not a text file (control byte 0x{data[bad.start()]:02x}); expected BVH text",
+            f"line {line}",
+        )
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return data.decode("latin-1")
+
+
+class _Tokens:
+    """Hierarchy tokens ``(text, line)``, read lazily; stops before the MOTION line."""
+
+    def __init__(self, lines: list[str]):
+        self._lines = lines
+        self._row = 0  # next line to tokenize
+        self._buf: list[tuple[str, int]] = []
+        self._pos = 0
+        self.motion_line: int | None = None  # 0-based index of the MOTION line
+        self.last_line = 1  # 1-based number of the last non-blank line read
+        self.rest_after_motion: list[str] = []  # tokens after MOTION on its line
+
+    def _fill(self) -> bool:
+        while self._pos >= len(self._buf):
+            if self.motion_line is not None or self._row >= len(self._lines):
+                return False
+            row = self._row
+            self._row += 1
+            toks = _TOKEN_RE.findall(self._lines[row])
+            if toks and toks[0].upper() == "MOTION":
+                self.motion_line = row
+                self.rest_after_motion = toks[1:]
+                return False
+            self._buf = [(t, row + 1) for t in toks]
+            self._pos = 0
+            if toks:
+                self.last_line = row + 1
+        return True
+
+    def next(self) -> tuple[str, int] | None:
+        if not self._fill():
+            return None
+        tok = self._buf[self._pos]
+        self._pos += 1
+        return tok
+
+    def rest_of_line(self, line: int) -> list[str]:
+        """The remaining tokens of ``line`` that are not braces (braces stay queued)."""
+        out = []
+        while self._pos < len(self._buf) and self._buf[self._pos][1] == line:
+            t = self._buf[self._pos][0]
+            if t in "{}":
+                break
+            out.append(t)
+            self._pos += 1
+        return out
+
+
+def _show(tok: str, limit: int = 40) -> str:
+    return repr(tok if len(tok) <= limit else tok[:limit] + "...")
+
+
+def _parse_number(tok: str, source: str, line: int, what: str) -> float:
+    if _FLOAT_RE.match(tok):
+        try:
+            v = float(tok)
+        except (ValueError, OverflowError):  # pragma: no cover - regex guards this
+            v = float("nan")
+        if np.isfinite(v):
+            return v
+        raise DataError(source, f"{what} value {_show(tok)} overflows to infinity", f"line {line}")
+    if _NONFINITE_RE.match(tok):
+        raise DataError(source, f"{what} value {_show(tok)} is not finite", f"line {line}")
+    raise DataError(source, f"{what} value {_show(tok)} is not a number", f"line {line}")
+
+
+def parse_bvh(text: str, source: str = "<string>") -> BvhClip:
+    """Parse BVH text.  ``source`` names the file in error messages.
+
+    Raises DataError (and nothing else) for any malformed input.
+    """
+    source = str(source)
+    if not isinstance(text, str):
+        raise DataError(source, f"expected BVH text (str), got {type(text).__name__}")
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    if "\r" in text:  # CRLF or old-Mac CR line ends
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    lines = text.split("\n")
+    try:
+        skeleton, tokens = _parse_hierarchy(lines, source)
+        frame_time, frames = _parse_motion(lines, tokens, skeleton, source)
+    except MemoryError:
+        raise DataError(source, "file too large to parse in memory") from None
+    except RecursionError:  # pragma: no cover - the parser is iterative
+        raise DataError(source, "structure nested too deeply") from None
+    return BvhClip(source=source, skeleton=skeleton, frame_time=frame_time, frames=frames)
+
+
+def _parse_hierarchy(lines: list[str], source: str):
+    tok = _Tokens(lines)
+
+    def err(problem: str, line: int | None) -> DataError:
+        return DataError(source, problem, f"line {line}" if line else None)
+
+    first = tok.next()
+    if first is None:
+        if tok.motion_line is not None:
+            raise err("missing HIERARCHY section before MOTION", tok.motion_line + 1)
+        raise DataError(source, "empty file; expected a BVH file starting with 'HIERARCHY'",
+                        "line 1")
+    if first[0].upper() != "HIERARCHY":
+        raise err(f"expected 'HIERARCHY' at the start of the file, found {_show(first[0])}",
+                  first[1])
+    rest = tok.rest_of_line(first[1])
+    if rest:
+        raise err(f"unexpected {_show(rest[0])} after HIERARCHY", first[1])
+
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[tuple[float, float, float] | None] = []
+    channels: list[tuple[str, ...] | None] = []
+    end_sites: dict[int, np.ndarray] = {}
+    name_line: dict[str, int] = {}
+    # open blocks: [kind ("joint" | "end"), joint index, opening line, end-site offset]
+    stack: list[list] = []
+
+    def read_offset(line: int) -> tuple[float, float, float]:
+        vals = tok.rest_of_line(line)
+        if len(vals) != 3:
+            raise err(f"OFFSET needs 3 numbers, got {len(vals)}", line)
+        x, y, z = (_parse_number(v, source, line, "OFFSET") for v in vals)
+        return (x, y, z)
+
+    def open_brace(owner: str, line: int) -> None:
+        nxt = tok.next()
+        if nxt is None or nxt[0] != "{":
+            found = "end of hierarchy" if nxt is None else _show(nxt[0])
+            raise err(f"expected '{{' to open {owner}, found {found}",
+                      line if nxt is None else nxt[1])
+
+    def new_joint(kind: str, line: int) -> None:
+        name_toks = tok.rest_of_line(line)
+        if not name_toks:
+            raise err(f"{kind} without a name", line)
+        name = " ".join(name_toks)
+        if name in name_line:
+            raise err(f"duplicate joint name {name!r} (first defined at line {name_line[name]})",
+                      line)
+        if len(names) >= MAX_JOINTS:
+            raise err(f"more than {MAX_JOINTS} joints", line)
+        if len(stack) >= MAX_DEPTH:
+            raise err(f"joints nested deeper than {MAX_DEPTH} levels", line)
+        parent = stack[-1][1] if stack else -1
+        name_line[name] = line
+        names.append(name)
+        parents.append(parent)
+        offsets.append(None)
+        channels.append(None)
+        open_brace(f"{kind} {name!r}", line)
+        stack.append(["joint", len(names) - 1, line, None])
+
+    roots = 0
+    while True:
+        t = tok.next()
+        if t is None:
+            break
+        word, line = t
+        up = word.upper()
+        if not stack:
+            if up == "ROOT":
+                new_joint("ROOT", line)
+                roots += 1
+                continue
+            if word == "}":
+                raise err("unbalanced braces: '}' without a matching '{'", line)
+            if up in ("JOINT", "OFFSET", "CHANNELS", "END"):
+                raise err(f"{word} outside of any ROOT block", line)
+            raise err(f"unknown keyword {_show(word)}; expected ROOT or MOTION", line)
+
+        top = stack[-1]
+        if top[0] == "end":
+            if up == "OFFSET":
+                if top[3] is not None:
+                    raise err("End Site has more than one OFFSET", line)
+                top[3] = read_offset(line)
+            elif word == "}":
+                if top[3] is None:
+                    raise err(f"End Site opened at line {top[2]} has no OFFSET", line)
+                end_sites[top[1]] = np.array(top[3], dtype=np.float64)
+                stack.pop()
+            elif word == "{":
+                raise err("unexpected '{' inside End Site", line)
+            else:
+                raise err(f"unexpected {_show(word)} inside End Site (expected OFFSET or '}}')",
+                          line)
+            continue
+
+        j = top[1]
+        if up == "OFFSET":
+            if offsets[j] is not None:
+                raise err(f"joint {names[j]!r} has more than one OFFSET", line)
+            offsets[j] = read_offset(line)
+        elif up == "CHANNELS":
+            if channels[j] is not None:
+                raise err(f"joint {names[j]!r} has more than one CHANNELS line", line)
+            channels[j] = _read_channels(tok.rest_of_line(line), names[j], source, line)
+        elif up == "JOINT":
+            new_joint("JOINT", line)
+        elif up == "END":
+            site = tok.rest_of_line(line)
+            if not site or site[0].upper() != "SITE":
+                raise err("expected 'End Site'", line)
+            if j in end_sites:
+                raise err(f"joint {names[j]!r} has more than one End Site", line)
+            if len(stack) >= MAX_DEPTH:
+                raise err(f"joints nested deeper than {MAX_DEPTH} levels", line)
+            open_brace("End Site", line)
+            stack.append(["end", j, line, None])
+        elif word == "}":
+            if offsets[j] is None:
+                raise err(f"joint {names[j]!r} (line {top[2]}) has no OFFSET", line)
+            if channels[j] is None:
+                channels[j] = ()
+            stack.pop()
+        elif word == "{":
+            raise err(f"unexpected '{{' inside joint {names[j]!r}", line)
+        elif up == "ROOT":
+            raise err(f"ROOT inside joint {names[j]!r}; is a '}}' missing?", line)
+        elif up == "HIERARCHY":
+            raise err("HIERARCHY appears twice", line)
+        else:
+            raise err(f"unknown keyword {_show(word)} in joint {names[j]!r} "
+                      "(expected OFFSET, CHANNELS, JOINT, End Site or '}')", line)
+
+    if stack:
+        kind, j, opened, _ = stack[-1]
+        what = "End Site" if kind == "end" else f"joint {names[j]!r}"
+        where = (f"line {tok.motion_line + 1}" if tok.motion_line is not None
+                 else f"line {tok.last_line}")
+        raise DataError(source, f"unbalanced braces: {what} opened at line {opened} is not "
+                        f"closed ({len(stack)} '}}' missing)", where)
+    if roots == 0:
+        where = (f"line {tok.motion_line + 1}" if tok.motion_line is not None
+                 else f"line {tok.last_line}")
+        raise DataError(source, "HIERARCHY has no ROOT joint", where)
+    if tok.motion_line is None:
+        raise DataError(source, "missing MOTION section after the hierarchy",
+                        f"line {tok.last_line}")
+    extra = tok.rest_after_motion
+    if extra:
+        raise err(f"unexpected {_show(extra[0])} after MOTION", tok.motion_line + 1)
+
+    skeleton = BvhSkeleton(
+        names=tuple(names),
+        parents=tuple(parents),
+        offsets=np.array(offsets, dtype=np.float64).reshape(len(names), 3),
+        channels=tuple(channels),  # type: ignore[arg-type]
+        end_sites=end_sites,
+    )
+    return skeleton, tok
+
+
+def _read_channels(vals: list[str], joint: str, source: str, line: int) -> tuple[str, ...]:
+    def err(problem: str) -> DataError:
+        return DataError(source, f"joint {joint!r}: {problem}", f"line {line}")
+
+    if not vals:
+        raise err("CHANNELS needs a count and channel names")
+    if not re.fullmatch(r"[0-9]{1,6}", vals[0]):
+        raise err(f"CHANNELS count {_show(vals[0])} is not an integer from 0 to 6")
+    n = int(vals[0])
+    if n > 6:
+        raise err(f"CHANNELS count {n} is out of range (0 to 6)")
+    listed = vals[1:]
+    if len(listed) != n:
+        raise err(f"CHANNELS declares {n} channels but lists {len(listed)}")
+    out = []
+    for c in listed:
+        canon = _CANONICAL_CHANNEL.get(c.lower())
+        if canon is None:
+            raise err(f"unknown channel name {_show(c)} (expected one of "
+                      f"{', '.join(CHANNEL_NAMES)})")
+        if canon in out:
+            raise err(f"channel {canon} listed twice")
+        out.append(canon)
+    return tuple(out)
+
+
+def _parse_motion(lines: list[str], tok: _Tokens, skeleton: BvhSkeleton, source: str):
+    assert tok.motion_line is not None
+    n_lines = len(lines)
+    row = tok.motion_line + 1
+
+    def next_nonblank(r: int) -> int:
+        while r < n_lines and not lines[r].strip():
+            r += 1
+        return r
+
+    # Frames:
+    row = next_nonblank(row)
+    if row >= n_lines:
+        raise DataError(source, "missing 'Frames:' line after MOTION", f"line {tok.motion_line + 1}")
+    m = _FRAMES_RE.match(lines[row])
+    if not m:
+        raise DataError(source, f"expected 'Frames: <count>' after MOTION, found "
+                        f"{_show(lines[row].strip())}", f"line {row + 1}")
+    frames_line = row + 1
+    count_tok = m.group(1)
+    if not re.fullmatch(r"\+?[0-9]+", count_tok):
+        raise DataError(source, f"'Frames:' value {_show(count_tok)} is not a non-negative "
+                        "integer", f"line {frames_line}")
+    digits = count_tok.lstrip("+").lstrip("0") or "0"
+    if len(digits) > 15:
+        raise DataError(source, f"'Frames:' value {_show(count_tok)} is implausibly large",
+                        f"line {frames_line}")
+    n_frames = int(digits)
+    if n_frames == 0:
+        raise DataError(source, "no frames ('Frames: 0'); a clip needs at least one frame",
+                        f"line {frames_line}")
+
+    # Frame Time:
+    row = next_nonblank(row + 1)
+    if row >= n_lines:
+        raise DataError(source, "missing 'Frame Time:' line after 'Frames:'",
+                        f"line {frames_line}")
+    m = _FRAME_TIME_RE.match(lines[row])
+    if not m:
+        raise DataError(source, f"expected 'Frame Time: <seconds>' after 'Frames:', found "
+                        f"{_show(lines[row].strip())}", f"line {row + 1}")
+    ft_line = row + 1
+    ft_tok = m.group(1)
+    if not ft_tok:
+        raise DataError(source, "'Frame Time:' has no value", f"line {ft_line}")
+    frame_time = _parse_number(ft_tok, source, ft_line, "'Frame Time:'")
+    if frame_time <= 0:
+        raise DataError(source, f"'Frame Time:' must be positive seconds, got {ft_tok}",
+                        f"line {ft_line}")
+
+    n_ch = skeleton.num_channels
+    if n_ch == 0:
+        raise DataError(source, "the hierarchy declares no channels, so frames carry no data",
+                        f"line {frames_line}")
+
+    # frame lines: every non-blank line after Frame Time
+    body = [(r, lines[r]) for r in range(row + 1, n_lines) if lines[r].strip()]
+    if len(body) < n_frames:
+        where = f"line {body[-1][0] + 1 if body else ft_line}"
+        raise DataError(source, f"truncated: 'Frames: {n_frames}' (line {frames_line}) but only "
+                        f"{len(body)} frame lines follow", where)
+    if len(body) > n_frames:
+        r = body[n_frames][0]
+        raise DataError(source, f"'Frames: {n_frames}' (line {frames_line}) but "
+                        f"{len(body)} frame lines follow; extra data starts at frame "
+                        f"{n_frames + 1}", f"line {r + 1}")
+    if n_frames * n_ch > MAX_VALUES:
+        raise DataError(source, f"{n_frames} frames x {n_ch} channels is too large "
+                        f"(limit {MAX_VALUES} values)", f"line {frames_line}")
+
+    out = np.empty((n_frames, n_ch), dtype=np.float64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for f, (r, text) in enumerate(body):
+            try:
+                vals = np.fromstring(text, dtype=np.float64, sep=" ")
+            except (ValueError, DeprecationWarning):
+                vals = None
+            if vals is None or vals.shape[0] != n_ch:
+                vals = _slow_frame_values(text, f, r, n_ch, skeleton, source)
+            out[f] = vals
+    if not np.isfinite(out).all():
+        f, c = np.argwhere(~np.isfinite(out))[0]
+        r = body[f][0]
+        raise DataError(source, f"value {out[f, c]} in {skeleton.channel_label(int(c))} "
+                        f"(column {c + 1}) is not finite", f"line {r + 1} (frame {f + 1})")
+    out.flags.writeable = False
+    return frame_time, out
+
+
+def _slow_frame_values(text: str, f: int, r: int, n_ch: int, skeleton: BvhSkeleton,
+                       source: str) -> np.ndarray:
+    """Token-by-token parse of one frame line (used when the fast path fails): returns the
+    values, or raises a DataError that points at the bad value or the wrong count."""
+    where = f"line {r + 1} (frame {f + 1})"
+    toks = text.split()
+    for c, t in enumerate(toks[:n_ch]):
+        if not _FLOAT_RE.match(t) and not _NONFINITE_RE.match(t):
+            raise DataError(source, f"value {_show(t)} in {skeleton.channel_label(c)} "
+                            f"(column {c + 1}) is not a number", where)
+    if len(toks) != n_ch:
+        raise DataError(source, f"wrong number of values: expected {n_ch}, got {len(toks)}",
+                        where)
+    return np.array([float(t) for t in toks], dtype=np.float64)
