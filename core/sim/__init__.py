@@ -1,0 +1,1 @@
+"""The vectorized MuJoCo humanoid env: scene building, batched stepping, observations, state init."""

@@ -1,0 +1,76 @@
+"""The headless CLI as a user runs it: real subprocesses, one-line errors, nothing half-written."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run(*args, cwd=ROOT, env=None):
+    e = dict(os.environ)
+    e.update(env or {})
+    return subprocess.run([sys.executable, str(ROOT / "main.py"), *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=240, env=e)
+
+
+def test_motion_info_convert_round_trip(shared_data, tmp_path):
+    walk = shared_data / "motions/deepmimic/motions/humanoid3d_walk.txt"
+    r = run("motion", "info", str(walk))
+    assert r.returncode == 0, r.stderr
+    assert "39 at 30" in r.stdout and "loop wrap" in r.stdout
+    out = tmp_path / "walk.npz"
+    r = run("motion", "convert", str(walk), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    r = run("motion", "info", str(out))
+    assert r.returncode == 0 and "39 at 30" in r.stdout
+    bvh = shared_data / "motions/bandai_namco/data/dataset-1_walk_happy_001.bvh"
+    r = run("motion", "convert", str(bvh), "--out", str(tmp_path / "happy.txt"), "--fps", "30")
+    assert r.returncode == 0, r.stderr
+    from core.motion.deepmimic import load_deepmimic
+    m = load_deepmimic(tmp_path / "happy.txt")
+    assert m.num_frames > 100 and abs(m.fps - 30) < 1e-3
+
+
+def test_bad_input_is_one_clear_line_and_keeps_old_output(tmp_path):
+    bad = tmp_path / "broken.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0\n")
+    out = tmp_path / "out.npz"
+    out.write_bytes(b"previous good file")
+    r = run("motion", "convert", str(bad), "--out", str(out))
+    assert r.returncode == 2
+    assert r.stderr.startswith("error: ") and "broken.bvh" in r.stderr and "line 4" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert out.read_bytes() == b"previous good file"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["broken.bvh", "out.npz"]
+
+
+def test_failed_save_leaves_the_last_good_file(tmp_path, monkeypatch):
+    from core.files import SaveError, atomic_write_bytes
+
+    target = tmp_path / "clip.npz"
+    atomic_write_bytes(target, b"good")
+
+    def boom(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", boom)
+    with pytest.raises(SaveError, match="No space left"):
+        atomic_write_bytes(target, b"new")
+    assert target.read_bytes() == b"good"
+    assert [p.name for p in tmp_path.iterdir()] == ["clip.npz"]
+
+
+def test_motion_view_renders_offscreen(shared_data, tmp_path):
+    walk = shared_data / "motions/deepmimic/motions/humanoid3d_walk.txt"
+    out = tmp_path / "frames"
+    r = run("motion", "view", str(walk), "--out", str(out), "--seconds", "0.3", "--width", "160", "--height", "120")
+    assert r.returncode == 0, r.stderr
+    frames = sorted(out.glob("*.png"))
+    assert len(frames) >= 9
+    import imageio.v3 as iio
+    img = iio.imread(frames[0])
+    assert img.shape[:2] == (120, 160) and np.asarray(img).std() > 5
