@@ -1,0 +1,70 @@
+"""Implausible variants of real feature windows, for checking that a prior tells them apart.
+
+Each function returns raw (unnormalized) feature windows ``(N, W, C)`` built with the same
+feature function as the training data, so a prior's SDS loss on them can be compared with
+its loss on real held-out windows (tests, the prior inspector).
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from core.character.humanoid import CharacterSpec
+from core.motion.features import FEATURE_FPS, WINDOW, FeatureLayout, motion_frame_states, window_features
+
+ROOT_BLOCKS = ("root_pos", "root_rot", "root_vel", "root_ang")
+
+
+def _windows_from_index(states, idx: np.ndarray, spec: CharacterSpec) -> np.ndarray:
+    bp, br, rv, ra = states
+    return window_features(spec, bp[idx], br[idx], rv[idx], ra[idx])
+
+
+def _ends(T: int, span: int, stride: int) -> np.ndarray:
+    return np.arange(span - 1, T, stride)
+
+
+def real_windows(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW) -> np.ndarray:
+    states = motion_frame_states(motion, spec, FEATURE_FPS)
+    ends = _ends(len(states[0]), window, stride)
+    return _windows_from_index(states, ends[:, None] + np.arange(-window + 1, 1)[None], spec)
+
+
+def time_warped(motion, spec: CharacterSpec, speed: float = 2.0, stride: int = 1, window: int = WINDOW) -> np.ndarray:
+    """Poses played ``speed`` times too fast (or slow), with the clip's real velocities."""
+    states = motion_frame_states(motion, spec, FEATURE_FPS / speed)
+    ends = _ends(len(states[0]), window, stride)
+    return _windows_from_index(states, ends[:, None] + np.arange(-window + 1, 1)[None], spec)
+
+
+def frozen(motion, spec: CharacterSpec, frozen_frames: int = 5, stride: int = 1, window: int = WINDOW) -> np.ndarray:
+    """The last ``frozen_frames`` frames of each window repeat the frame before them."""
+    states = motion_frame_states(motion, spec, FEATURE_FPS)
+    ends = _ends(len(states[0]), window, stride)
+    idx = ends[:, None] + np.arange(-window + 1, 1)[None]
+    idx[:, window - frozen_frames:] = idx[:, window - frozen_frames - 1:window - frozen_frames]
+    return _windows_from_index(states, idx, spec)
+
+
+def wrong_mirror(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW) -> np.ndarray:
+    """Left and right limbs swap rotations without reflecting them (a botched mirror)."""
+    order = spec.mirror_index[1:] - 1
+    m = replace(motion, joint_rot=motion.joint_rot[:, order])
+    return real_windows(m, spec, stride, window)
+
+
+def noisy(windows: np.ndarray, std: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Gaussian noise of ``sigma`` normalizer standard deviations on every channel."""
+    return windows + rng.normal(size=windows.shape) * sigma * std
+
+
+def swapped_root(windows: np.ndarray, donor: np.ndarray, layout: FeatureLayout,
+                 rng: np.random.Generator) -> np.ndarray:
+    """Each window's root channels replaced by those of a random donor window (another clip)."""
+    out = windows.copy()
+    pick = donor[rng.integers(0, len(donor), len(windows))]
+    for name in ROOT_BLOCKS:
+        s = layout.slice(name)
+        out[..., s] = pick[..., s]
+    return out

@@ -1,0 +1,267 @@
+"""Training a motion prior from a dataset file, with EMA, CFG label dropout, eval and resume.
+
+``train_prior(cfg)`` loads the dataset's clips, cuts every feature window, fits the
+normalizer, and trains the denoiser to predict ε at t ~ U{0..N-1}. A held-out tail of each
+clip's windows gives the eval loss. Checkpoints go to ``<out>/prior.safetensors``; when that
+file exists, training continues from it (weights, EMA, AdamW state, data RNG, step), so an
+interrupted run rerun with the same config ends where the uninterrupted one would.
+The ``progress`` callback receives a dict per log step and may return False to stop.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import time
+import tomllib
+import warnings
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from core.diffusion.checkpoint import (FILE_NAME, build_denoiser, load_prior, optimizer_state,
+                                       read_checkpoint, save_prior, _subdict)
+from core.diffusion.denoiser import Denoiser, DenoiserConfig
+from core.diffusion.prior import Prior
+from core.diffusion.schedule import NoiseSchedule
+from core.errors import ConfigError, DataError
+from core.motion.features import FeatureNormalizer, feature_layout
+
+
+@dataclass
+class TrainConfig:
+    dataset: str = ""             # dataset file (TOML/YAML), see core.motion.library
+    out: str = ""                 # output folder; holds prior.safetensors and metrics.jsonl
+    steps: int = 200_000          # total optimizer steps (a resumed run continues to this)
+    batch: int = 512
+    lr: float = 2e-4
+    weight_decay: float = 0.01    # AdamW
+    loss: str = "l1"              # "l1" (reference code) or "mse" (the paper)
+    ema_decay: float = 0.995
+    ema_every: int = 10           # EMA update period in steps
+    ema_start: int = 5000         # before this step the EMA copies the weights
+    cfg_dropout: float = 0.1      # probability of the null style label (only with styles)
+    grad_clip: float = 1.0
+    seed: int = 0
+    eval_every: int = 1000
+    checkpoint_every: int = 5000
+    log_every: int = 100          # progress callback / metrics.jsonl period
+    holdout: float = 0.05         # fraction of each clip's windows kept for the eval loss
+    width: int = 256
+    layers: int = 2
+    heads: int = 4
+    mlp_ratio: int = 4
+    diffusion_steps: int = 50
+    threads: int = 2              # torch CPU threads (0: leave as is)
+    progress_bar: bool = True
+
+    def __post_init__(self) -> None:
+        if self.loss not in ("l1", "mse"):
+            raise ConfigError(f"loss must be 'l1' or 'mse', got {self.loss!r}")
+        for k in ("steps", "batch", "ema_every", "eval_every", "checkpoint_every", "log_every"):
+            if int(getattr(self, k)) < 1:
+                raise ConfigError(f"{k} must be a positive integer, got {getattr(self, k)!r}")
+        if not 0.0 <= self.cfg_dropout < 1.0 or not 0.0 <= self.holdout < 0.5:
+            raise ConfigError("cfg_dropout must be in [0, 1) and holdout in [0, 0.5)")
+        if not 0.0 < self.ema_decay < 1.0:
+            raise ConfigError(f"ema_decay must be in (0, 1), got {self.ema_decay}")
+
+
+def load_train_config(path: str | Path, **overrides) -> TrainConfig:
+    """A TrainConfig from a TOML file; ``dataset`` is relative to that file."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise DataError(path, f"cannot read the prior config ({exc})") from None
+    doc.update(overrides)
+    known = {f.name for f in fields(TrainConfig)}
+    bad = set(doc) - known - {"name", "description"}
+    if bad:
+        raise ConfigError(f"{path}: unknown field(s) {sorted(bad)}; known: {sorted(known)}")
+    doc = {k: v for k, v in doc.items() if k in known}
+    if doc.get("dataset") and not Path(doc["dataset"]).is_absolute():
+        doc["dataset"] = str((path.parent / doc["dataset"]).resolve())
+    return TrainConfig(**doc)
+
+
+@dataclass
+class TrainResult:
+    prior: Prior
+    checkpoint: Path
+    step: int
+    history: list[dict] = field(default_factory=list)
+    stopped: bool = False
+
+
+def prepare_windows(cfg: TrainConfig, library=None):
+    """Windows, style ids and the train/held-out split of a dataset."""
+    from core.motion.library import load_library
+
+    lib = library if library is not None else load_library(cfg.dataset)
+    x, clip, style = lib.windows()
+    bad = ~np.isfinite(x).all(axis=(1, 2))
+    if bad.any():
+        c = lib.clips[int(clip[bad.argmax()])]
+        raise DataError(c.source or cfg.dataset, f"{int(bad.sum())} feature window(s) contain NaN or infinity "
+                                                 "(broken frames in the clip?)")
+    hold = np.zeros(len(x), dtype=bool)
+    gap = np.zeros(len(x), dtype=bool)
+    if cfg.holdout > 0:
+        W = x.shape[1]
+        for i in range(len(lib.clips)):
+            idx = np.flatnonzero(clip == i)
+            k = int(round(len(idx) * cfg.holdout))
+            if k and len(idx) - k - (W - 1) >= 1:
+                hold[idx[-k:]] = True
+                gap[idx[-k - (W - 1):-k]] = True  # windows overlapping the held-out ones
+    train = ~hold & ~gap
+    return lib, x, style, train, hold
+
+
+def _ema_update(ema: Denoiser, model: Denoiser, decay: float | None) -> None:
+    with torch.no_grad():
+        for e, m in zip(ema.state_dict().values(), model.state_dict().values()):
+            if decay is None or not e.dtype.is_floating_point:
+                e.copy_(m)
+            else:
+                e.mul_(decay).add_(m, alpha=1.0 - decay)
+
+
+def _loss(kind: str, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return F.l1_loss(pred, target) if kind == "l1" else F.mse_loss(pred, target)
+
+
+@torch.no_grad()
+def eval_loss(net: Denoiser, schedule: NoiseSchedule, x0: torch.Tensor, styles: torch.Tensor | None,
+              kind: str, seed: int = 1234, max_windows: int = 4096) -> float:
+    """Loss on fixed noise and timesteps (comparable across evals)."""
+    g = torch.Generator().manual_seed(seed)
+    x0 = x0[:max_windows]
+    t = torch.randint(0, schedule.num_steps, (len(x0),), generator=g)
+    eps = torch.randn(x0.shape, generator=g)
+    s = styles[:max_windows] if styles is not None else None
+    was = net.training
+    net.eval()
+    out = _loss(kind, net(schedule.q_sample(x0, t, eps), t, s), eps).item()
+    net.train(was)
+    return out
+
+
+def train_prior(cfg: TrainConfig, progress: Callable[[dict], bool | None] | None = None,
+                library=None) -> TrainResult:
+    if not cfg.out:
+        raise ConfigError("TrainConfig.out (the output folder) is required")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    ckpt = out / FILE_NAME
+    lib, x, style, train_m, hold_m = prepare_windows(cfg, library)
+    if train_m.sum() == 0:
+        raise DataError(cfg.dataset, "no training windows left after the held-out split")
+    styles = lib.styles
+    layout = feature_layout(lib.spec)
+    schedule = NoiseSchedule(cfg.diffusion_steps)
+    dcfg = DenoiserConfig(width=cfg.width, layers=cfg.layers, heads=cfg.heads, mlp_ratio=cfg.mlp_ratio,
+                          num_styles=len(styles), window=x.shape[1], channels=x.shape[2])
+    torch.manual_seed(cfg.seed)
+    model = Denoiser(dcfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    step = 0
+    normalizer = FeatureNormalizer.fit(x[train_m])
+    if ckpt.exists():
+        header, tensors = read_checkpoint(ckpt)
+        if header["denoiser"] != dcfg.to_dict():
+            raise ConfigError(f"{ckpt} holds a denoiser {header['denoiser']}, but this config builds "
+                              f"{dcfg.to_dict()}; use another output folder to start afresh")
+        if header.get("data", {}).get("sources") != lib.summary()["sources"]:
+            warnings.warn(f"{ckpt} was trained on other clips; continuing on {cfg.dataset}")
+        model = build_denoiser(ckpt, header, _subdict(tensors, "model"))
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        st = optimizer_state(header, tensors)
+        if st is not None:
+            opt.load_state_dict(st)
+        if "rng.torch" in tensors:
+            gen.set_state(tensors["rng.torch"])
+        normalizer = FeatureNormalizer(tensors["normalizer.mean"].numpy(), tensors["normalizer.std"].numpy())
+        step = int(header["step"])
+        ema = build_denoiser(ckpt, header, _subdict(tensors, "ema"))
+    else:
+        ema = copy.deepcopy(model)
+    for p in ema.parameters():
+        p.requires_grad_(False)
+
+    xn = torch.as_tensor(normalizer.normalize(x), dtype=torch.float32)
+    null = len(styles)
+    sid = torch.as_tensor(np.where(style < 0, null, style), dtype=torch.long) if styles else None
+    tr_idx = torch.as_tensor(np.flatnonzero(train_m))
+    ho_idx = torch.as_tensor(np.flatnonzero(hold_m))
+    x_tr, s_tr = xn[tr_idx], (sid[tr_idx] if sid is not None else None)
+    x_ho, s_ho = xn[ho_idx], (sid[ho_idx] if sid is not None else None)
+    summary = lib.summary() | {"windows_train": int(len(tr_idx)), "windows_heldout": int(len(ho_idx))}
+
+    def save() -> Path:
+        return save_prior(ckpt, model=model, ema=ema, normalizer=normalizer, layout=layout, schedule=schedule,
+                          styles=styles, data_summary=summary, step=step, train_config=asdict(cfg),
+                          optimizer=opt, rng_state=gen.get_state())
+
+    history: list[dict] = []
+    metrics = out / "metrics.jsonl"
+    out.mkdir(parents=True, exist_ok=True)
+    stopped = False
+    bar = None
+    if cfg.progress_bar:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=step, desc="prior", unit="step", dynamic_ncols=True)
+    model.train()
+    run_loss, run_n, t0 = 0.0, 0, time.perf_counter()
+    while step < cfg.steps:
+        i = torch.randint(0, len(x_tr), (cfg.batch,), generator=gen)
+        x0 = x_tr[i]
+        t = torch.randint(0, schedule.num_steps, (cfg.batch,), generator=gen)
+        eps = torch.randn(x0.shape, generator=gen)
+        s = None
+        if s_tr is not None:
+            s = s_tr[i].clone()
+            s[torch.rand(cfg.batch, generator=gen) < cfg.cfg_dropout] = null
+        loss = _loss(cfg.loss, model(schedule.q_sample(x0, t, eps), t, s), eps)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        step += 1
+        if step % cfg.ema_every == 0:
+            _ema_update(ema, model, None if step < cfg.ema_start else cfg.ema_decay)
+        run_loss, run_n = run_loss + loss.item(), run_n + 1
+        if bar is not None:
+            bar.update(1)
+        rec = None
+        if step % cfg.log_every == 0 or step % cfg.eval_every == 0 or step == cfg.steps:
+            now = time.perf_counter()
+            rec = {"step": step, "loss": run_loss / max(run_n, 1), "steps_per_s": run_n / max(now - t0, 1e-9)}
+            run_loss, run_n, t0 = 0.0, 0, now
+        if rec is not None and (step % cfg.eval_every == 0 or step == cfg.steps) and len(x_ho):
+            rec["eval_loss"] = eval_loss(ema, schedule, x_ho, s_ho, cfg.loss)
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            save()
+        if rec is not None:
+            history.append(rec)
+            with open(metrics, "a", encoding="utf-8") as f:
+                f.write(json.dumps(rec) + "\n")
+            if bar is not None:
+                bar.set_postfix(loss=f"{rec['loss']:.4f}", **({"eval": f"{rec['eval_loss']:.4f}"} if "eval_loss" in rec else {}))
+            if progress is not None and progress(rec) is False:
+                stopped = True
+                save()
+                break
+    if bar is not None:
+        bar.close()
+    if not ckpt.exists():
+        save()
+    return TrainResult(load_prior(ckpt), ckpt, step, history, stopped)

@@ -1,0 +1,177 @@
+"""Generative state initialization (GSI): start episodes from windows the prior dreams up.
+
+Architecture: ``windows_to_states`` inverts the feature map for a batch of generated
+windows (root pose from the root channels, joints from their 6D rotations; velocities by
+finite differences over the window, ignoring the generated velocity channels, as the
+reference does) and makes each state valid for the simulator: hinge angles and ball-joint
+cones clipped to the MJCF's limits, and the body lifted so no geom is below the floor.
+``GSIBuffer`` keeps a ring buffer of such states, sampled by the recipe's ε-function (the
+same one the reward uses), and refreshes part of it every few iterations. No dataset is
+read at any point.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from core.character.humanoid import CharacterSpec
+from core.character.kinematics import forward_kinematics
+from core.character.mujoco_pose import pose_to_qpos, velocities_to_qvel
+from core.geom import quat
+from core.sim.state_init import InitStates
+
+FPS = 30.0
+
+
+def windows_to_poses(spec: CharacterSpec, layout, windows: np.ndarray):
+    """Root positions ``(n, W, 3)``, root rotations ``(n, W, 4)`` and joint rotations ``(n, W, J, 4)``.
+
+    Coordinates are those of the window's own frame: the last frame's root stands above the
+    origin with heading 0.
+    """
+    w = np.asarray(windows, dtype=float)
+    root_pos = w[..., layout.slice("root_pos")].copy()
+    root_rot = quat.from_tan_norm(w[..., layout.slice("root_rot")])
+    jr = w[..., layout.slice("joint_rot")]
+    joint_rot = quat.from_tan_norm(jr.reshape(jr.shape[:-1] + (spec.num_joints, 6)))
+    for j, joint in enumerate(spec.joints):
+        if joint.kind == "fixed":
+            joint_rot[..., j, :] = quat.identity()
+        elif joint.kind == "hinge":
+            ang = quat.wrap_angle(quat.twist_angle(joint_rot[..., j, :], joint.axis))
+            lo, hi = joint.limits[0]
+            joint_rot[..., j, :] = quat.from_axis_angle(np.asarray(joint.axis), np.clip(ang, lo, hi))
+    return root_pos, quat.normalize(root_rot), quat.normalize(joint_rot)
+
+
+def _limit_balls(spec: CharacterSpec, model, joint_rot: np.ndarray) -> np.ndarray:
+    """Shrink ball-joint rotations that exceed the MJCF cone to the cone's edge."""
+    out = joint_rot.copy()
+    for j, joint in enumerate(spec.joints):
+        if joint.kind != "ball":
+            continue
+        limit = float(model.jnt_range[model.joint(joint.name).id][1])
+        e = quat.to_expmap(out[..., j, :])
+        ang = np.linalg.norm(e, axis=-1, keepdims=True)
+        scale = np.minimum(1.0, limit / np.maximum(ang, 1e-9))
+        out[..., j, :] = quat.from_expmap(e * scale)
+    return out
+
+
+def _lowest_point(model, data, qpos: np.ndarray) -> np.ndarray:
+    """Lowest point of any character geom, for each row of ``qpos``."""
+    import mujoco
+
+    lows = np.empty(len(qpos))
+    body_geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] > 0]
+    for i, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        low = np.inf
+        for g in body_geoms:
+            # The geom's world AABB bottom: centre z minus its vertical half-extent.
+            R = data.geom_xmat[g].reshape(3, 3)
+            size = model.geom_size[g]
+            t = model.geom_type[g]
+            if t == mujoco.mjtGeom.mjGEOM_SPHERE:
+                half = size[0]
+            elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                half = abs(R[2, 2]) * size[1] + size[0]
+            elif t == mujoco.mjtGeom.mjGEOM_BOX:
+                half = float(np.abs(R[2]) @ size[:3])
+            else:
+                half = float(model.geom_rbound[g])
+            low = min(low, data.geom_xpos[g][2] - half)
+        lows[i] = low
+    return lows
+
+
+def windows_to_states(spec: CharacterSpec, layout, windows: np.ndarray, model, fps: float = FPS) -> InitStates:
+    """Valid simulator states (and 10-frame histories) from generated feature windows."""
+    import mujoco
+
+    root_pos, root_rot, joint_rot = windows_to_poses(spec, layout, windows)
+    joint_rot = _limit_balls(spec, model, joint_rot)
+    n, W = root_pos.shape[:2]
+    # Velocities: forward differences over the window; the last frame copies the one before.
+    v = (root_pos[:, 1:] - root_pos[:, :-1]) * fps
+    root_vel = np.concatenate([v, v[:, -1:]], axis=1)
+    dq = quat.mul(root_rot[:, 1:], quat.conj(root_rot[:, :-1]))
+    w = quat.to_expmap(dq) * fps
+    root_ang = np.concatenate([w, w[:, -1:]], axis=1)
+    dj = quat.mul(quat.conj(joint_rot[:, :-1]), joint_rot[:, 1:])
+    jw = quat.to_expmap(dj) * fps
+    joint_ang = np.concatenate([jw, jw[:, -1:]], axis=1)
+
+    nq, nv = spec_sizes(spec)
+    qpos = pose_to_qpos(spec, root_pos[:, -1], root_rot[:, -1], joint_rot[:, -1], nq)
+    qvel = velocities_to_qvel(spec, root_rot[:, -1], root_vel[:, -1], root_ang[:, -1], joint_ang[:, -1], nv)
+    # Lift every state (and its whole history) so nothing starts below the floor.
+    data = mujoco.MjData(model)
+    full = np.tile(np.asarray(model.qpos0), (n, 1))
+    full[:, :nq] = qpos
+    lift = np.maximum(0.0, -_lowest_point(model, data, full))
+    qpos[:, 2] += lift
+    root_pos = root_pos + np.stack([np.zeros(n), np.zeros(n), lift], axis=-1)[:, None, :]
+    hist_pos, hist_rot = forward_kinematics(spec, root_pos, root_rot, joint_rot)
+    return InitStates(qpos=qpos, qvel=qvel, hist_pos=hist_pos, hist_rot=hist_rot,
+                      hist_vel=root_vel, hist_ang=root_ang)
+
+
+def spec_sizes(spec: CharacterSpec) -> tuple[int, int]:
+    nq = 7 + sum(4 if j.kind == "ball" else 1 if j.kind == "hinge" else 0 for j in spec.joints)
+    nv = 6 + sum(j.num_dofs for j in spec.joints)
+    return nq, nv
+
+
+class GSIBuffer:
+    """A ring buffer of generated initial states; an env ``state_init`` callable."""
+
+    def __init__(self, prior, spec: CharacterSpec, model, eps_fn=None, size: int = 4096,
+                 refresh_count: int = 1024, sampler: str = "ddpm", steps: int = 10, batch: int = 256,
+                 seed: int = 0):
+        self.prior, self.spec, self.model = prior, spec, model
+        self.eps_fn = eps_fn if eps_fn is not None else prior.eps_fn()
+        self.size, self.refresh_count = int(size), int(refresh_count)
+        self.sampler, self.steps, self.batch = sampler, int(steps), int(batch)
+        self.generator = np.random.default_rng(seed)
+        self._torch_seed = int(seed)
+        self.states: InitStates | None = None
+        self._next = 0
+        self.generated = 0
+        self._fill(self.size)
+
+    def _generate(self, n: int) -> InitStates:
+        import torch
+
+        from core.diffusion.sampling import ddim_sample, ddpm_sample
+
+        out = []
+        for i in range(0, n, self.batch):
+            k = min(self.batch, n - i)
+            g = torch.Generator().manual_seed(self._torch_seed + self.generated + i)
+            shape = (k, self.prior.window, self.prior.channels)
+            if self.sampler == "ddpm":
+                x = ddpm_sample(self.eps_fn, self.prior.schedule, shape, generator=g)
+            else:
+                x = ddim_sample(self.eps_fn, self.prior.schedule, shape, steps=self.steps, generator=g)
+            out.append(self.prior.denormalize(x).numpy())
+        self.generated += n
+        return windows_to_states(self.spec, self.prior.layout, np.concatenate(out), self.model)
+
+    def _fill(self, n: int) -> None:
+        new = self._generate(n)
+        if self.states is None:
+            self.states = new
+            return
+        idx = (self._next + np.arange(n)) % self.size
+        for name in ("qpos", "qvel", "hist_pos", "hist_rot", "hist_vel", "hist_ang"):
+            getattr(self.states, name)[idx] = getattr(new, name)
+        self._next = int((self._next + n) % self.size)
+
+    def refresh(self) -> None:
+        """Overwrite the oldest ``refresh_count`` states with new samples."""
+        self._fill(min(self.refresh_count, self.size))
+
+    def __call__(self, ids, rng: np.random.Generator) -> InitStates:
+        pick = rng.integers(0, len(self.states), size=len(ids))
+        return self.states.take(pick)

@@ -1,0 +1,99 @@
+"""The SMP reward: ensemble score distillation of a frozen prior, exp-transformed.
+
+    r = reward_scale * exp(-w_s * mean_{i in K} L_i / max(mu_i, 1e-4)),
+    L_i = mean over window dims of ||eps_hat_i - eps_i||^2,  K = {22, 15, 8} for N = 50,
+
+with fresh noise at every evaluation and mu_i a count-weighted running mean of L_i per
+timestep (initialised to 1, frozen after ``normalizer_samples`` windows). As in the
+reference, each call uses the statistics from before the call, then folds its own losses
+in; so one call per PPO iteration means each iteration is normalized by the previous ones.
+The reward takes batches of raw feature windows and knows nothing of MuJoCo or Qt.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from core.diffusion.sds import sds_losses
+from core.errors import ConfigError
+
+PAPER_TIMESTEPS = (22, 15, 8)  # 0.44N, 0.30N, 0.16N for N = 50
+
+
+def ensemble_timesteps(num_steps: int, fractions=(0.44, 0.30, 0.16)) -> tuple[int, ...]:
+    return tuple(int(round(f * num_steps)) for f in fractions)
+
+
+@dataclass
+class RewardOutput:
+    rewards: np.ndarray  # (B,) in [0, reward_scale]
+    losses: np.ndarray  # (B, K) raw SDS loss per timestep
+    normalized: np.ndarray  # (B, K) losses / mu
+
+
+class SMPReward:
+    def __init__(self, prior, eps_fn=None, timesteps: tuple[int, ...] | None = None,
+                 loss_scale: float = 6.0, reward_scale: float = 1.0,
+                 normalizer_samples: float = 1e8, chunk: int = 4096, seed: int | None = None,
+                 bf16: bool = False):
+        self.prior = prior
+        self.eps_fn = eps_fn if eps_fn is not None else prior.eps_fn()
+        self.timesteps = tuple(timesteps) if timesteps is not None else ensemble_timesteps(prior.schedule.num_steps)
+        for name, v in (("loss_scale", loss_scale), ("reward_scale", reward_scale)):
+            if not np.isfinite(v) or v < 0:
+                raise ConfigError(f"{name} must be a finite number >= 0, got {v}")
+        self.loss_scale = float(loss_scale)
+        self.reward_scale = float(reward_scale)
+        self.normalizer_samples = float(normalizer_samples)
+        self.chunk = int(chunk)
+        self.bf16 = bf16
+        self.generator = torch.Generator().manual_seed(seed) if seed is not None else None
+        self.mu = np.ones(len(self.timesteps))
+        self.count = 0.0
+
+    @property
+    def window_shape(self) -> tuple[int, int]:
+        return self.prior.window, self.prior.channels
+
+    def _check(self, windows) -> torch.Tensor:
+        x = torch.as_tensor(np.asarray(windows) if not isinstance(windows, torch.Tensor) else windows,
+                            dtype=torch.float32)
+        if x.dim() != 3 or tuple(x.shape[1:]) != self.window_shape:
+            raise ConfigError(f"reward windows must have shape (batch, {self.window_shape[0]}, "
+                              f"{self.window_shape[1]}), got {tuple(x.shape)}")
+        return x
+
+    def losses(self, windows) -> np.ndarray:
+        x = self.prior.normalize(self._check(windows))
+        return sds_losses(self.prior, x, self.timesteps, eps_fn=self.eps_fn, generator=self.generator,
+                          chunk=self.chunk, bf16=self.bf16).numpy().astype(np.float64)
+
+    def __call__(self, windows, update: bool = True) -> RewardOutput:
+        L = self.losses(windows)
+        finite = np.isfinite(L).all(axis=1)
+        norm = L / np.maximum(self.mu, 1e-4)
+        r = self.reward_scale * np.exp(-self.loss_scale * norm.mean(axis=1))
+        r = np.where(finite, r, 0.0)  # a non-finite window earns nothing and is not recorded
+        if update:
+            self.record(L[finite])
+        return RewardOutput(rewards=r, losses=L, normalized=norm)
+
+    def record(self, losses: np.ndarray) -> None:
+        """Fold losses into the running means (until ``normalizer_samples`` windows)."""
+        n = len(losses)
+        if n == 0 or self.count >= self.normalizer_samples:
+            return
+        total = self.count + n
+        self.mu = (self.mu * self.count + np.abs(losses).sum(axis=0)) / total
+        self.count = total
+
+    def state_dict(self) -> dict:
+        return {"mu": self.mu.tolist(), "count": self.count, "timesteps": list(self.timesteps)}
+
+    def load_state_dict(self, d: dict) -> None:
+        if list(d["timesteps"]) != list(self.timesteps):
+            raise ConfigError(f"reward state is for timesteps {d['timesteps']}, not {list(self.timesteps)}")
+        self.mu = np.asarray(d["mu"], dtype=float)
+        self.count = float(d["count"])

@@ -1,0 +1,307 @@
+"""The diffusion prior: schedule, denoiser, checkpoint format, training/resume, samplers, SDS."""
+from __future__ import annotations
+
+import os
+import pickle
+from contextlib import contextmanager
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from core.diffusion import checkpoint as ckpt_mod
+from core.diffusion.checkpoint import load_prior, read_checkpoint, save_prior
+from core.diffusion.denoiser import Denoiser, DenoiserConfig
+from core.diffusion.sampling import ddim_sample, ddpm_sample, sample_windows
+from core.diffusion.schedule import NoiseSchedule
+from core.diffusion.sds import sds_losses
+from core.diffusion.train import TrainConfig, prepare_windows, train_prior
+from core.errors import ConfigError, DataError, MismatchError
+from core.files import SaveError
+
+torch.set_num_threads(2)
+ROOT = Path(__file__).resolve().parent.parent
+DATASETS = ROOT / "resources" / "datasets"
+
+
+def tiny_cfg(out: Path, dataset: Path = DATASETS / "clip_walk.toml", **kw) -> TrainConfig:
+    base = dict(dataset=str(dataset), out=str(out), steps=3, batch=32, width=32, layers=1, heads=2,
+                eval_every=3, checkpoint_every=3, log_every=1, ema_start=2, ema_every=1, progress_bar=False)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, shared_data):
+    out = tmp_path_factory.mktemp("tiny")
+    return train_prior(tiny_cfg(out, DATASETS / "walk_jog_run.toml"))
+
+
+def test_schedule_values():
+    s = NoiseSchedule(50)
+    ab = s.alphas_cumprod
+    assert ab.shape == (50,)
+    assert torch.allclose(ab[[8, 15, 22]], torch.tensor([0.917, 0.761, 0.556], dtype=ab.dtype), atol=1e-3)
+    assert bool((ab[1:] < ab[:-1]).all())
+    x0, eps, t = torch.randn(4, 10, 114), torch.randn(4, 10, 114), torch.tensor([0, 8, 22, 49])
+    xt = s.q_sample(x0, t, eps)
+    assert torch.allclose(s.x0_from_eps(xt, t, eps), x0, atol=1e-3)
+    assert torch.allclose(s.eps_from_x0(xt, t, x0), eps, atol=1e-4)
+    with pytest.raises(ConfigError):
+        NoiseSchedule(50, "linear")
+
+
+def test_denoiser_shapes_and_size():
+    torch.manual_seed(0)
+    assert abs(Denoiser(DenoiserConfig()).num_parameters() - 2.72e6) < 0.02e6  # FACTS §4
+    net = Denoiser(DenoiserConfig(width=32, layers=1, heads=2, num_styles=3))
+    x, t = torch.randn(5, 10, 114), torch.randint(0, 50, (5,))
+    assert net(x, t, torch.tensor([0, 1, 2, 3, 3])).shape == (5, 10, 114)
+    assert torch.equal(net(x, t, None), net(x, t, torch.full((5,), 3)))  # None = the null label
+    with pytest.raises(ValueError):
+        net(torch.randn(2, 9, 114), t[:2])
+    with pytest.raises(ConfigError):
+        DenoiserConfig(width=30, heads=4)
+
+
+def test_checkpoint_round_trip(tiny, tmp_path):
+    p = load_prior(tiny.checkpoint, expect_layout=tiny.prior.layout)
+    assert p.styles == ["jog", "run", "walk"] and p.meta["step"] == 3
+    assert not p.denoiser.training
+    x, t = torch.randn(6, 10, 114), torch.randint(0, 50, (6,))
+    s = torch.tensor([0, 1, 2, 3, 0, 1])
+    assert torch.equal(p.denoiser(x, t, s), tiny.prior.denoiser(x, t, s))
+    np.testing.assert_array_equal(p.normalizer.std, tiny.prior.normalizer.std)
+    header, tensors = read_checkpoint(tiny.checkpoint)
+    assert header["character_id"] == "smp_humanoid_v1" and header["schedule"] == {"num_steps": 50, "kind": "squaredcos_cap_v2"}
+    assert any(k.startswith("optim.") for k in tensors) and "rng.torch" in tensors
+    other = replace(p.layout, window=12)
+    with pytest.raises(MismatchError, match="window"):
+        load_prior(tiny.checkpoint, expect_layout=other)
+    with pytest.raises(MismatchError, match="character_id"):
+        load_prior(tiny.checkpoint, expect_character="robot_v2")
+
+
+def test_foreign_files_rejected(tmp_path):
+    junk = tmp_path / "junk.safetensors"
+    junk.write_bytes(os.urandom(1000))
+    with pytest.raises(DataError, match="junk.safetensors"):
+        load_prior(junk)
+    from safetensors.torch import save_file
+    other = tmp_path / "other.safetensors"
+    save_file({"w": torch.zeros(3)}, str(other), metadata={"format": "pt"})
+    with pytest.raises(DataError, match="other.safetensors.*format"):
+        load_prior(other)
+    with pytest.raises(DataError, match="not found"):
+        load_prior(tmp_path / "missing.safetensors")
+
+
+class _Evil:
+    def __init__(self, marker: str):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_pickle_disguised_as_checkpoint_is_not_executed(tmp_path):
+    marker = tmp_path / "pwned"
+    assert pickle.loads(pickle.dumps(_Evil(str(marker)))) is not None and marker.exists()  # the payload works
+    marker.unlink()
+    for name, writer in (("a.safetensors", lambda f: f.write_bytes(pickle.dumps(_Evil(str(marker))))),
+                         ("b.safetensors", lambda f: torch.save({"x": _Evil(str(marker))}, f))):
+        f = tmp_path / name
+        writer(f)
+        with pytest.raises(DataError, match=name):
+            load_prior(f)
+        assert not marker.exists()
+
+
+def test_crash_mid_save_keeps_previous_checkpoint(tiny, tmp_path, monkeypatch):
+    import shutil
+    dst = tmp_path / "prior.safetensors"
+    shutil.copy(tiny.checkpoint, dst)
+    real_open = ckpt_mod.atomic_open
+
+    @contextmanager
+    def crashing_open(path, mode="wb"):
+        with real_open(path, mode) as f:
+            class Half:
+                n = 0
+
+                def write(self, b):
+                    Half.n += 1
+                    if Half.n > 1:
+                        raise SaveError("simulated crash after a partial write")
+                    return f.write(b)
+            yield Half()
+
+    monkeypatch.setattr(ckpt_mod, "atomic_open", crashing_open)
+    monkeypatch.setattr(ckpt_mod, "_CHUNK", 1024)
+    p = tiny.prior
+    net = Denoiser(p.denoiser.cfg)
+    with pytest.raises(SaveError):
+        save_prior(dst, model=net, ema=net, normalizer=p.normalizer, layout=p.layout, schedule=p.schedule,
+                   styles=p.styles, data_summary={}, step=999)
+    assert load_prior(dst).meta["step"] == 3
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["prior.safetensors"]  # no temp left
+
+
+class _Killed(Exception):
+    pass
+
+
+def test_resume_continues_step_count(tmp_path, shared_data):
+    def kill_at_7(rec):
+        if rec["step"] == 7:
+            raise _Killed
+
+    cfg = tiny_cfg(tmp_path / "a", steps=10, checkpoint_every=5)
+    with pytest.raises(_Killed):
+        train_prior(cfg, progress=kill_at_7)
+    assert read_checkpoint(tmp_path / "a")[0]["step"] == 5
+    resumed = train_prior(cfg)
+    assert resumed.step == 10 and [h["step"] for h in resumed.history] == [6, 7, 8, 9, 10]
+    fresh = train_prior(tiny_cfg(tmp_path / "b", steps=10, checkpoint_every=5))
+    for a, b in zip(resumed.prior.denoiser.parameters(), fresh.prior.denoiser.parameters()):
+        assert torch.allclose(a, b, atol=1e-6)
+    with pytest.raises(ConfigError, match="another output folder"):
+        train_prior(tiny_cfg(tmp_path / "a", steps=12, width=64))
+
+
+def test_bad_inputs(tiny, tmp_path):
+    short = tmp_path / "short.toml"
+    short.write_text('[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_walk.txt"\nend = 4\n')
+    with pytest.raises(DataError, match="fewer than one window"):
+        train_prior(tiny_cfg(tmp_path / "s", short))
+    with pytest.raises(ConfigError, match="known styles: jog, run, walk"):
+        tiny.prior.eps_fn("zombie")
+    with pytest.raises(ConfigError, match="loss"):
+        tiny_cfg(tmp_path, loss="huber")
+    from core.motion.library import ClipEntry, load_library
+    lib = load_library(DATASETS / "clip_walk.toml")
+    m = lib.clips[0].motion
+    jr = m.joint_rot.copy()
+    jr[10] = np.nan
+    lib.clips[0] = ClipEntry(replace(m, joint_rot=jr), 1.0, source="broken_walk.txt")
+    with pytest.raises(DataError, match="NaN"):
+        prepare_windows(tiny_cfg(tmp_path / "n"), lib)
+
+
+def test_samplers_and_cfg(tiny):
+    p = tiny.prior
+    g = torch.Generator().manual_seed(0)
+    x = ddpm_sample(p.eps_fn(), p.schedule, (3, 10, 114), g)
+    y = ddim_sample(p.eps_fn("run", 2.0), p.schedule, (3, 10, 114), 10, g)
+    assert x.shape == y.shape == (3, 10, 114) and torch.isfinite(x).all() and torch.isfinite(y).all()
+    xt, t = torch.randn(4, 10, 114), torch.full((4,), 15)
+    e_c, e_0 = p.eps_fn("run")(xt, t), p.eps_fn(None)(xt, t)
+    assert torch.allclose(p.eps_fn("run", 2.5)(xt, t), e_0 + 2.5 * (e_c - e_0), atol=1e-5)
+    raw = sample_windows(p, 5, "ddim", steps=5, generator=g, batch=4)
+    assert raw.shape == (5, 10, 114)
+    assert torch.allclose(p.normalize(p.denormalize(x)), x, atol=1e-5)
+
+
+def test_sds_losses_shape_and_determinism(tiny):
+    p = tiny.prior
+    x = torch.randn(7, 10, 114)
+    a = sds_losses(p, x, generator=torch.Generator().manual_seed(3), chunk=3)
+    b = sds_losses(p, x, generator=torch.Generator().manual_seed(3), chunk=3)
+    assert a.shape == (7, 3) and torch.equal(a, b) and bool((a > 0).all())
+    with pytest.raises(ValueError):
+        sds_losses(p, x, timesteps=(50,))
+
+
+# --- the learning test ----------------------------------------------------------------------
+def roc_auc(pos: np.ndarray, neg: np.ndarray) -> float:
+    """P(a negative scores higher than a positive), ties counted half (Mann-Whitney U)."""
+    s = np.concatenate([pos, neg])
+    order = s.argsort(kind="mergesort")
+    ranks = np.empty(len(s))
+    ranks[order] = np.arange(1, len(s) + 1)
+    for v in np.unique(s):  # average ranks of ties
+        m = s == v
+        if m.sum() > 1:
+            ranks[m] = ranks[m].mean()
+    return float((ranks[len(pos):].sum() - len(neg) * (len(neg) + 1) / 2) / (len(pos) * len(neg)))
+
+
+def test_roc_auc():
+    assert roc_auc(np.array([0.0, 1.0]), np.array([2.0, 3.0])) == 1.0
+    assert roc_auc(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == 0.0
+    assert roc_auc(np.array([1.0]), np.array([1.0])) == 0.5
+
+
+LEARN_DATASET = """name = "walk_run_long12"
+[[clips]]
+file = "data:motions/deepmimic/motions/humanoid3d_walk.txt"
+mirror = true
+[[clips]]
+file = "data:motions/deepmimic/motions/humanoid3d_run.txt"
+mirror = true
+[[clips]]
+file = "data:motions/deepmimic/long/humanoid3d_long_walk1.txt"
+mirror = true
+[[clips]]
+file = "data:motions/deepmimic/long/humanoid3d_long_walk2.txt"
+mirror = true
+"""
+
+
+@pytest.mark.slow
+def test_small_prior_separates_real_from_perturbed(tmp_path, shared_data):
+    """Trained on walk, run and two long walks; judged on long_walk3, a clip it never saw."""
+    from core.diffusion import perturb as P
+    from core.motion.library import load_library
+
+    ds = tmp_path / "ds.toml"
+    ds.write_text(LEARN_DATASET)
+    cfg = TrainConfig(dataset=str(ds), out=str(tmp_path / "prior"), steps=800, batch=128, lr=2e-3, loss="mse",
+                      width=64, layers=2, heads=4, ema_start=560, ema_every=1, ema_decay=0.99, holdout=0,
+                      eval_every=800, checkpoint_every=800, log_every=800, progress_bar=False, seed=0)
+    prior = train_prior(cfg).prior
+    spec = load_library(DATASETS / "clip_walk.toml").spec
+    held = shared_data / "motions/deepmimic/long/humanoid3d_long_walk3.txt"
+    from core.motion.loaders import load_any
+    m = load_any(held, spec, None).resampled(30.0)
+    donor_ds = tmp_path / "donor.toml"
+    donor_ds.write_text('[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_jog.txt"\n'
+                        '[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_crawl.txt"\n')
+    donor = load_library(donor_ds).windows()[0]
+    rng = np.random.default_rng(0)
+    real = P.real_windows(m, spec, stride=3)
+    fakes = {
+        "noise": P.noisy(real, prior.normalizer.std, 0.3, rng),
+        "wrong_mirror": P.wrong_mirror(m, spec, stride=3),
+        "other_root": P.swapped_root(real, donor, prior.layout, rng),
+        "fast3x": P.time_warped(m, spec, 3.0, stride=2),
+        "frozen5": P.frozen(m, spec, 5, stride=3),
+    }
+    g = torch.Generator().manual_seed(0)
+
+    def score(x: np.ndarray, repeats: int = 4) -> np.ndarray:
+        xn = torch.as_tensor(prior.normalize(x), dtype=torch.float32).repeat(repeats, 1, 1)
+        return sds_losses(prior, xn, (22, 15, 8), generator=g).mean(1).view(repeats, -1).mean(0).numpy()
+
+    s_real = score(real)
+    aucs = {k: roc_auc(s_real, score(v)) for k, v in fakes.items()}
+    print("AUC", {k: round(v, 3) for k, v in aucs.items()})
+    for k in ("noise", "wrong_mirror", "other_root"):
+        assert aucs[k] >= 0.95, (k, aucs)
+    # Timing errors need a longer-trained prior; this one must at least not prefer them to real motion.
+    assert aucs["fast3x"] > 0.6, aucs
+
+
+def test_shipped_prior_and_dataset_configs_parse():
+    from core.diffusion.train import load_train_config
+    from core.motion.library import load_dataset_file
+
+    priors = sorted((ROOT / "resources" / "priors").glob("*.toml"))
+    assert len(priors) >= 9
+    for p in priors:
+        c = load_train_config(p)
+        assert Path(c.dataset).is_file(), (p, c.dataset)
+        load_dataset_file(c.dataset)
+    assert len(load_dataset_file(DATASETS / "styles_bandai.toml")["clips"]) == 45
