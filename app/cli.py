@@ -55,6 +55,24 @@ def _motion_view(args: argparse.Namespace) -> int:
     return show_motion(m)
 
 
+def _prior_train(args: argparse.Namespace) -> int:
+    from core.diffusion.cli import parse_overrides, train_cmd
+
+    return train_cmd(args.config, args.dataset, args.out, args.steps, parse_overrides(args.set))
+
+
+def _prior_sample(args: argparse.Namespace) -> int:
+    from core.diffusion.cli import sample_cmd
+
+    return sample_cmd(args.prior, args.out, args.n, args.style, args.cfg, args.sampler, args.steps, args.seed)
+
+
+def _prior_inspect(args: argparse.Namespace) -> int:
+    from core.diffusion.cli import inspect_cmd
+
+    return inspect_cmd(args.prior, args.motion, args.out, args.donor)
+
+
 def _studio(args: argparse.Namespace) -> int:
     try:
         from app.studio import run_studio
@@ -90,6 +108,32 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--seconds", type=float, help="length to render (default: the whole clip)")
     view.add_argument("--map", help="retarget map (TOML) for BVH input")
     view.set_defaults(func=_motion_view)
+
+    prior = sub.add_parser("prior", help="train, sample and inspect motion diffusion priors")
+    psub = prior.add_subparsers(dest="prior_command", required=True)
+    tr = psub.add_parser("train", help="train a prior (resumes when --out already holds one)")
+    tr.add_argument("--config", help="prior config TOML (resources/priors/*.toml)")
+    tr.add_argument("--dataset", help="dataset file (resources/datasets/*.toml)")
+    tr.add_argument("--out", help="output folder")
+    tr.add_argument("--steps", type=int, help="total training steps")
+    tr.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config field (repeatable)")
+    tr.set_defaults(func=_prior_train)
+    sa = psub.add_parser("sample", help="generate windows and save them as motions")
+    sa.add_argument("prior", help="prior checkpoint (folder or prior.safetensors)")
+    sa.add_argument("--out", required=True, help="folder for the sampled .npz motions")
+    sa.add_argument("--n", type=int, default=16)
+    sa.add_argument("--style", help="style label (style priors)")
+    sa.add_argument("--cfg", type=float, default=1.0, help="classifier-free guidance weight")
+    sa.add_argument("--sampler", choices=("ddpm", "ddim"), default="ddpm")
+    sa.add_argument("--steps", type=int, default=10, help="DDIM steps")
+    sa.add_argument("--seed", type=int, default=0)
+    sa.set_defaults(func=_prior_sample)
+    ins = psub.add_parser("inspect", help="SDS loss at each diffusion timestep for a clip and perturbations of it")
+    ins.add_argument("prior")
+    ins.add_argument("--motion", required=True, help="clip to inspect")
+    ins.add_argument("--donor", help="another clip whose root motion is pasted in as one perturbation")
+    ins.add_argument("--out", help="folder for the JSON and PNG (default: here)")
+    ins.set_defaults(func=_prior_inspect)
     return p
 
 

@@ -17,30 +17,10 @@ from core.character.humanoid import CharacterSpec
 from core.character.kinematics import forward_kinematics
 from core.character.mujoco_pose import pose_to_qpos, velocities_to_qvel
 from core.geom import quat
+from core.motion.feature_inverse import windows_to_poses
 from core.sim.state_init import InitStates
 
 FPS = 30.0
-
-
-def windows_to_poses(spec: CharacterSpec, layout, windows: np.ndarray):
-    """Root positions ``(n, W, 3)``, root rotations ``(n, W, 4)`` and joint rotations ``(n, W, J, 4)``.
-
-    Coordinates are those of the window's own frame: the last frame's root stands above the
-    origin with heading 0.
-    """
-    w = np.asarray(windows, dtype=float)
-    root_pos = w[..., layout.slice("root_pos")].copy()
-    root_rot = quat.from_tan_norm(w[..., layout.slice("root_rot")])
-    jr = w[..., layout.slice("joint_rot")]
-    joint_rot = quat.from_tan_norm(jr.reshape(jr.shape[:-1] + (spec.num_joints, 6)))
-    for j, joint in enumerate(spec.joints):
-        if joint.kind == "fixed":
-            joint_rot[..., j, :] = quat.identity()
-        elif joint.kind == "hinge":
-            ang = quat.wrap_angle(quat.twist_angle(joint_rot[..., j, :], joint.axis))
-            lo, hi = joint.limits[0]
-            joint_rot[..., j, :] = quat.from_axis_angle(np.asarray(joint.axis), np.clip(ang, lo, hi))
-    return root_pos, quat.normalize(root_rot), quat.normalize(joint_rot)
 
 
 def _limit_balls(spec: CharacterSpec, model, joint_rot: np.ndarray) -> np.ndarray:

@@ -1,0 +1,85 @@
+"""Headless prior commands: train, sample, inspect (wired into ``main.py prior ...``)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def train_cmd(config: str | None, dataset: str | None, out: str | None, steps: int | None, overrides: dict) -> int:
+    from core.diffusion.train import TrainConfig, load_train_config, train_prior
+    from core.errors import ConfigError
+
+    from dataclasses import fields
+
+    extra = {k: v for k, v in overrides.items() if v is not None}
+    known = {f.name for f in fields(TrainConfig)}
+    bad = sorted(set(extra) - known)
+    if bad:
+        raise ConfigError(f"--set: unknown prior config field(s) {bad}; known: {sorted(known)}")
+    if config:
+        cfg = load_train_config(config, **extra, **({"steps": steps} if steps else {}))
+        if dataset:
+            cfg.dataset = dataset
+        if out:
+            cfg.out = out
+    else:
+        if not (dataset and out):
+            raise ConfigError("prior train needs --config, or both --dataset and --out")
+        cfg = TrainConfig(dataset=dataset, out=out, **({"steps": steps} if steps else {}), **extra)
+    res = train_prior(cfg)
+    print(f"prior at {res.checkpoint} (step {res.step})")
+    return 0
+
+
+def sample_cmd(prior_path: str, out: str, n: int, style: str | None, cfg_weight: float, sampler: str,
+               steps: int, seed: int) -> int:
+    import torch
+
+    from core.character.humanoid import humanoid
+    from core.diffusion.checkpoint import load_prior
+    from core.diffusion.sampling import sample_windows
+    from core.motion.feature_inverse import window_to_motion
+    from core.motion.storage import save_motion
+
+    spec = humanoid()
+    prior = load_prior(prior_path)
+    g = torch.Generator().manual_seed(seed)
+    w = sample_windows(prior, n, sampler=sampler, steps=steps, style=style, cfg_weight=cfg_weight, generator=g)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tag = style or "uncond"
+    for i, win in enumerate(w.numpy().astype(np.float64)):
+        save_motion(window_to_motion(spec, prior.layout, win, name=f"{tag}_{i:03d}"), out_dir / f"{tag}_{i:03d}.npz")
+    print(f"wrote {n} samples to {out_dir} (view one with: python main.py motion view {out_dir / f'{tag}_000.npz'})")
+    return 0
+
+
+def inspect_cmd(prior_path: str, motion_path: str, out: str | None, donor: str | None) -> int:
+    from core.diffusion.checkpoint import load_prior
+    from core.eval.inspect_prior import inspect
+    from core.motion.loaders import load_any
+
+    prior = load_prior(prior_path)
+    m = load_any(motion_path)
+    d = load_any(donor) if donor else None
+    out_dir = Path(out) if out else Path(".")
+    res = inspect(prior, m, out_dir / f"inspect_{m.name}.json", out_dir / f"inspect_{m.name}.png", donor_motion=d)
+    width = max(len(k) for k in res["ensemble_loss"])
+    print(f"ensemble SDS loss (timesteps {res['ensemble_timesteps']}) for {m.name}:")
+    for k, v in res["ensemble_loss"].items():
+        print(f"  {k:<{width}}  {v:.4f}")
+    print(f"wrote {out_dir / f'inspect_{m.name}.json'} and .png")
+    return 0
+
+
+def parse_overrides(pairs: list[str] | None) -> dict:
+    out = {}
+    for p in pairs or []:
+        k, _, v = p.partition("=")
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out

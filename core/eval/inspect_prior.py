@@ -1,0 +1,89 @@
+"""Prior inspection: the SDS loss at every diffusion timestep, for real and perturbed windows.
+
+The paper's Fig. 4: a good prior gives real motion a low loss at low noise levels and
+perturbed motion a higher one; at high noise levels every window looks alike. The result
+is plain data (JSON) plus an optional PNG plot, so the studio's inspection panel and the
+CLI show the same numbers.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from core.character.humanoid import humanoid
+from core.diffusion import perturb
+from core.diffusion.sds import sds_losses
+from core.files import atomic_write_text
+from core.motion.features import motion_windows
+
+ENSEMBLE = (22, 15, 8)
+
+
+def loss_curves(prior, windows: dict[str, np.ndarray], timesteps=None, eps_fn=None, repeats: int = 2,
+                seed: int = 0, max_windows: int = 256) -> dict[str, list[float]]:
+    """Mean SDS loss per timestep for each named set of raw windows."""
+    ts = list(range(prior.schedule.num_steps)) if timesteps is None else list(timesteps)
+    g = torch.Generator().manual_seed(seed)
+    out = {}
+    for name, w in windows.items():
+        w = w[:: max(1, len(w) // max_windows)][:max_windows]
+        x = prior.normalize(torch.as_tensor(w, dtype=torch.float32))
+        L = torch.stack([sds_losses(prior, x, ts, eps_fn=eps_fn, generator=g) for _ in range(repeats)]).mean(0)
+        out[name] = L.mean(0).tolist()
+    return out
+
+
+def perturbed_sets(motion, prior, donor_motion=None, seed: int = 0) -> dict[str, np.ndarray]:
+    spec = humanoid()
+    rng = np.random.default_rng(seed)
+    real = motion_windows(motion, spec)
+    sets = {
+        "real": real,
+        "noise (0.3 std)": perturb.noisy(real, prior.normalizer.std, 0.3, rng),
+        "time warp x2": perturb.time_warped(motion, spec, speed=2.0),
+        "frozen frames": perturb.frozen(motion, spec),
+        "wrong-side mirror": perturb.wrong_mirror(motion, spec),
+    }
+    if donor_motion is not None:
+        sets["other clip's root motion"] = perturb.swapped_root(real, motion_windows(donor_motion, spec),
+                                                                prior.layout, rng)
+    return {k: v for k, v in sets.items() if len(v)}
+
+
+def inspect(prior, motion, out_json: Path | None = None, out_png: Path | None = None,
+            donor_motion=None, eps_fn=None) -> dict:
+    curves = loss_curves(prior, perturbed_sets(motion, prior, donor_motion), eps_fn=eps_fn)
+    ens = {k: float(np.mean([v[t] for t in ENSEMBLE])) for k, v in curves.items()}
+    result = {"motion": motion.name, "timesteps": list(range(prior.schedule.num_steps)),
+              "curves": curves, "ensemble_loss": ens, "ensemble_timesteps": list(ENSEMBLE)}
+    if out_json is not None:
+        atomic_write_text(out_json, json.dumps(result, indent=1))
+    if out_png is not None:
+        plot_curves(result, out_png)
+    return result
+
+
+def plot_curves(result: dict, out_png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=110)
+    for name, ys in result["curves"].items():
+        ax.plot(result["timesteps"], np.log10(np.maximum(ys, 1e-8)), label=name,
+                lw=2.4 if name == "real" else 1.4, color="black" if name == "real" else None)
+    for t in result["ensemble_timesteps"]:
+        ax.axvline(t, color="0.8", lw=0.8, zorder=0)
+    ax.set_xlabel("diffusion timestep (noise level)")
+    ax.set_ylabel("log10 SDS loss")
+    ax.set_title(f"SDS loss vs noise level: {result['motion']}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png)
+    plt.close(fig)
