@@ -293,6 +293,29 @@ def test_small_prior_separates_real_from_perturbed(tmp_path, shared_data):
     # Timing errors need a longer-trained prior; this one must at least not prefer them to real motion.
     assert aucs["fast3x"] > 0.6, aucs
 
+    # The SMP reward on features read back from MuJoCo set to the clip's poses ranks real
+    # motion above its perturbations just as well (the reward issue's check).
+    from dataclasses import replace as _replace
+
+    from core.prior.reward import SMPReward
+
+    from core.sim.replay import replay_windows
+
+    def sim_windows(motion):
+        return replay_windows(spec, motion, stride=3)
+
+    sim_real = sim_windows(m)
+    mirrored = _replace(m, joint_rot=m.joint_rot[:, spec.mirror_index[1:] - 1])
+    sim_fakes = {"noise": P.noisy(sim_real, prior.normalizer.std, 0.3, rng),
+                 "wrong_mirror": sim_windows(mirrored),
+                 "other_root": P.swapped_root(sim_real, donor, prior.layout, rng)}
+    reward = SMPReward(prior, seed=0)
+    reward(sim_real)  # one call to settle the per-timestep normalizer, as training would
+    r_real = reward(sim_real, update=False).rewards
+    for k, v in sim_fakes.items():
+        auc = roc_auc(-r_real, -reward(v, update=False).rewards)  # higher reward = more real
+        assert auc >= 0.95, (k, auc)
+
 
 def test_shipped_prior_and_dataset_configs_parse():
     from core.diffusion.train import load_train_config

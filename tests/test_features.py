@@ -1,36 +1,20 @@
 """The prior must see simulation and mocap alike: features from forward kinematics of a
 clip and from MuJoCo set to the same poses agree."""
-import mujoco
 import numpy as np
 import pytest
 
 from core.character.humanoid import humanoid
-from core.character.mujoco_pose import body_states_from_mujoco, pose_to_qpos, velocities_to_qvel
 from core.motion.deepmimic import load_deepmimic
-from core.motion.features import feature_layout, motion_frame_states, motion_windows, window_features
+from core.motion.features import feature_layout, motion_windows
+from core.sim.replay import replay_windows
 
 
 @pytest.mark.parametrize("clip", ["walk", "run", "cartwheel", "backflip", "crawl"])
 def test_mocap_and_mujoco_features_agree(shared_data, clip):
     spec = humanoid()
     m = load_deepmimic(shared_data / "motions/deepmimic/motions" / f"humanoid3d_{clip}.txt").resampled(30.0)
-    model = mujoco.MjModel.from_xml_path(str(spec.mjcf_path))
-    data = mujoco.MjData(model)
-    qpos = pose_to_qpos(spec, m.root_pos, m.root_rot, m.joint_rot, model.nq)
-    qvel = velocities_to_qvel(spec, m.root_rot, m.root_velocity(), m.root_angular_velocity(),
-                              m.joint_angular_velocity(), model.nv)
-    xpos, xquat = [], []
-    for t in range(m.num_frames):
-        data.qpos[:] = qpos[t]
-        data.qvel[:] = qvel[t]
-        mujoco.mj_kinematics(model, data)
-        xpos.append(data.xpos.copy())
-        xquat.append(data.xquat.copy())
-    bp, br, rv, ra = body_states_from_mujoco(np.array(xpos), np.array(xquat), qpos, qvel)
-
     W = 10
-    idx = np.arange(W - 1, m.num_frames)[:, None] + np.arange(-W + 1, 1)[None]
-    sim = window_features(spec, bp[idx], br[idx], rv[idx], ra[idx])
+    sim = replay_windows(spec, m, window=W)
     mocap = motion_windows(m, spec)
     assert sim.shape == mocap.shape == (m.num_frames - W + 1, W, feature_layout(spec).per_frame)
     np.testing.assert_allclose(sim, mocap, atol=1e-5)
