@@ -102,3 +102,12 @@ class Prior:
             return e_0 + w * (e_c - e_0)
 
         return guided
+
+
+def compiled(prior: Prior) -> Prior:
+    """The same prior with a ``torch.compile``d denoiser (fixed batch shapes; the first call
+    compiles for tens of seconds, later calls run about 1.25x faster on CPU). Build recipes
+    and rewards from the returned prior so they call the compiled network."""
+    from dataclasses import replace
+
+    return replace(prior, denoiser=torch.compile(prior.denoiser, dynamic=False))

@@ -19,8 +19,12 @@ DEFAULT_TIMESTEPS = (22, 15, 8)
 @torch.no_grad()
 def sds_losses(prior, windows_normalized: torch.Tensor, timesteps: Sequence[int] = DEFAULT_TIMESTEPS,
                eps_fn: EpsFn | None = None, generator: torch.Generator | None = None,
-               chunk: int = 4096, bf16: bool = False) -> torch.Tensor:
-    """(B, len(timesteps)) mean squared ε error of each window at each timestep."""
+               chunk: int = 4096, bf16: bool = False, noise: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, len(timesteps)) mean squared ε error of each window at each timestep.
+
+    ``noise`` (optional, ``(len(timesteps), B, W, C)``) fixes ε instead of drawing it, so two
+    code paths can be compared on the same draw (benchmarks).
+    """
     x0 = torch.as_tensor(windows_normalized, dtype=torch.float32)
     if x0.dim() != 3:
         raise ValueError(f"expected normalized windows (B, W, C), got shape {tuple(x0.shape)}")
@@ -36,7 +40,10 @@ def sds_losses(prior, windows_normalized: torch.Tensor, timesteps: Sequence[int]
         B = xb.shape[0]
         x = xb.repeat(T, 1, 1)  # timestep-major: rows [k*B, (k+1)*B) use ts[k]
         t = ts.repeat_interleave(B)
-        eps = torch.randn(x.shape, generator=generator, device=x.device)
+        if noise is not None:
+            eps = noise[:, i:i + chunk].reshape(x.shape).to(x.device, torch.float32)
+        else:
+            eps = torch.randn(x.shape, generator=generator, device=x.device)
         x_t = prior.schedule.q_sample(x, t, eps)
         with ctx:
             eps_hat = fn(x_t, t)
