@@ -73,6 +73,18 @@ def _prior_inspect(args: argparse.Namespace) -> int:
     return inspect_cmd(args.prior, args.motion, args.out, args.donor)
 
 
+def _train(args: argparse.Namespace) -> int:
+    from core.rl.cli import train_main
+
+    return train_main(args.config, args.overrides)
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from core.rl.cli import eval_main
+
+    return eval_main(args.run, checkpoint=args.checkpoint, episodes=args.episodes)
+
+
 def _studio(args: argparse.Namespace) -> int:
     try:
         from app.studio import run_studio
@@ -134,6 +146,16 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--donor", help="another clip whose root motion is pasted in as one perturbation")
     ins.add_argument("--out", help="folder for the JSON and PNG (default: here)")
     ins.set_defaults(func=_prior_inspect)
+
+    train = sub.add_parser("train", help="train a policy with PPO (+ SMP, AMP or no prior); resumes a run folder")
+    train.add_argument("--config", required=True, help="experiment TOML (resources/experiments/*.toml)")
+    train.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="override config fields (dotted for [ppo])")
+    train.set_defaults(func=_train)
+    ev = sub.add_parser("eval", help="evaluate a run: normalized task return, success, DTW tracking error")
+    ev.add_argument("run", help="run folder")
+    ev.add_argument("--checkpoint", default="best", help="'best', 'latest' or a checkpoint file")
+    ev.add_argument("--episodes", type=int, default=32)
+    ev.set_defaults(func=_eval)
     return p
 
 

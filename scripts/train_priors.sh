@@ -7,5 +7,5 @@ for cfg in locomotion_cpu walk_jog_run_cpu; do
     out=runs/priors/$cfg
     mkdir -p "$out"
     .venv/bin/python main.py prior train --config resources/priors/$cfg.toml --out "$out" \
-        --set progress_bar=false >>"$out/log.txt" 2>&1
+        --set progress_bar=false --set threads=1 >>"$out/log.txt" 2>&1
 done

@@ -251,6 +251,7 @@ mirror = true
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)  # ~30 s on a quiet 2-core machine; minutes when other jobs share it
 def test_small_prior_separates_real_from_perturbed(tmp_path, shared_data):
     """Trained on walk, run and two long walks; judged on long_walk3, a clip it never saw."""
     from core.diffusion import perturb as P

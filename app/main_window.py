@@ -1,0 +1,344 @@
+"""The studio window: the MuJoCo viewer in the middle, dockable panels around it.
+
+Architecture: ``StudioWindow`` composes; it owns the view, one playback clock and the docks,
+and wires panel signals to each other. The viewer shows one *source* at a time: a clip
+(``ClipPlayer`` from the Motions panel) or a policy (``PolicyPlayer`` from the Checkpoints
+panel), driven by one timer; a policy's per-step losses and rewards go to the Plots panel.
+The training queue's model and runner are handed in (so tests can point them at a temp folder),
+and window geometry, dock layout and panel settings live in the ``QSettings`` handed in.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from PySide6.QtCore import QElapsedTimer, QSettings, Qt, QTimer
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import (QDockWidget, QFileDialog, QLabel, QMainWindow, QMessageBox, QSlider, QWidget)
+
+from app.motion_window import ClipPlayer
+from app.panels.checkpoints import CheckpointsPanel
+from app.panels.motions import MotionsPanel
+from app.panels.plots import PlotsPanel
+from app.panels.queue import QueuePanel
+from core.character.humanoid import humanoid
+from core.jobs.local_runner import LocalRunner
+from core.jobs.queue import JobQueue
+from core.motion.motion import Motion
+from viewers.mujoco_view import MujocoView
+from viewers.offscreen import scene_model
+
+LAYOUT_VERSION = 1
+CONTROL_HZ = 30.0
+ABOUT = ("<b>SMP Studio</b><br>Score-matching motion priors for physics-based character control: "
+         "browse and retarget motion, compose priors, queue PPO training in worker processes, "
+         "and play back checkpoints with their rewards.<br><br>"
+         "Keys: Space play/pause, →/← step, S slow motion, R reset, T tracking camera, "
+         "Ctrl+O open motion, Ctrl+Shift+O open run folder, Ctrl+Q quit.")
+
+
+class StudioWindow(QMainWindow):
+    def __init__(self, settings: QSettings, queue: JobQueue, runner: LocalRunner, parent=None):
+        super().__init__(parent)
+        self.settings = settings
+        self.setWindowTitle("SMP Studio")
+        self.spec = humanoid()
+        self.model = scene_model(self.spec)
+        self.player = ClipPlayer(None, self.spec, self.model.nq, self.model.qpos0)
+        self.policy = None  # app.policy_player.PolicyPlayer while a checkpoint plays
+        self.last_error = ""
+        self.policy_paused = False
+
+        self.view = MujocoView()
+        self.view.set_model(self.model, track_body=self.spec.body_names[0])
+        self.view.set_state(self.player.qpos())
+        self.setCentralWidget(self.view)
+
+        self.motions = MotionsPanel(settings)
+        self.plots = PlotsPanel()
+        self.queue_panel = QueuePanel(queue, runner)
+        self.checkpoints = CheckpointsPanel(settings)
+        self.prior_editor = self._make_prior_editor()
+        self.docks: dict[str, QDockWidget] = {}
+        self._dock("Motions", self.motions, Qt.DockWidgetArea.LeftDockWidgetArea)
+        self._dock("Checkpoints", self.checkpoints, Qt.DockWidgetArea.LeftDockWidgetArea)
+        self._dock("Prior editor", self.prior_editor, Qt.DockWidgetArea.RightDockWidgetArea)
+        self._dock("Plots", self.plots, Qt.DockWidgetArea.BottomDockWidgetArea)
+        self._dock("Training queue", self.queue_panel, Qt.DockWidgetArea.BottomDockWidgetArea)
+        self.tabifyDockWidget(self.docks["Motions"], self.docks["Checkpoints"])
+        self.tabifyDockWidget(self.docks["Plots"], self.docks["Training queue"])
+        self.docks["Motions"].raise_()
+        self.docks["Plots"].raise_()
+        self.resizeDocks([self.docks["Motions"], self.docks["Prior editor"]], [300, 300], Qt.Orientation.Horizontal)
+        self.resizeDocks([self.docks["Plots"]], [260], Qt.Orientation.Vertical)
+
+        self._build_actions()
+        self._build_menus()
+        self.time_label = QLabel()
+        self.statusBar().addPermanentWidget(self.time_label)
+        self.statusBar().showMessage("Ready")
+
+        self.motions.motion_loaded.connect(self.play_motion)
+        self.motions.error.connect(self.show_error)
+        self.queue_panel.error.connect(self.show_error)
+        self.queue_panel.run_opened.connect(self.open_run)
+        self.checkpoints.play_requested.connect(self.play_checkpoint)
+        self.checkpoints.run_opened.connect(self.open_run)
+
+        self.resize(1400, 900)
+        self._default_state = self.saveState(LAYOUT_VERSION)
+        self._restore_layout()
+        self._clock = QElapsedTimer()
+        self._clock.start()
+        self._policy_time = 0.0
+        self.timer = QTimer(self)
+        self.timer.setInterval(15)
+        self.timer.timeout.connect(self._tick)
+        self.timer.start()
+        self._refresh_controls()
+
+    # --- construction -------------------------------------------------------------------
+    def _make_prior_editor(self) -> QWidget:
+        try:
+            from app.panels.prior_editor import PriorEditorPanel
+        except ImportError:
+            return QLabel("Prior editor: not available in this build")
+        panel = PriorEditorPanel(self.settings)
+        panel.error.connect(lambda text: self.show_error(text))
+        return panel
+
+    def _dock(self, title: str, widget: QWidget, area) -> QDockWidget:
+        d = QDockWidget(title, self)
+        d.setObjectName(title.lower().replace(" ", "_") + "_dock")
+        d.setWidget(widget)
+        self.addDockWidget(area, d)
+        self.docks[title] = d
+        return d
+
+    def _action(self, text: str, slot, shortcut=None, checkable: bool = False) -> QAction:
+        a = QAction(text, self)
+        if shortcut is not None:
+            a.setShortcut(QKeySequence(shortcut))
+        a.setCheckable(checkable)
+        (a.toggled if checkable else a.triggered).connect(slot)
+        self.addAction(a)  # shortcuts work with the menu bar hidden, too
+        return a
+
+    def _build_actions(self) -> None:
+        self.open_motion_action = self._action("Open motion…", self._choose_motion, QKeySequence.StandardKey.Open)
+        self.open_run_action = self._action("Open run folder…", self._choose_run, "Ctrl+Shift+O")
+        self.quit_action = self._action("Quit", self.close, QKeySequence.StandardKey.Quit)
+        self.play_action = self._action("Play/Pause", self.toggle_play, Qt.Key.Key_Space)
+        self.step_action = self._action("Step forward", lambda: self.step(1), Qt.Key.Key_Right)
+        self.back_action = self._action("Step back", lambda: self.step(-1), Qt.Key.Key_Left)
+        self.slow_action = self._action("Slow motion", self._set_slow, Qt.Key.Key_S, checkable=True)
+        self.reset_action = self._action("Reset", self.reset, Qt.Key.Key_R)
+        self.track_action = self._action("Track character", self.view.set_tracking, Qt.Key.Key_T, checkable=True)
+        self.track_action.setChecked(True)
+        self.view.tracking_changed.connect(self._on_tracking_changed)
+        self.stop_policy_action = self._action("Stop policy", self.stop_policy, "Ctrl+.")
+        self.reset_layout_action = self._action("Reset layout", self.reset_layout)
+        self.about_action = self._action("About SMP Studio", self.show_about)
+
+        bar = self.addToolBar("Playback")
+        bar.setObjectName("playback_toolbar")
+        for a in (self.play_action, self.back_action, self.step_action, self.slow_action, self.reset_action,
+                  self.track_action, self.stop_policy_action):
+            bar.addAction(a)
+        self.slider = QSlider(Qt.Orientation.Horizontal)
+        self.slider.setRange(0, 1000)
+        self.slider.setFocusPolicy(Qt.FocusPolicy.NoFocus)
+        self.slider.valueChanged.connect(self._on_slider)
+        bar.addWidget(self.slider)
+
+    def _build_menus(self) -> None:
+        mb = self.menuBar()
+        f = mb.addMenu("&File")
+        f.addAction(self.open_motion_action)
+        f.addAction(self.open_run_action)
+        f.addSeparator()
+        f.addAction(self.quit_action)
+        p = mb.addMenu("&Playback")
+        for a in (self.play_action, self.step_action, self.back_action, self.slow_action, self.reset_action,
+                  self.track_action, self.stop_policy_action):
+            p.addAction(a)
+        v = mb.addMenu("&View")
+        for d in self.docks.values():
+            v.addAction(d.toggleViewAction())
+        v.addSeparator()
+        v.addAction(self.reset_layout_action)
+        h = mb.addMenu("&Help")
+        h.addAction(self.about_action)
+
+    # --- layout and settings ------------------------------------------------------------
+    def _restore_layout(self) -> None:
+        geo = self.settings.value("window/geometry")
+        if geo is not None:
+            self.restoreGeometry(geo)
+        state = self.settings.value("window/state")
+        if state is not None:
+            self.restoreState(state, LAYOUT_VERSION)
+
+    def save_layout(self) -> None:
+        self.settings.setValue("window/geometry", self.saveGeometry())
+        self.settings.setValue("window/state", self.saveState(LAYOUT_VERSION))
+        self.settings.sync()
+
+    def reset_layout(self) -> None:
+        self.restoreState(self._default_state, LAYOUT_VERSION)
+        for d in self.docks.values():
+            d.setFloating(False)
+            d.show()
+        self.docks["Motions"].raise_()
+        self.docks["Plots"].raise_()
+
+    def closeEvent(self, event) -> None:
+        self.save_layout()
+        self.timer.stop()
+        self.queue_panel.shutdown()
+        self.queue_panel.runner.shutdown(stop_workers=False)
+        self.stop_policy()
+        super().closeEvent(event)
+
+    # --- messages -----------------------------------------------------------------------
+    def show_error(self, text: str) -> None:
+        """Status bar plus a non-blocking message box; the studio keeps running."""
+        self.last_error = text
+        self.statusBar().showMessage(text.splitlines()[0], 15000)
+        box = QMessageBox(QMessageBox.Icon.Warning, "SMP Studio", text, QMessageBox.StandardButton.Ok, self)
+        box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
+        box.open()
+
+    def show_about(self) -> None:
+        QMessageBox.about(self, "About SMP Studio", ABOUT)
+
+    # --- sources ------------------------------------------------------------------------
+    def play_motion(self, motion: Motion, path: str = "") -> None:
+        self.stop_policy()
+        self.player.motion = motion
+        self.player.time = 0.0
+        self.player.playing = True
+        self._clock.restart()
+        self.statusBar().showMessage(f"{motion.name or Path(path).stem}: {motion.num_frames} frames at "
+                                     f"{motion.fps:.4g} Hz, {motion.duration:.2f} s, {motion.loop}", 8000)
+        self._refresh_controls()
+
+    def play_checkpoint(self, path: str) -> bool:
+        """Play a policy checkpoint in a one-env simulation; False (and a message) if it cannot be loaded."""
+        from app.policy_player import PolicyPlayer
+
+        self.setCursor(Qt.CursorShape.WaitCursor)
+        try:
+            player = PolicyPlayer(path)
+        except Exception as exc:  # a bad or foreign checkpoint must not take the studio down
+            self.show_error(f"Cannot play {Path(path).name}: {type(exc).__name__}: {exc}")
+            return False
+        finally:
+            self.unsetCursor()
+        self.stop_policy()
+        self.policy = player
+        self.player.playing = False
+        self._policy_time = 0.0
+        self.plots.set_noise_levels(player.timesteps)
+        self.docks["Plots"].raise_()
+        self.plots.tabs.setCurrentIndex(0)
+        note = f" ({player.note})" if player.note else ""
+        self.statusBar().showMessage(f"Playing {Path(path).parent.parent.name}/{Path(path).name}: task "
+                                     f"{player.task}{note}", 10000)
+        self._refresh_controls()
+        return True
+
+    def stop_policy(self) -> None:
+        if self.policy is not None:
+            self.policy.close()
+            self.policy = None
+            self.policy_paused = False
+            self._refresh_controls()
+
+    def open_run(self, path: str) -> None:
+        self.plots.add_run(path)
+        self.docks["Plots"].raise_()
+
+    def _choose_motion(self) -> None:
+        self.motions._choose_file()
+
+    def _choose_run(self) -> None:
+        d = QFileDialog.getExistingDirectory(self, "Open a run folder")
+        if d:
+            self.open_run(d)
+
+    # --- playback -----------------------------------------------------------------------
+    def toggle_play(self) -> None:
+        if self.policy is not None:
+            self.policy_paused = not self.policy_paused
+        elif self.player.motion is not None:
+            self.player.playing = not self.player.playing
+        self._clock.restart()
+        self._refresh_controls()
+
+    def step(self, frames: int = 1) -> None:
+        if self.policy is not None:
+            if frames > 0:
+                self.policy_paused = True
+                self._policy_step()
+        elif self.player.motion is not None:
+            self.player.step(frames)
+        self._refresh_controls()
+
+    def reset(self) -> None:
+        if self.policy is None:
+            self.player.reset()
+        self._refresh_controls()
+
+    def _set_slow(self, on: bool) -> None:
+        self.player.slow = bool(on)
+
+    def _on_tracking_changed(self, on: bool) -> None:
+        self.track_action.blockSignals(True)
+        self.track_action.setChecked(on)
+        self.track_action.blockSignals(False)
+
+    def _on_slider(self, value: int) -> None:
+        if self.policy is None and self.player.motion is not None:
+            self.player.seek_phase(value / 1000.0)
+            self._refresh_controls(move_slider=False)
+
+    def _policy_step(self) -> None:
+        s = self.policy.step()
+        self.view.set_state(s.qpos[:self.model.nq])
+        self.plots.append_live(s.losses, s.r_smp, s.r_task, s.total, step=s.step)
+
+    def _tick(self) -> None:
+        dt = min(self._clock.restart() / 1000.0, 0.25)
+        if self.policy is not None:
+            if self.policy_paused:
+                return
+            self._policy_time += dt * self.player.speed
+            n = 0
+            while self._policy_time >= 1.0 / CONTROL_HZ and n < 4:
+                self._policy_time -= 1.0 / CONTROL_HZ
+                n += 1
+                self._policy_step()
+            if n == 4:
+                self._policy_time = 0.0  # too slow for real time: run as fast as we can
+            if n:
+                self.time_label.setText(f"policy step {self.policy.steps}  |  {self.view.frames_per_second():.0f} fps")
+        elif self.player.playing:
+            self.player.advance(dt)
+            self._refresh_controls()
+
+    def _refresh_controls(self, move_slider: bool = True) -> None:
+        p = self.player
+        if self.policy is None:
+            self.view.set_state(p.qpos())
+        playing = (not self.policy_paused) if self.policy is not None else p.playing
+        self.play_action.setText("Pause" if playing else "Play")
+        self.stop_policy_action.setEnabled(self.policy is not None)
+        self.slider.setEnabled(self.policy is None and p.motion is not None)
+        if move_slider:
+            self.slider.blockSignals(True)
+            self.slider.setValue(int(round(p.phase() * 1000)))
+            self.slider.blockSignals(False)
+        if self.policy is None and p.motion is not None:
+            self.time_label.setText(f"{p.motion.name or 'clip'}  {p.phase() * p.duration:5.2f} / {p.duration:.2f} s"
+                                    + (f"  ×{p.speed:g}" if p.slow else "")
+                                    + f"  |  {self.view.frames_per_second():.0f} fps")

@@ -1,0 +1,172 @@
+"""Checkpoints dock: a runs folder, its runs, each run's checkpoints with the metrics at that iteration.
+
+Architecture: reads run folders only through ``core.jobs.run_dir.RunDir``. Activating a
+checkpoint emits ``play_requested(path)``; the main window plays it (``app.policy_player``)
+and feeds the live plots. Activating a run emits ``run_opened(path)`` (its training curves).
+The runs folder persists in the QSettings the panel is given.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from PySide6.QtCore import QSettings, Qt, Signal
+from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLineEdit, QPushButton, QTreeWidget, QTreeWidgetItem,
+                               QVBoxLayout, QWidget)
+
+from core.jobs.run_dir import RunDir
+from core.paths import PROJECT_ROOT
+
+ROOT_KEY = "checkpoints/runs_root"
+PATH_ROLE = Qt.ItemDataRole.UserRole
+KIND_ROLE = Qt.ItemDataRole.UserRole + 1
+SHOWN_METRICS = ("reward_total_mean", "reward_task_mean", "reward_prior_mean")
+MAX_DEPTH = 3
+
+
+def is_run_dir(p: Path) -> bool:
+    return (p / "spec.json").is_file() or (p / "events.jsonl").is_file() or (p / "checkpoints").is_dir()
+
+
+def find_runs(root: Path, depth: int = MAX_DEPTH) -> list[Path]:
+    """Run folders at most ``depth`` levels under ``root`` (a run folder is not searched inside)."""
+    if not root.is_dir():
+        return []
+    if is_run_dir(root):
+        return [root]
+    out: list[Path] = []
+    if depth <= 0:
+        return out
+    try:
+        children = sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    except OSError:
+        return out
+    for c in children:
+        out += find_runs(c, depth - 1)
+    return out
+
+
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else ""
+
+
+class CheckpointsPanel(QWidget):
+    play_requested = Signal(str)
+    run_opened = Signal(str)
+
+    def __init__(self, settings: QSettings, parent=None):
+        super().__init__(parent)
+        self.settings = settings
+        self.root_edit = QLineEdit(str(settings.value(ROOT_KEY, str(PROJECT_ROOT / "runs"))))
+        browse = QPushButton("…")
+        browse.setFixedWidth(28)
+        refresh = QPushButton("Refresh")
+        self.play_button = QPushButton("Play ▶")
+        self.curves_button = QPushButton("Curves")
+        top = QHBoxLayout()
+        top.addWidget(self.root_edit, 1)
+        top.addWidget(browse)
+        self.tree = QTreeWidget()
+        self.tree.setHeaderLabels(["Run / checkpoint", "Status", "Iter", "Total", "Task", "Prior"])
+        self.tree.setColumnWidth(0, 220)
+        buttons = QHBoxLayout()
+        for b in (refresh, self.curves_button, self.play_button):
+            buttons.addWidget(b)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(2, 2, 2, 2)
+        lay.addLayout(top)
+        lay.addWidget(self.tree, 1)
+        lay.addLayout(buttons)
+
+        browse.clicked.connect(self._choose_root)
+        refresh.clicked.connect(self.refresh)
+        self.root_edit.editingFinished.connect(lambda: self.set_root(self.root_edit.text()))
+        self.play_button.clicked.connect(self._play_selected)
+        self.curves_button.clicked.connect(self._curves_selected)
+        self.tree.itemActivated.connect(self._on_activated)
+        self.tree.itemDoubleClicked.connect(self._on_activated)
+        self.refresh()
+
+    def root(self) -> Path:
+        return Path(self.root_edit.text()).expanduser()
+
+    def set_root(self, path: str | Path) -> None:
+        self.root_edit.setText(str(path))
+        self.settings.setValue(ROOT_KEY, str(path))
+        self.refresh()
+
+    def _choose_root(self) -> None:
+        d = QFileDialog.getExistingDirectory(self, "Choose a runs folder", str(self.root()))
+        if d:
+            self.set_root(d)
+
+    def refresh(self) -> None:
+        expanded = {self.tree.topLevelItem(i).data(0, PATH_ROLE) for i in range(self.tree.topLevelItemCount())
+                    if self.tree.topLevelItem(i).isExpanded()}
+        current = self.tree.currentItem().data(0, PATH_ROLE) if self.tree.currentItem() else None
+        self.tree.clear()
+        root = self.root()
+        for run in find_runs(root):
+            item = self._run_item(run, root)
+            self.tree.addTopLevelItem(item)
+            item.setExpanded(str(run) in expanded)
+        if current:
+            for it in self._items():
+                if it.data(0, PATH_ROLE) == current:
+                    self.tree.setCurrentItem(it)
+
+    def _items(self):
+        for i in range(self.tree.topLevelItemCount()):
+            top = self.tree.topLevelItem(i)
+            yield top
+            for k in range(top.childCount()):
+                yield top.child(k)
+
+    def _run_item(self, run: Path, root: Path) -> QTreeWidgetItem:
+        rd = RunDir(run)
+        rows = {int(r["iteration"]): r for r in rd.metrics() if isinstance(r.get("iteration"), int)}
+        last = rows[max(rows)] if rows else {}
+        label = str(run.relative_to(root)) if run != root else run.name
+        item = QTreeWidgetItem([label, rd.status(), str(last.get("iteration", "")),
+                                *(_fmt(last.get(k)) for k in SHOWN_METRICS)])
+        item.setData(0, PATH_ROLE, str(run))
+        item.setData(0, KIND_ROLE, "run")
+        item.setToolTip(0, str(run))
+        cks = [(it, p) for it, p in rd.list_checkpoints()]
+        if rd.best_path.is_file():
+            cks.append((None, rd.best_path))
+        for it, p in reversed(cks):
+            row = rows.get(it, {}) if it is not None else {}
+            child = QTreeWidgetItem([p.name if it is None else f"iter {it}", "best" if it is None else "",
+                                     "" if it is None else str(it), *(_fmt(row.get(k)) for k in SHOWN_METRICS)])
+            child.setData(0, PATH_ROLE, str(p))
+            child.setData(0, KIND_ROLE, "checkpoint")
+            child.setToolTip(0, f"{p}\nDouble-click to play the policy")
+            item.addChild(child)
+        return item
+
+    def checkpoint_items(self) -> list[QTreeWidgetItem]:
+        return [it for it in self._items() if it.data(0, KIND_ROLE) == "checkpoint"]
+
+    def _on_activated(self, item: QTreeWidgetItem, _col: int = 0) -> None:
+        if item.data(0, KIND_ROLE) == "checkpoint":
+            self.play_requested.emit(item.data(0, PATH_ROLE))
+        elif item.data(0, KIND_ROLE) == "run":
+            self.run_opened.emit(item.data(0, PATH_ROLE))
+
+    def _play_selected(self) -> None:
+        item = self.tree.currentItem()
+        if item is None:
+            return
+        if item.data(0, KIND_ROLE) == "run":  # a run: its newest checkpoint
+            if item.childCount():
+                item = item.child(0) if item.child(0).text(1) != "best" or item.childCount() == 1 else item.child(1)
+            else:
+                return
+        self.play_requested.emit(item.data(0, PATH_ROLE))
+
+    def _curves_selected(self) -> None:
+        item = self.tree.currentItem()
+        while item is not None and item.parent() is not None:
+            item = item.parent()
+        if item is not None:
+            self.run_opened.emit(item.data(0, PATH_ROLE))

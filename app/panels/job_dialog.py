@@ -1,0 +1,116 @@
+"""The dialog that describes a training job or a sweep (styles x seeds) for the queue."""
+from __future__ import annotations
+
+from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
+                               QFormLayout, QHBoxLayout, QLineEdit, QPushButton, QSpinBox, QWidget)
+
+from core.errors import ConfigError
+from core.jobs.queue import JobSpec
+from core.tasks.registry import task_names
+
+
+def parse_seeds(text: str) -> list[int]:
+    """Non-negative seeds: "0,1,2", "0-4" (inclusive) or a mix: "0-2, 7"."""
+    seeds: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                a, b = part.split("-", 1)
+                seeds += list(range(int(a), int(b) + 1))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise ConfigError(f"seeds: {part!r} is not a number or a range like 0-4") from None
+    return seeds
+
+
+def _path_row(edit: QLineEdit, title: str, pattern: str) -> QWidget:
+    w = QWidget()
+    row = QHBoxLayout(w)
+    row.setContentsMargins(0, 0, 0, 0)
+    row.addWidget(edit, 1)
+    browse = QPushButton("…")
+    browse.setFixedWidth(28)
+    row.addWidget(browse)
+
+    def choose():
+        path, _ = QFileDialog.getOpenFileName(w, title, "", pattern)
+        if path:
+            edit.setText(path)
+
+    browse.clicked.connect(choose)
+    return w
+
+
+class JobDialog(QDialog):
+    def __init__(self, parent=None, base: JobSpec | None = None):
+        super().__init__(parent)
+        self.setWindowTitle("Queue training")
+        base = base or JobSpec()
+        self.task = QComboBox()
+        self.task.addItems(task_names())
+        self.task.setCurrentText(base.task)
+        self.recipe = QLineEdit(base.recipe)
+        self.recipe.setPlaceholderText("recipe JSON (prior + styles); empty: task reward only")
+        self.prior = QLineEdit(base.prior)
+        self.prior.setPlaceholderText("or a prior checkpoint")
+        self.w_prior = QDoubleSpinBox()
+        self.w_task = QDoubleSpinBox()
+        for box, v in ((self.w_prior, base.w_prior), (self.w_task, base.w_task)):
+            box.setRange(0.0, 10.0)
+            box.setSingleStep(0.1)
+            box.setValue(v)
+        self.envs = QSpinBox()
+        self.envs.setRange(1, 8192)
+        self.envs.setValue(base.num_envs)
+        self.iterations = QSpinBox()
+        self.iterations.setRange(1, 10_000_000)
+        self.iterations.setValue(base.iterations)
+        self.seed = QSpinBox()
+        self.seed.setRange(0, 2**31 - 1)
+        self.seed.setValue(base.seed)
+        self.threads = QSpinBox()
+        self.threads.setRange(1, 256)
+        self.threads.setValue(base.torch_threads)
+        self.sweep = QCheckBox("Sweep styles × seeds")
+        self.styles = QLineEdit(base.style)
+        self.styles.setPlaceholderText("style, or comma-separated styles for a sweep")
+        self.seeds = QLineEdit("0-2")
+        self.seeds.setEnabled(False)
+        self.sweep.toggled.connect(self.seeds.setEnabled)
+        self.sweep.toggled.connect(lambda on: self.seed.setEnabled(not on))
+
+        form = QFormLayout(self)
+        form.addRow("Task", self.task)
+        form.addRow("Recipe", _path_row(self.recipe, "Choose a recipe", "Recipes (*.json)"))
+        form.addRow("Prior", _path_row(self.prior, "Choose a prior checkpoint", "Priors (*.safetensors)"))
+        form.addRow("Style(s)", self.styles)
+        form.addRow("w_prior", self.w_prior)
+        form.addRow("w_task", self.w_task)
+        form.addRow("Envs", self.envs)
+        form.addRow("Iterations", self.iterations)
+        form.addRow("Seed", self.seed)
+        form.addRow("Torch threads", self.threads)
+        form.addRow(self.sweep)
+        form.addRow("Seeds", self.seeds)
+        buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
+        buttons.accepted.connect(self.accept)
+        buttons.rejected.connect(self.reject)
+        form.addRow(buttons)
+
+    def base_spec(self) -> JobSpec:
+        styles = [s.strip() for s in self.styles.text().split(",") if s.strip()]
+        return JobSpec(task=self.task.currentText(), recipe=self.recipe.text().strip(),
+                       prior=self.prior.text().strip(), style=styles[0] if len(styles) == 1 else "",
+                       w_prior=self.w_prior.value(), w_task=self.w_task.value(), num_envs=self.envs.value(),
+                       iterations=self.iterations.value(), seed=self.seed.value(),
+                       torch_threads=self.threads.value())
+
+    def sweep_axes(self) -> tuple[list[str], list[int]] | None:
+        """(styles, seeds) when sweeping, else None. ConfigError for bad seeds."""
+        if not self.sweep.isChecked():
+            return None
+        styles = [s.strip() for s in self.styles.text().split(",") if s.strip()]
+        return styles, parse_seeds(self.seeds.text())

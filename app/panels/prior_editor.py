@@ -1,0 +1,310 @@
+"""Prior editor dock: compose a recipe (prior + style + CFG, or body-group masks) and save it as JSON.
+
+Architecture: the panel edits a ``core.prior.recipe.Recipe`` through widgets and never keeps a
+second copy of the truth: ``recipe()`` builds one from the widgets (validated by
+``Recipe.from_dict``), ``set_recipe()`` pushes one into the widgets with signals blocked. The
+prior's style vocabulary is read from the checkpoint header (``read_checkpoint``), without
+building the network. A saved recipe is what the training queue's jobs take.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from PySide6.QtCore import QSettings, Qt, Signal
+from PySide6.QtWidgets import (QButtonGroup, QComboBox, QDoubleSpinBox, QFileDialog, QFormLayout, QHBoxLayout, QHeaderView,
+                               QLabel, QLineEdit, QPlainTextEdit, QPushButton, QRadioButton, QSlider,
+                               QTableWidget, QVBoxLayout, QWidget)
+
+from core.character.humanoid import BODY_GROUPS
+from core.errors import SMPError
+from core.prior.recipe import CFG_RANGE, Recipe, masked, style, uncond
+
+UNCOND = "(unconditional)"
+PRESETS: dict[str, list[str]] = {
+    "upper / lower": ["upper", "lower"],
+    "arms / legs / spine": ["right_arm", "left_arm", "right_leg", "left_leg", "spine"],
+}
+PRIOR_KEY = "prior_editor/prior"
+
+
+def prior_styles(path: str | Path) -> list[str]:
+    """The style vocabulary of a prior checkpoint (header only)."""
+    from core.diffusion.checkpoint import read_checkpoint
+
+    header, _ = read_checkpoint(path)
+    return list(header.get("styles", []))
+
+
+def _part(style_name: str, cfg: float) -> dict:
+    return uncond() if style_name in ("", UNCOND) else style(style_name, round(float(cfg), 3))
+
+
+class PriorEditorPanel(QWidget):
+    error = Signal(str)
+    recipe_saved = Signal(str)
+
+    def __init__(self, settings: QSettings | None = None, parent=None):
+        super().__init__(parent)
+        self.settings = settings
+        self.styles: list[str] = []
+        self.name_edit = QLineEdit()
+        self.prior_edit = QLineEdit()
+        self.prior_edit.setPlaceholderText("prior checkpoint (.safetensors or its folder)")
+        browse = QPushButton("…")
+        browse.setFixedWidth(28)
+        prow = QHBoxLayout()
+        prow.addWidget(self.prior_edit, 1)
+        prow.addWidget(browse)
+
+        self.mode_uncond = QRadioButton("Unconditional")
+        self.mode_style = QRadioButton("Style")
+        self.mode_masked = QRadioButton("Masked by body group")
+        self.modes = QButtonGroup(self)
+        for b in (self.mode_uncond, self.mode_style, self.mode_masked):
+            self.modes.addButton(b)
+        self.mode_style.setChecked(True)
+        self.style_box = QComboBox()
+        self.cfg_slider = QSlider(Qt.Orientation.Horizontal)
+        self.cfg_slider.setRange(int(CFG_RANGE[0] * 10), int(CFG_RANGE[1] * 10))
+        self.cfg_slider.setValue(10)
+        self.cfg_label = QLabel("CFG 1.0")
+        srow = QHBoxLayout()
+        srow.addWidget(self.cfg_slider, 1)
+        srow.addWidget(self.cfg_label)
+
+        self.preset_box = QComboBox()
+        self.preset_box.addItems(list(PRESETS))
+        self.parts = QTableWidget(0, 3)
+        self.parts.setHorizontalHeaderLabels(["Body group", "Style", "CFG"])
+        hdr = self.parts.horizontalHeader()
+        hdr.setSectionResizeMode(0, QHeaderView.ResizeMode.Stretch)
+        hdr.setSectionResizeMode(1, QHeaderView.ResizeMode.Stretch)
+        hdr.setSectionResizeMode(2, QHeaderView.ResizeMode.ResizeToContents)
+        self.parts.verticalHeader().setVisible(False)
+        self.rest_box = QComboBox()
+
+        self.preview = QPlainTextEdit()
+        self.preview.setReadOnly(True)
+        self.status = QLabel()
+        self.status.setWordWrap(True)
+        load_b, save_b = QPushButton("Load…"), QPushButton("Save…")
+        brow = QHBoxLayout()
+        brow.addWidget(load_b)
+        brow.addWidget(save_b)
+
+        form = QFormLayout()
+        form.addRow("Name", self.name_edit)
+        form.addRow("Prior", prow)
+        form.addRow(self.mode_uncond)
+        form.addRow(self.mode_style)
+        form.addRow("Style", self.style_box)
+        form.addRow("Guidance", srow)
+        form.addRow(self.mode_masked)
+        form.addRow("Preset", self.preset_box)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(4, 4, 4, 4)
+        lay.addLayout(form)
+        lay.addWidget(self.parts, 1)
+        rest = QFormLayout()
+        rest.addRow("Rest (root, unclaimed)", self.rest_box)
+        lay.addLayout(rest)
+        lay.addWidget(QLabel("Recipe JSON"))
+        lay.addWidget(self.preview, 1)
+        lay.addLayout(brow)
+        lay.addWidget(self.status)
+
+        browse.clicked.connect(self._choose_prior)
+        self.prior_edit.editingFinished.connect(lambda: self.set_prior(self.prior_edit.text()))
+        load_b.clicked.connect(self._choose_load)
+        save_b.clicked.connect(self._choose_save)
+        self.cfg_slider.valueChanged.connect(self._on_cfg)
+        self.preset_box.currentTextChanged.connect(self.apply_preset)
+        for w in (self.style_box, self.rest_box):
+            w.currentIndexChanged.connect(self._changed)
+        self.name_edit.textChanged.connect(self._changed)
+        self.modes.buttonToggled.connect(lambda *_: self._changed())
+        self._set_style_items([])
+        self.apply_preset(self.preset_box.currentText())
+        saved = settings.value(PRIOR_KEY, "") if settings is not None else ""
+        if saved and Path(str(saved)).exists():
+            self.set_prior(str(saved))
+        self._changed()
+
+    # --- prior and styles ---------------------------------------------------------------
+    def set_prior(self, path: str) -> bool:
+        self.prior_edit.setText(path)
+        if not path:
+            self._set_style_items([])
+            return False
+        try:
+            styles = prior_styles(path)
+        except (SMPError, OSError) as exc:
+            self.status.setText(f"Cannot read the prior: {exc}")
+            self.error.emit(f"Cannot read the prior {path}: {exc}")
+            return False
+        self._set_style_items(styles)
+        if self.settings is not None:
+            self.settings.setValue(PRIOR_KEY, path)
+        self._changed()
+        return True
+
+    def _set_style_items(self, styles: list[str]) -> None:
+        self.styles = list(styles)
+        boxes = [self.style_box, self.rest_box] + [self.parts.cellWidget(r, 1) for r in range(self.parts.rowCount())]
+        for box in boxes:
+            cur = box.currentText()
+            box.blockSignals(True)
+            box.clear()
+            box.addItems([UNCOND] + self.styles)
+            if cur in self.styles:
+                box.setCurrentText(cur)
+            box.blockSignals(False)
+        self.mode_style.setEnabled(bool(self.styles))
+        if not self.styles and self.mode_style.isChecked():
+            self.mode_uncond.setChecked(True)
+
+    def _choose_prior(self) -> None:
+        p, _ = QFileDialog.getOpenFileName(self, "Choose a prior checkpoint", "", "Priors (*.safetensors)")
+        if p:
+            self.set_prior(p)
+
+    # --- masked parts -------------------------------------------------------------------
+    def apply_preset(self, name: str) -> None:
+        self.set_parts([(g, UNCOND, 1.0) for g in PRESETS.get(name, [])])
+
+    def set_parts(self, parts: list[tuple[str, str, float]]) -> None:
+        self.parts.setRowCount(0)
+        for group, st, cfg in parts:
+            r = self.parts.rowCount()
+            self.parts.insertRow(r)
+            gbox = QComboBox()
+            gbox.addItems(list(BODY_GROUPS))
+            gbox.setCurrentText(group)
+            sbox = QComboBox()
+            sbox.addItems([UNCOND] + self.styles)
+            sbox.setCurrentText(st if st in self.styles else UNCOND)
+            wbox = QDoubleSpinBox()
+            wbox.setRange(*CFG_RANGE)
+            wbox.setSingleStep(0.1)
+            wbox.setValue(cfg)
+            for w, sig in ((gbox, gbox.currentIndexChanged), (sbox, sbox.currentIndexChanged),
+                           (wbox, wbox.valueChanged)):
+                sig.connect(self._changed)
+            self.parts.setCellWidget(r, 0, gbox)
+            self.parts.setCellWidget(r, 1, sbox)
+            self.parts.setCellWidget(r, 2, wbox)
+        self._changed()
+
+    def part_rows(self) -> list[tuple[str, str, float]]:
+        return [(self.parts.cellWidget(r, 0).currentText(), self.parts.cellWidget(r, 1).currentText(),
+                 self.parts.cellWidget(r, 2).value()) for r in range(self.parts.rowCount())]
+
+    # --- the recipe ---------------------------------------------------------------------
+    def cfg_weight(self) -> float:
+        return self.cfg_slider.value() / 10.0
+
+    def _on_cfg(self, v: int) -> None:
+        self.cfg_label.setText(f"CFG {v / 10:.1f}")
+        self._changed()
+
+    def root(self) -> dict:
+        if self.mode_uncond.isChecked():
+            return uncond()
+        if self.mode_style.isChecked():
+            return _part(self.style_box.currentText(), self.cfg_weight())
+        parts = [([g], _part(s, w)) for g, s, w in self.part_rows()]
+        return masked(parts, rest=_part(self.rest_box.currentText(), self.cfg_weight()))
+
+    def recipe(self) -> Recipe:
+        """The recipe the widgets describe; DataError says what is missing or wrong."""
+        d = Recipe(prior=self.prior_edit.text().strip(), root=self.root(), name=self.name_edit.text().strip())
+        return Recipe.from_dict(d.to_dict(), "<prior editor>")
+
+    def set_recipe(self, r: Recipe) -> None:
+        widgets = [self.name_edit, self.style_box, self.rest_box, self.cfg_slider, self.modes]
+        for w in widgets:
+            w.blockSignals(True)
+        try:
+            self.name_edit.setText(r.name)
+            self.set_prior(r.prior) if Path(r.prior).exists() else self.prior_edit.setText(r.prior)
+            root = r.root
+            if root["kind"] == "uncond":
+                self.mode_uncond.setChecked(True)
+            elif root["kind"] == "style":
+                self.mode_style.setChecked(True)
+                self._ensure_style(root["style"])
+                self.style_box.setCurrentText(root["style"])
+                self.cfg_slider.setValue(int(round(10 * float(root.get("cfg_weight", 1.0)))))
+                self.cfg_label.setText(f"CFG {self.cfg_weight():.1f}")
+            else:
+                self.mode_masked.setChecked(True)
+                rows = []
+                for q in root["parts"]:
+                    sub = q["recipe"]
+                    st = sub.get("style", UNCOND) if sub["kind"] == "style" else UNCOND
+                    self._ensure_style(st)
+                    for g in q["groups"]:
+                        rows.append((g, st, float(sub.get("cfg_weight", 1.0))))
+                rest = root.get("rest", uncond())
+                rest_style = rest.get("style", UNCOND) if rest.get("kind") == "style" else UNCOND
+                self._ensure_style(rest_style)
+                self.rest_box.setCurrentText(rest_style)
+                self.set_parts(rows)
+        finally:
+            for w in widgets:
+                w.blockSignals(False)
+        self._changed()
+
+    def _ensure_style(self, name: str) -> None:
+        if name and name != UNCOND and name not in self.styles:
+            self._set_style_items(self.styles + [name])
+
+    def _changed(self, *_args) -> None:
+        masked_mode = self.mode_masked.isChecked()
+        self.parts.setEnabled(masked_mode)
+        self.preset_box.setEnabled(masked_mode)
+        self.rest_box.setEnabled(masked_mode)
+        self.style_box.setEnabled(self.mode_style.isChecked())
+        self.cfg_slider.setEnabled(not self.mode_uncond.isChecked())
+        try:
+            r = self.recipe()
+        except SMPError as exc:
+            self.preview.setPlainText(Recipe(prior=self.prior_edit.text(), root=self.root(),
+                                             name=self.name_edit.text()).to_json())
+            self.status.setText("Choose a prior checkpoint to make a valid recipe"
+                                if not self.prior_edit.text().strip() else f"Not valid yet: {exc}")
+            return
+        self.preview.setPlainText(r.to_json())
+        self.status.setText(f"Recipe {r.content_hash()}")
+
+    # --- files --------------------------------------------------------------------------
+    def load(self, path: str | Path) -> bool:
+        try:
+            r = Recipe.load(path)
+        except SMPError as exc:
+            self.status.setText(str(exc))
+            self.error.emit(str(exc))
+            return False
+        self.set_recipe(r)
+        return True
+
+    def save(self, path: str | Path) -> bool:
+        try:
+            self.recipe().save(path)
+        except SMPError as exc:
+            self.status.setText(str(exc))
+            self.error.emit(f"Recipe not saved: {exc}")
+            return False
+        self.status.setText(f"Saved {path}")
+        self.recipe_saved.emit(str(path))
+        return True
+
+    def _choose_load(self) -> None:
+        p, _ = QFileDialog.getOpenFileName(self, "Load a recipe", "", "Recipes (*.json)")
+        if p:
+            self.load(p)
+
+    def _choose_save(self) -> None:
+        p, _ = QFileDialog.getSaveFileName(self, "Save the recipe", "", "Recipes (*.json)")
+        if p:
+            self.save(p if p.endswith(".json") else p + ".json")

@@ -1,0 +1,90 @@
+"""Plays a trained policy checkpoint in a one-env simulation, with its per-step rewards.
+
+Architecture: no Qt. ``PolicyPlayer`` loads the policy (``core.rl.checkpoint.load_policy``),
+rebuilds the run's env with one character (``core.rl.trainer.build_env`` from the config stored
+in the checkpoint) and, when the run used the SMP reward, the reward model with the running
+loss means saved in the checkpoint, so r_smp here is the reward the policy was trained on.
+Each ``step()`` applies the deterministic action and returns a ``PlaybackSample`` (a
+snapshot: qpos for the viewer, numbers for the plots). The caller owns the clock.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PlaybackSample:
+    step: int
+    qpos: np.ndarray
+    losses: tuple[float, ...] | None  # SDS loss per ensemble noise level
+    r_smp: float | None
+    r_task: float
+    total: float
+    done: bool
+
+
+class PolicyPlayer:
+    def __init__(self, checkpoint: str | Path, seed: int = 0, with_prior: bool = True, torch_threads: int = 1):
+        import torch
+
+        # One env and one window per step: more threads only contend (5 ms vs 100+ ms a step on a
+        # loaded 2-core machine). The GUI process never trains, so this process-wide setting is safe.
+        torch.set_num_threads(torch_threads)
+
+        from core.rl.checkpoint import load_checkpoint, load_policy
+        from core.rl.config import TrainerConfig
+        from core.rl.trainer import build_env
+
+        self.path = Path(checkpoint)
+        self.net, self.header = load_policy(self.path)
+        cfg = TrainerConfig.from_dict(self.header["config"])
+        cfg.threads = 1
+        self.cfg = cfg
+        self.env = build_env(cfg, num_envs=1, seed=seed)
+        self.note = ""
+        self.reward = None
+        if with_prior and cfg.reward == "smp" and cfg.prior_weight > 0:
+            try:
+                from core.rl.rewards import build_reward
+
+                model = build_reward(cfg, self.env)
+                _, _, _, tensors = load_checkpoint(self.path)
+                model.load_state(self.header.get("reward_state") or {}, tensors)
+                self.reward = model.inner
+            except Exception as exc:  # the prior may have moved; play without r_smp, say why
+                self.note = f"r_smp not shown: {exc}"
+        self._torch = torch
+        self.obs, _ = self.env.reset(seed=seed)
+        self.steps = 0
+
+    @property
+    def timesteps(self) -> tuple[int, ...]:
+        return tuple(self.reward.timesteps) if self.reward is not None else ()
+
+    @property
+    def task(self) -> str:
+        return self.cfg.task
+
+    def qpos(self) -> np.ndarray:
+        return self.env.qpos(0)
+
+    def step(self) -> PlaybackSample:
+        with self._torch.no_grad():
+            a = self.net.mean_action(self._torch.as_tensor(self.obs)).numpy()
+        self.obs, r, te, tr, info = self.env.step(a)
+        self.steps += 1
+        losses, r_smp = None, None
+        if self.reward is not None:
+            out = self.reward(info["windows"], update=False)
+            losses = tuple(float(v) for v in out.losses[0])
+            r_smp = float(out.rewards[0])
+        r_task = float(r[0])
+        total = self.cfg.prior_weight * (r_smp or 0.0) + self.cfg.task_weight * r_task
+        return PlaybackSample(self.steps, self.env.qpos(0), losses, r_smp, r_task, float(total),
+                              bool(te[0] or tr[0]))
+
+    def close(self) -> None:
+        self.env.close()

@@ -1,0 +1,67 @@
+"""Opens the studio: the settings, the training queue and its runner, the window, the default clip.
+
+Settings go to the platform's QSettings store under ORGANIZATION/APPLICATION, or to the INI
+file named by ``$SMP_STUDIO_SETTINGS`` (tests, portable installs). The training queue lives in
+``<runs root>/queue.json`` (runs root: ``$SMP_RUNS_DIR`` or ``runs/studio`` in the project),
+so jobs queued or running when the studio closed are there when it opens again.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from PySide6.QtCore import QSettings
+
+from core.paths import PROJECT_ROOT
+
+ORGANIZATION = "SMP"
+APPLICATION = "SMP Studio"
+
+
+def studio_settings(path: str | Path | None = None) -> QSettings:
+    """An INI file at ``path`` (or ``$SMP_STUDIO_SETTINGS``), else the user's native settings store."""
+    path = path or os.environ.get("SMP_STUDIO_SETTINGS")
+    if path:
+        return QSettings(str(path), QSettings.Format.IniFormat)
+    return QSettings(ORGANIZATION, APPLICATION)
+
+
+def runs_root() -> Path:
+    return Path(os.environ.get("SMP_RUNS_DIR", PROJECT_ROOT / "runs" / "studio"))
+
+
+def make_window(settings: QSettings | None = None, root: str | Path | None = None, max_concurrent: int = 1):
+    """A ``StudioWindow`` with its queue at ``<root>/queue.json`` and run folders under ``root``."""
+    from app.main_window import StudioWindow
+    from core.jobs.local_runner import LocalRunner
+    from core.jobs.queue import JobQueue
+
+    root = Path(root) if root is not None else runs_root()
+    queue = JobQueue(root / "queue.json", max_concurrent=max_concurrent)
+    return StudioWindow(settings or studio_settings(), queue, LocalRunner(queue, root))
+
+
+def load_default_clip(window) -> bool:
+    """Play DeepMimic's walk (shared corpus, else the embedded pybullet copy); False if none is found."""
+    from core.motion.embedded import DEFAULT_CLIP, deepmimic_clip_path
+
+    path = deepmimic_clip_path(DEFAULT_CLIP)
+    if path is None:
+        from app.motion_window import NO_MOTION_HELP
+
+        window.statusBar().showMessage(NO_MOTION_HELP)
+        return False
+    return window.motions.load(path)
+
+
+def run_studio(args=None) -> int:
+    """Open the studio window playing the default clip; returns the application's exit code."""
+    from app.motion_window import _application
+
+    app, _ = _application()
+    app.setOrganizationName(ORGANIZATION)
+    app.setApplicationName(APPLICATION)
+    window = make_window()
+    load_default_clip(window)
+    window.show()
+    return app.exec()

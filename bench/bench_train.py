@@ -1,0 +1,113 @@
+"""End-to-end training throughput: PPO (+ SMP reward) samples/s against env-only stepping.
+
+    .venv/bin/python bench/bench_train.py [--envs 64] [--iters 3] [--threads 2] [--prior PATH]
+
+Measured in one process, one after the other: (1) the env stepped with random actions, (2)
+training with reward "none" (rollout + PPO update), (3) training with the SMP reward for
+priors of the paper's size (width 256, 2 layers) and the CPU size (width 128, 1 layer), fp32
+and bf16. Random-weight priors cost exactly what trained ones do; ``--prior`` adds a real one.
+The first iteration of each run is a warm-up and is not counted. Goal: SMP training >= 0.5x
+env-only samples/s.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def env_only(num_envs: int, steps: int, threads: int) -> float:
+    from core.sim.vec_env import VecEnv
+
+    env = VecEnv(num_envs, task="target_speed", seed=0, num_threads=threads)
+    env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        env.step(rng.uniform(-0.3, 0.3, (num_envs, env.num_actions)))
+    t = time.perf_counter()
+    for _ in range(steps):
+        env.step(rng.uniform(-0.3, 0.3, (num_envs, env.num_actions)))
+    dt = time.perf_counter() - t
+    env.close()
+    return num_envs * steps / dt
+
+
+def random_prior(folder: Path, width: int, layers: int) -> str:
+    from core.character.humanoid import humanoid
+    from core.diffusion.checkpoint import save_prior
+    from core.diffusion.denoiser import Denoiser, DenoiserConfig
+    from core.diffusion.schedule import NoiseSchedule
+    from core.motion.features import FeatureNormalizer, feature_layout
+
+    torch.manual_seed(0)
+    net = Denoiser(DenoiserConfig(width=width, layers=layers)).eval()
+    norm = FeatureNormalizer(mean=np.zeros(114), std=np.ones(114))
+    return str(save_prior(folder / f"prior_w{width}_l{layers}.safetensors", model=net, ema=net, normalizer=norm,
+                          layout=feature_layout(humanoid()), schedule=NoiseSchedule(50), styles=[],
+                          data_summary={}, step=0))
+
+
+def train_sps(out: Path, iters: int, **kw) -> dict:
+    from core.rl.config import TrainerConfig
+    from core.rl.trainer import train
+
+    shutil.rmtree(out, ignore_errors=True)
+    rows: list[dict] = []
+    cfg = TrainerConfig(out=str(out), task="target_speed", iterations=iters + 1, checkpoint_every=10_000, **kw)
+    train(cfg, callback=lambda r: rows.append(r) or True)
+    rows = rows[1:]
+    samples = sum(cfg.samples_per_iteration for _ in rows)
+    total = sum(r["time_rollout"] + r["time_reward"] + r["time_update"] for r in rows)
+    return {"sps": samples / total, "rollout": np.mean([r["time_rollout"] for r in rows]),
+            "reward": np.mean([r["time_reward"] for r in rows]), "update": np.mean([r["time_update"] for r in rows])}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--envs", type=int, default=64)
+    ap.add_argument("--iters", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2, help="MuJoCo threads")
+    ap.add_argument("--torch-threads", type=int, default=1)
+    ap.add_argument("--prior", default="", help="a trained prior checkpoint to include")
+    ap.add_argument("--quick", action="store_true", help="only the CPU-size prior")
+    ap.add_argument("--hidden", default="1024,512", help="actor and critic hidden sizes (reference 1024,512)")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.torch_threads)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_train_"))
+    hidden = [int(h) for h in a.hidden.split(",")]
+    common = dict(num_envs=a.envs, rollout_steps=32, threads=a.threads, torch_threads=a.torch_threads,
+                  ppo=dict(actor_hidden=hidden, critic_hidden=hidden))
+    try:
+        base = env_only(a.envs, 32 * a.iters, a.threads)
+        print(f"env only                 {base:8.0f} samples/s  ({a.envs} envs, {a.threads} threads, "
+              f"torch {a.torch_threads}, policy {hidden})")
+        cases = [("ppo, no prior", dict(reward="none"))]
+        sizes = [(128, 1)] if a.quick else [(128, 1), (256, 2)]
+        for w, l in sizes:
+            p = random_prior(tmp, w, l)
+            for bf in (False, True):
+                cases.append((f"ppo+smp w{w} l{l} {'bf16' if bf else 'fp32'}", dict(reward="smp", prior=p, reward_bf16=bf)))
+        if a.prior:
+            cases.append(("ppo+smp --prior bf16", dict(reward="smp", prior=a.prior, reward_bf16=True)))
+        for name, kw in cases:
+            r = train_sps(tmp / "run", a.iters, **common, **kw)
+            print(f"{name:24s} {r['sps']:8.0f} samples/s  ratio {r['sps'] / base:5.2f}   per iteration: "
+                  f"rollout {r['rollout']:.2f} s, reward {r['reward']:.2f} s, update {r['update']:.2f} s", flush=True)
+        again = env_only(a.envs, 32 * a.iters, a.threads)
+        print(f"env only, again          {again:8.0f} samples/s  (ratios above use the first; "
+              f"the box is shared, so compare the two)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

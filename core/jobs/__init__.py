@@ -1,0 +1,1 @@
+"""Training jobs: specs, the persistent queue, run folders, worker processes and runners."""

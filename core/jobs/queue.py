@@ -1,0 +1,260 @@
+"""The training queue: jobs and sweeps, their states, persisted as one JSON file.
+
+Architecture: ``JobQueue`` is a Qt-free evented model. It holds ``Job`` records (a frozen
+``JobSpec`` plus mutable status fields), changes them only through its methods, saves itself
+atomically (``core.files``) after every change, and tells listeners (plain callables taking the
+job id, or None for "many changed") so a Qt panel can redraw. It never starts a process: a
+runner (``core.jobs.local_runner``) reads ``next_to_start()``, launches workers, and reports
+back through ``mark_*``. So the same queue file serves the studio, a script, or a later
+session: a job that was running when the app quit is found again on load.
+
+Status lifecycle::
+
+    queued -> running <-> paused -> finished | failed | cancelled
+       ^__________________ retry ______________|________|
+"""
+from __future__ import annotations
+
+import json
+import time
+import uuid
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Iterable
+
+from core.errors import ConfigError, DataError
+from core.files import atomic_write_text
+
+FORMAT = "smp-queue"
+VERSION = 1
+STATUSES = ("queued", "running", "paused", "finished", "failed", "cancelled")
+ACTIVE = ("running", "paused")
+DONE = ("finished", "failed", "cancelled")
+DEFAULT_ENTRY = "core.rl.trainer:train"
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    """What to train; the worker turns it into the trainer's config."""
+
+    task: str = "locomotion"
+    """Task name (core.tasks registry)."""
+    recipe: str = ""
+    """Recipe JSON (the prior and its composition); empty: task reward only unless ``prior`` is set."""
+    prior: str = ""
+    """A prior checkpoint, used when no recipe is given."""
+    style: str = ""
+    """Style for a prior without recipe (sweeps set this)."""
+    w_prior: float = 0.5
+    """Weight of the SMP reward in r = w_prior * r_smp + w_task * r_task."""
+    w_task: float = 0.5
+    """Weight of the task reward."""
+    num_envs: int = 64
+    """Parallel simulated envs."""
+    iterations: int = 100
+    """PPO iterations."""
+    seed: int = 0
+    """Random seed."""
+    torch_threads: int = 1
+    """Torch intra-op threads of the worker (set explicitly, never inherited)."""
+    extra: dict = field(default_factory=dict)
+    """More trainer config keys, passed through as given."""
+    entry: str = DEFAULT_ENTRY
+    """``module:function`` the worker calls as ``function(config, callback)``."""
+
+    def __post_init__(self) -> None:
+        for k in ("num_envs", "iterations", "torch_threads"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"job {k} must be a positive integer, got {v!r}")
+        for k in ("w_prior", "w_task"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+                raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
+        if ":" not in self.entry:
+            raise ConfigError(f"job entry must be 'module:function', got {self.entry!r}")
+
+    def label(self) -> str:
+        bits = [self.task]
+        if self.style:
+            bits.append(self.style)
+        elif self.recipe:
+            bits.append(Path(self.recipe).stem)
+        bits.append(f"s{self.seed}")
+        return "-".join(bits)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "JobSpec":
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"unknown job field(s) {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**d)
+
+
+@dataclass
+class Job:
+    id: str
+    spec: JobSpec
+    status: str = "queued"
+    run_dir: str = ""
+    pid: int | None = None
+    attempts: int = 0
+    message: str = ""
+    created: float = field(default_factory=time.time)
+    started: float | None = None
+    ended: float | None = None
+    sweep: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.spec.label()
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["spec"] = asdict(self.spec)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Job":
+        d = dict(d)
+        spec = JobSpec.from_dict(d.pop("spec"))
+        if d.get("status") not in STATUSES:
+            raise ConfigError(f"job status must be one of {STATUSES}, got {d.get('status')!r}")
+        return cls(spec=spec, **d)
+
+
+Listener = Callable[[str | None], None]
+
+
+class JobQueue:
+    """Ordered jobs with a concurrency limit; saved to ``path`` after every change (if a path is given)."""
+
+    def __init__(self, path: str | Path | None = None, max_concurrent: int = 1):
+        self.path = Path(path) if path is not None else None
+        self.jobs: list[Job] = []
+        self.max_concurrent = max(1, int(max_concurrent))
+        self.running_allowed = True  # the queue's global start/stop switch
+        self._listeners: list[Listener] = []
+        if self.path is not None and self.path.exists():
+            self._load()
+
+    # --- events -------------------------------------------------------------------------
+    def subscribe(self, fn: Listener) -> None:
+        self._listeners.append(fn)
+
+    def unsubscribe(self, fn: Listener) -> None:
+        if fn in self._listeners:
+            self._listeners.remove(fn)
+
+    def _changed(self, job_id: str | None) -> None:
+        self.save()
+        for fn in list(self._listeners):
+            fn(job_id)
+
+    # --- queries ------------------------------------------------------------------------
+    def get(self, job_id: str) -> Job:
+        for j in self.jobs:
+            if j.id == job_id:
+                return j
+        raise KeyError(f"no job {job_id!r} in the queue")
+
+    def with_status(self, *statuses: str) -> list[Job]:
+        return [j for j in self.jobs if j.status in statuses]
+
+    def next_to_start(self) -> list[Job]:
+        """Queued jobs that may start now, in queue order, within the concurrency limit."""
+        if not self.running_allowed:
+            return []
+        free = self.max_concurrent - len(self.with_status("running"))
+        return self.with_status("queued")[:max(0, free)]
+
+    # --- edits --------------------------------------------------------------------------
+    def add(self, spec: JobSpec, sweep: str = "") -> Job:
+        job = Job(id=uuid.uuid4().hex[:10], spec=spec, sweep=sweep)
+        self.jobs.append(job)
+        self._changed(job.id)
+        return job
+
+    def add_sweep(self, base: JobSpec, styles: Iterable[str], seeds: Iterable[int]) -> list[Job]:
+        """One job per (style, seed); an empty style list sweeps seeds only."""
+        styles = [s for s in styles if s] or [base.style]
+        seeds = list(seeds) or [base.seed]
+        tag = uuid.uuid4().hex[:6]
+        jobs = []
+        for st in styles:
+            for sd in seeds:
+                job = Job(id=uuid.uuid4().hex[:10], spec=replace(base, style=st, seed=int(sd)), sweep=tag)
+                self.jobs.append(job)
+                jobs.append(job)
+        self._changed(None)
+        return jobs
+
+    def remove(self, job_id: str) -> None:
+        job = self.get(job_id)
+        if job.status in ACTIVE:
+            raise ConfigError(f"job {job.name} is {job.status}; cancel it before removing it")
+        self.jobs.remove(job)
+        self._changed(None)
+
+    def move(self, job_id: str, delta: int) -> None:
+        job = self.get(job_id)
+        i = self.jobs.index(job)
+        k = min(max(0, i + delta), len(self.jobs) - 1)
+        self.jobs.insert(k, self.jobs.pop(i))
+        self._changed(None)
+
+    def set_max_concurrent(self, n: int) -> None:
+        self.max_concurrent = max(1, int(n))
+        self._changed(None)
+
+    def set_running_allowed(self, on: bool) -> None:
+        self.running_allowed = bool(on)
+        self._changed(None)
+
+    def retry(self, job_id: str) -> None:
+        job = self.get(job_id)
+        if job.status not in DONE:
+            raise ConfigError(f"job {job.name} is {job.status}; only finished, failed or cancelled jobs are retried")
+        self._update(job, status="queued", pid=None, message="", started=None, ended=None, run_dir="")
+
+    # --- runner reports -----------------------------------------------------------------
+    def mark_running(self, job_id: str, run_dir: str, pid: int) -> None:
+        job = self.get(job_id)
+        self._update(job, status="running", run_dir=str(run_dir), pid=int(pid), attempts=job.attempts + 1,
+                     started=time.time(), ended=None, message="")
+
+    def mark_paused(self, job_id: str, paused: bool) -> None:
+        self._update(self.get(job_id), status="paused" if paused else "running")
+
+    def mark_done(self, job_id: str, status: str, message: str = "") -> None:
+        if status not in DONE:
+            raise ValueError(f"done status must be one of {DONE}, got {status!r}")
+        self._update(self.get(job_id), status=status, message=message, pid=None, ended=time.time())
+
+    def _update(self, job: Job, **fields) -> None:
+        for k, v in fields.items():
+            setattr(job, k, v)
+        self._changed(job.id)
+
+    # --- persistence --------------------------------------------------------------------
+    def save(self) -> None:
+        if self.path is None:
+            return
+        doc = {"format": FORMAT, "version": VERSION, "max_concurrent": self.max_concurrent,
+               "running_allowed": self.running_allowed, "jobs": [j.to_dict() for j in self.jobs]}
+        atomic_write_text(self.path, json.dumps(doc, indent=1))
+
+    def _load(self) -> None:
+        try:
+            doc = json.loads(self.path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DataError(self.path, f"cannot read the queue file ({exc}); move it away to start empty") from None
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            raise DataError(self.path, f"not a queue file (format must be {FORMAT!r})")
+        try:
+            self.jobs = [Job.from_dict(d) for d in doc.get("jobs", [])]
+        except (ConfigError, TypeError, KeyError) as exc:
+            raise DataError(self.path, f"bad job entry: {exc}") from None
+        self.max_concurrent = max(1, int(doc.get("max_concurrent", 1)))
+        self.running_allowed = bool(doc.get("running_allowed", True))

@@ -1,0 +1,200 @@
+"""The run folder: the contract between a training worker and everyone who watches it.
+
+Layout (DESIGN.md, "Processes and messages")::
+
+    <run>/spec.json        the resolved config (written atomically at start)
+    <run>/metrics.jsonl    one JSON object per iteration (snapshots: a reader may skip a torn last line)
+    <run>/events.jsonl     ordered events, never dropped: started, resumed, checkpoint_written,
+                           nonfinite_update, finished, failed (with message)
+    <run>/checkpoints/     iter_000010.safetensors ..., best.safetensors
+    <run>/log.txt          human-readable progress lines
+    <run>/eval.json        evaluation results (core.rl.evaluate)
+
+Appends are one ``write`` of a whole line followed by flush and fsync, so a killed worker
+leaves at most one torn line, which readers ignore. Rewrites (truncating metrics on resume)
+go through ``core.files`` atomic writes. The studio, a Ray job on a shared folder and a run
+from last week are all read the same way.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from pathlib import Path
+from typing import Iterator
+
+from core.files import atomic_write_text
+
+CHECKPOINT_RE = re.compile(r"^iter_(\d{6,})\.safetensors$")
+BEST = "best.safetensors"
+EVENT_KINDS = ("started", "resumed", "checkpoint_written", "nonfinite_update", "finished", "failed")
+
+
+def _json_default(o):
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+
+
+def dumps(obj) -> str:
+    """Compact JSON; NaN/inf become null so every line stays valid JSON."""
+    return json.dumps(_finite(obj), default=_json_default, allow_nan=False)
+
+
+def _finite(o):
+    if isinstance(o, float):
+        return o if o == o and o not in (float("inf"), float("-inf")) else None
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    try:
+        import numpy as np
+
+        if isinstance(o, np.floating):
+            return _finite(float(o))
+    except ImportError:  # pragma: no cover
+        pass
+    return o
+
+
+def _read_jsonl(path: Path) -> Iterator[dict]:
+    try:
+        with open(path, encoding="utf-8") as f:
+            for line in f:
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    yield json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a torn line from a killed writer
+    except FileNotFoundError:
+        return
+
+
+class RunDir:
+    """Read and write one run folder."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    # --- paths -------------------------------------------------------------------------
+    @property
+    def spec_file(self) -> Path:
+        return self.path / "spec.json"
+
+    @property
+    def metrics_file(self) -> Path:
+        return self.path / "metrics.jsonl"
+
+    @property
+    def events_file(self) -> Path:
+        return self.path / "events.jsonl"
+
+    @property
+    def log_file(self) -> Path:
+        return self.path / "log.txt"
+
+    @property
+    def checkpoints_dir(self) -> Path:
+        return self.path / "checkpoints"
+
+    def checkpoint_path(self, iteration: int) -> Path:
+        return self.checkpoints_dir / f"iter_{iteration:06d}.safetensors"
+
+    @property
+    def best_path(self) -> Path:
+        return self.checkpoints_dir / BEST
+
+    # --- writing -----------------------------------------------------------------------
+    def create(self) -> None:
+        self.checkpoints_dir.mkdir(parents=True, exist_ok=True)
+
+    def write_spec(self, spec: dict) -> None:
+        atomic_write_text(self.spec_file, json.dumps(_finite(spec), indent=2, sort_keys=True,
+                                                     default=_json_default))
+
+    def _append(self, path: Path, text: str) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+
+    def append_metrics(self, row: dict) -> None:
+        self._append(self.metrics_file, dumps(row) + "\n")
+
+    def event(self, kind: str, **data) -> dict:
+        if kind not in EVENT_KINDS:
+            raise ValueError(f"unknown event kind {kind!r}; known: {', '.join(EVENT_KINDS)}")
+        ev = {"event": kind, "time": time.time(), **data}
+        self._append(self.events_file, dumps(ev) + "\n")
+        return ev
+
+    def log(self, message: str) -> None:
+        self._append(self.log_file, f"{time.strftime('%Y-%m-%d %H:%M:%S')} {message}\n")
+
+    def truncate_metrics(self, last_iteration: int) -> None:
+        """Drop metric rows after ``last_iteration`` (a resumed run redoes them)."""
+        if not self.metrics_file.exists():
+            return
+        keep = [r for r in _read_jsonl(self.metrics_file) if int(r.get("iteration", 0)) <= last_iteration]
+        atomic_write_text(self.metrics_file, "".join(dumps(r) + "\n" for r in keep))
+
+    # --- reading -----------------------------------------------------------------------
+    def read_spec(self) -> dict | None:
+        try:
+            return json.loads(self.spec_file.read_text(encoding="utf-8"))
+        except (FileNotFoundError, json.JSONDecodeError):
+            return None
+
+    def metrics(self) -> list[dict]:
+        return list(_read_jsonl(self.metrics_file))
+
+    def tail_metrics(self, n: int = 1) -> list[dict]:
+        return self.metrics()[-n:] if n > 0 else []
+
+    def events(self) -> list[dict]:
+        return list(_read_jsonl(self.events_file))
+
+    def status(self) -> str:
+        """"new", "running" (or killed), "finished" or "failed", from the last event."""
+        evs = self.events()
+        if not evs:
+            return "new"
+        last = evs[-1]["event"]
+        return last if last in ("finished", "failed") else "running"
+
+    def list_checkpoints(self) -> list[tuple[int, Path]]:
+        """(iteration, path) of every periodic checkpoint, oldest first (``best`` excluded)."""
+        out = []
+        if self.checkpoints_dir.is_dir():
+            for p in self.checkpoints_dir.iterdir():
+                m = CHECKPOINT_RE.match(p.name)
+                if m:
+                    out.append((int(m.group(1)), p))
+        return sorted(out)
+
+    def latest_checkpoint(self) -> Path | None:
+        cks = self.list_checkpoints()
+        return cks[-1][1] if cks else None
+
+    def prune_checkpoints(self, keep: int) -> None:
+        """Delete all but the newest ``keep`` periodic checkpoints."""
+        cks = self.list_checkpoints()
+        for _, p in cks[:max(0, len(cks) - max(1, keep))]:
+            try:
+                p.unlink()
+            except FileNotFoundError:
+                pass

@@ -1,0 +1,130 @@
+"""A training worker: ``python -m core.jobs.worker RUN_DIR`` trains one job and exits.
+
+Architecture: the runner writes ``RUN_DIR/job.json`` (a ``JobSpec``) and starts this module in
+a fresh interpreter (spawned, never forked from the GUI). The worker sets torch's thread count
+explicitly, resolves the job's entry (``core.rl.trainer:train`` by default), turns the spec into
+the trainer's config and calls ``train(config, callback)``. Everything it reports goes to the
+run folder (``core.jobs.run_dir``): the trainer writes metrics, checkpoints and events; the
+worker adds a ``failed`` event when the entry cannot be imported or raises, so a watcher always
+learns why a run ended. SIGTERM asks for a clean stop: the callback returns False at the next
+iteration and the trainer saves and returns.
+
+Exit codes: 0 finished (or stopped on request), 2 bad job file, 3 entry not importable,
+4 the trainer raised.
+"""
+from __future__ import annotations
+
+import importlib
+import inspect
+import json
+import os
+import signal
+import sys
+import traceback
+from pathlib import Path
+
+from core.jobs.queue import JobSpec
+from core.jobs.run_dir import RunDir
+
+JOB_FILE = "job.json"
+_stop_requested = False
+
+
+def _request_stop(signum, frame) -> None:  # noqa: ARG001
+    global _stop_requested
+    _stop_requested = True
+
+
+def should_continue(*_args, **_kwargs) -> bool:
+    """The trainer's callback: False once a stop was requested (SIGTERM)."""
+    return not _stop_requested
+
+
+def trainer_config(spec: JobSpec, run_dir: Path) -> dict:
+    """The trainer config keys (``core.rl.config.TrainerConfig``) of a job; ``extra`` overrides the rest."""
+    has_prior = bool(spec.recipe or spec.prior) and spec.w_prior > 0
+    cfg = {"out": str(run_dir), "name": spec.label(), "task": spec.task, "reward": "smp" if has_prior else "none",
+           "prior": spec.prior, "recipe": spec.recipe, "style": spec.style,
+           "prior_weight": float(spec.w_prior) if has_prior else 0.0, "task_weight": float(spec.w_task),
+           "num_envs": spec.num_envs, "iterations": spec.iterations, "seed": spec.seed,
+           "torch_threads": spec.torch_threads, "threads": 2}
+    cfg.update(spec.extra)
+    return cfg
+
+
+def resolve_entry(entry: str):
+    """(train function, its module) for ``module:function``; ImportError/AttributeError say which."""
+    mod_name, fn_name = entry.split(":", 1)
+    module = importlib.import_module(mod_name)
+    return getattr(module, fn_name), module
+
+
+def build_config(module, cfg: dict):
+    """The config object the entry takes: its module's ``TrainerConfig`` if it has one, else the dict."""
+    cls = getattr(module, "TrainerConfig", None)
+    if cls is None:
+        return cfg
+    if hasattr(cls, "from_dict"):
+        return cls.from_dict(cfg)
+    fields = getattr(cls, "__dataclass_fields__", None)
+    if fields is not None:
+        unknown = sorted(set(cfg) - set(fields))
+        if unknown:
+            raise ValueError(f"the trainer has no config key(s) {unknown}")
+    return cls(**cfg)
+
+
+def _fail(rd: RunDir, message: str, code: int) -> int:
+    rd.log(f"failed: {message}")
+    if rd.status() != "failed":
+        rd.event("failed", message=message)
+    print(f"error: {message}", file=sys.stderr, flush=True)
+    return code
+
+
+def run(run_dir: str | Path) -> int:
+    rd = RunDir(run_dir)
+    rd.create()
+    try:
+        spec = JobSpec.from_dict(json.loads((rd.path / JOB_FILE).read_text(encoding="utf-8")))
+    except Exception as exc:  # a bad job file must end in a clear event, whatever broke
+        return _fail(rd, f"cannot read {rd.path / JOB_FILE}: {exc}", 2)
+    try:
+        import torch
+
+        torch.set_num_threads(spec.torch_threads)
+    except ImportError:
+        pass
+    try:
+        train, module = resolve_entry(spec.entry)
+    except (ImportError, AttributeError) as exc:
+        return _fail(rd, f"the trainer {spec.entry!r} is not available: {type(exc).__name__}: {exc}", 3)
+    signal.signal(signal.SIGTERM, _request_stop)
+    rd.log(f"worker pid {os.getpid()}: {spec.entry} for {spec.label()} ({spec.iterations} iterations, "
+           f"{spec.num_envs} envs, {spec.torch_threads} torch threads)")
+    try:
+        cfg = build_config(module, trainer_config(spec, rd.path))
+        params = inspect.signature(train).parameters
+        if "callback" in params:
+            train(cfg, callback=should_continue)
+        else:
+            train(cfg, should_continue)
+    except Exception as exc:
+        rd.log(traceback.format_exc())
+        return _fail(rd, f"{type(exc).__name__}: {exc}", 4)
+    if rd.status() not in ("finished", "failed"):
+        rd.event("finished", stopped=_stop_requested)
+    rd.log("stopped on request" if _stop_requested else "finished")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python -m core.jobs.worker RUN_DIR", file=sys.stderr)
+        return 2
+    return run(argv[0])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""Policy checkpoints: one safetensors file per save, a JSON header in its metadata, no pickle.
+
+Tensors: ``net.*`` (actor, critic, observation normalizer, log-std), ``actor_opt.<i>.<key>``
+and ``critic_opt.<i>.<key>`` (optimizer moments), ``rng.torch`` (the sampling generator) and
+``reward.*`` (the reward model's tensors, if any). The header holds ``format`` =
+"smp-policy", the iteration, sample count, resolved trainer config, optimizer param groups,
+the reward model's JSON state (SMP running means), numpy RNG states, the recipe and its
+content hash, and the best score so far. Files are written atomically (``core.files``).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+from core.errors import DataError
+from core.files import atomic_write_bytes
+
+FORMAT = "smp-policy"
+FORMAT_VERSION = 1
+
+
+def _optim_tensors(prefix: str, opt_state: dict, out: dict[str, torch.Tensor]) -> list:
+    for pid, st in opt_state["state"].items():
+        for k, v in st.items():
+            if v is None:
+                continue
+            out[f"{prefix}.{pid}.{k}"] = torch.as_tensor(v).detach().cpu().clone().contiguous()
+    return opt_state["param_groups"]
+
+
+def _optim_state(prefix: str, groups: list, tensors: dict[str, torch.Tensor]) -> dict:
+    state: dict[int, dict] = {}
+    p = prefix + "."
+    for k, v in tensors.items():
+        if k.startswith(p):
+            pid, key = k[len(p):].split(".", 1)
+            state.setdefault(int(pid), {})[key] = v
+    return {"state": state, "param_groups": groups}
+
+
+def save_checkpoint(path: str | Path, ppo_state: dict, header: dict, rng_torch: torch.Tensor,
+                    reward_tensors: dict[str, torch.Tensor] | None = None) -> Path:
+    """Write ``ppo_state`` (``PPO.state()``) and ``header`` (JSON-able) to ``path`` atomically."""
+    tensors: dict[str, torch.Tensor] = {}
+    for k, v in ppo_state["net"].items():
+        tensors[f"net.{k}"] = v.detach().cpu().clone().contiguous()
+    head = dict(header)
+    head["actor_opt_groups"] = _optim_tensors("actor_opt", ppo_state["actor_opt"], tensors)
+    head["critic_opt_groups"] = _optim_tensors("critic_opt", ppo_state["critic_opt"], tensors)
+    tensors["rng.torch"] = rng_torch.detach().cpu().clone().contiguous()
+    for k, v in (reward_tensors or {}).items():
+        tensors[f"reward.{k}"] = v.detach().cpu().clone().contiguous()
+    meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "header": json.dumps(head)}
+    atomic_write_bytes(path, st_save(tensors, metadata=meta))
+    return Path(path)
+
+
+def load_checkpoint(path: str | Path) -> tuple[dict, dict, torch.Tensor, dict[str, torch.Tensor]]:
+    """(header, ppo_state, rng_torch, reward_tensors) of a policy checkpoint; DataError names the file."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise DataError(path, f"cannot read the policy checkpoint ({exc})") from None
+    try:
+        tensors = st_load(raw)
+        n = int.from_bytes(raw[:8], "little")
+        meta = json.loads(raw[8:8 + n]).get("__metadata__", {}) or {}
+        header = json.loads(meta["header"])
+    except Exception as exc:  # safetensors' own errors; nothing here runs code
+        raise DataError(path, f"not a policy checkpoint ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise DataError(path, f"format is {meta.get('format')!r}, expected {FORMAT!r}")
+    if int(meta.get("format_version", "0")) > FORMAT_VERSION:
+        raise DataError(path, "checkpoint is from a newer SMP Studio; update it")
+    net = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
+    ppo_state = {"net": net,
+                 "actor_opt": _optim_state("actor_opt", header["actor_opt_groups"], tensors),
+                 "critic_opt": _optim_state("critic_opt", header["critic_opt_groups"], tensors)}
+    reward = {k[7:]: v for k, v in tensors.items() if k.startswith("reward.")}
+    return header, ppo_state, tensors["rng.torch"], reward
+
+
+def load_policy(path: str | Path):
+    """A ready ``ActorCritic`` (eval mode) and the checkpoint header, for evaluation and playback."""
+    from core.rl.ppo import ActorCritic, PPOConfig
+
+    header, st, _, _ = load_checkpoint(path)
+    cfg = header["config"]
+    ppo_cfg = PPOConfig(**cfg["ppo"])
+    net = ActorCritic(int(header["obs_size"]), int(header["act_size"]), ppo_cfg)
+    net.load_state_dict(st["net"])
+    return net.eval(), header

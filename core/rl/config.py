@@ -1,0 +1,200 @@
+"""The trainer's config: one dataclass with a docstring per field, loaded from TOML.
+
+Unknown keys are refused with a ConfigError naming the key (top level and ``[ppo]``), so a
+typo never silently trains with a default. Path rules: ``recipe`` and ``motion_dataset``
+are relative to the TOML file (they point into resources/); ``prior`` and ``out`` are
+relative to the working directory (they point at run products, as the prior configs'
+``out`` does).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from core.errors import ConfigError, DataError
+from core.rl.ppo import PPOConfig
+
+RESUME_SAFE = ("iterations", "checkpoint_every", "keep_checkpoints", "max_rollbacks", "name", "description")
+
+
+@dataclass
+class TrainerConfig:
+    """Everything one training run needs; the resolved copy goes into the run's spec.json."""
+
+    out: str = "runs/train/default"
+    """Run folder (metrics, events, checkpoints). Rerunning with the same folder resumes."""
+    name: str = ""
+    """Display name."""
+    description: str = ""
+    """Free text."""
+    task: str = "target_speed"
+    """Task name (core.tasks registry): imitation, target_speed, steering, location, dodgeball, getup, carry."""
+    task_config: dict = field(default_factory=dict)
+    """Task settings (the task's own keys; unknown ones are refused by the task)."""
+    reward: str = "smp"
+    """Prior reward: "smp", "none" (task reward only), or a registered model ("amp", "amp_frozen")."""
+    prior: str = ""
+    """Prior checkpoint (file or folder holding prior.safetensors) for reward "smp"."""
+    recipe: str = ""
+    """Recipe JSON (composition of styles/masks); its prior is used when ``prior`` is empty."""
+    style: str = ""
+    """Style label of a conditional prior ("" = unconditional); ignored with a recipe."""
+    cfg_weight: float = 1.0
+    """Classifier-free guidance weight for ``style``."""
+    prior_weight: float | None = None
+    """w_prior in r = w_prior r_prior + w_task r_task; default 0.5 with a task, 1 for imitation, 0 without a prior."""
+    task_weight: float | None = None
+    """w_task; default 0.5 with a prior, 1 without one, 0 for imitation."""
+    sds_loss_scale: float = 6.0
+    """w_s in r_smp = exp(-w_s mean_K L~_t)."""
+    diffusion_steps: list[int] = field(default_factory=list)
+    """Ensemble timesteps K; empty = {0.44N, 0.30N, 0.16N} = {22, 15, 8} for N = 50."""
+    random_single_timestep: bool = False
+    """Ablation: one timestep per window, uniform in [min K, max K], instead of the ensemble."""
+    reward_bf16: bool = False
+    """Run the denoiser under bf16 autocast for the reward (about 2x faster on AMX CPUs)."""
+    reward_normalizer_samples: float = 1e8
+    """The SMP running means stop updating after this many windows."""
+    reward_chunk: int = 256
+    """Windows per denoiser call when scoring a rollout (256: 1.5-1.8x faster than 4096 on CPU, cache-bound)."""
+    num_envs: int = 64
+    """Parallel simulated characters."""
+    rollout_steps: int = 32
+    """Control steps per env per iteration (samples per iteration = num_envs x rollout_steps)."""
+    iterations: int = 100
+    """Total PPO iterations; a resumed run continues up to this."""
+    seed: int = 0
+    """Seed of the env, the action noise and the reward noise."""
+    threads: int = 2
+    """MuJoCo stepping threads."""
+    torch_threads: int = 1
+    """torch CPU threads. 1 by default: on a 2-core box shared with MuJoCo's pool (or other jobs), 2 torch
+    threads made the PPO update 2-30x slower (thread barriers stall when a core is busy; bench/bench_train.py)."""
+    substeps: int = 4
+    """Physics substeps per 30 Hz control step (4 x 1/120 s or 10 x 1/300 s)."""
+    episode_seconds: float | None = None
+    """Episode length; default the task's (10 s imitation/getup, 20 s tasks)."""
+    state_init: str = "default"
+    """Initial states: "default" (rest pose), "reference" (RSI from motion_dataset) or "gsi" (sampled from the prior)."""
+    motion_dataset: str = ""
+    """Dataset TOML of reference clips: RSI for state_init = "reference", and the DTW reference in evaluation."""
+    gsi_size: int = 1024
+    """GSI buffer size (reference 4096; generation costs CPU time)."""
+    gsi_every: int = 50
+    """Refresh a quarter of the GSI buffer every this many iterations (reference 50)."""
+    checkpoint_every: int = 10
+    """Save a checkpoint every this many iterations (and always at the end or on stop)."""
+    keep_checkpoints: int = 3
+    """Periodic checkpoints kept (plus best.safetensors)."""
+    max_rollbacks: int = 5
+    """Consecutive non-finite updates tolerated (each rolled back) before the run fails."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyperparameters ([ppo] table)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.ppo, dict):
+            self.ppo = ppo_from_dict(self.ppo)
+        for k in ("num_envs", "rollout_steps", "iterations", "checkpoint_every", "keep_checkpoints",
+                  "threads", "torch_threads", "substeps", "reward_chunk", "gsi_size", "gsi_every"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"{k} must be a positive integer, got {v!r}")
+        if self.state_init not in ("default", "reference", "gsi"):
+            raise ConfigError(f"state_init must be 'default', 'reference' or 'gsi', got {self.state_init!r}")
+        if self.state_init == "reference" and not self.motion_dataset:
+            raise ConfigError("state_init = 'reference' needs motion_dataset (a dataset TOML)")
+        if self.state_init == "gsi" and self.reward != "smp":
+            raise ConfigError("state_init = 'gsi' samples from the SMP prior; it needs reward = 'smp'")
+        has_prior = self.reward != "none"
+        imitation = self.task == "imitation"
+        if self.prior_weight is None:
+            self.prior_weight = 0.0 if not has_prior else (1.0 if imitation else 0.5)
+        if self.task_weight is None:
+            self.task_weight = 0.0 if imitation and has_prior else (0.5 if has_prior else 1.0)
+        for k in ("prior_weight", "task_weight", "sds_loss_scale", "cfg_weight"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"{k} must be a finite number >= 0, got {v!r}")
+        self.diffusion_steps = [int(t) for t in self.diffusion_steps]
+        if not isinstance(self.task_config, dict):
+            raise ConfigError(f"task_config must be a table, got {self.task_config!r}")
+
+    @property
+    def samples_per_iteration(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["ppo"] = self.ppo.to_dict()
+        d["task_config"] = dict(self.task_config)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "<config>") -> "TrainerConfig":
+        if not isinstance(d, dict):
+            raise ConfigError(f"{source}: a trainer config must be a table")
+        known = {f.name for f in fields(cls)}
+        for k in d:
+            if k not in known:
+                raise ConfigError(f"{source}: unknown key {k!r}; known keys: {', '.join(sorted(known))}")
+        d = dict(d)
+        if "ppo" in d:
+            d["ppo"] = ppo_from_dict(d["ppo"], source)
+        return cls(**d)
+
+
+def ppo_from_dict(d: dict, source: str = "<config>") -> PPOConfig:
+    if isinstance(d, PPOConfig):
+        return d
+    known = {f.name for f in dataclasses.fields(PPOConfig)}
+    for k in d:
+        if k not in known:
+            raise ConfigError(f"{source}: unknown key 'ppo.{k}'; known [ppo] keys: {', '.join(sorted(known))}")
+    return PPOConfig(**d)
+
+
+def _set_dotted(doc: dict, key: str, value) -> None:
+    parts = key.split(".")
+    cur = doc
+    for p in parts[:-1]:
+        cur = cur.setdefault(p, {})
+    cur[parts[-1]] = value
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """``key=value`` with the value read as TOML (numbers, booleans, strings, lists); bare words are strings."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like key=value (e.g. iterations=200 or ppo.actor_lr=3e-4)")
+    key, raw = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.strip(), value
+
+
+def load_trainer_config(path: str | Path | None = None, overrides: dict | list[str] | None = None) -> TrainerConfig:
+    """A TrainerConfig from a TOML file (or defaults) plus overrides (dotted keys allowed)."""
+    doc: dict = {}
+    base = Path.cwd()
+    source = "<overrides>"
+    if path is not None:
+        path = Path(path)
+        source = str(path)
+        try:
+            doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise DataError(path, "trainer config not found") from None
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise DataError(path, f"cannot read the trainer config ({exc})") from None
+        base = path.parent
+        for k in ("recipe", "motion_dataset"):
+            if doc.get(k) and not Path(doc[k]).is_absolute():
+                doc[k] = str((base / doc[k]).resolve())
+    items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides or [])
+    for k, v in items:
+        _set_dotted(doc, k, v)
+    return TrainerConfig.from_dict(doc, source)

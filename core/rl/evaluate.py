@@ -1,0 +1,123 @@
+"""Evaluate a trained policy: deterministic actions, task returns, success, DTW tracking error.
+
+As the reference's test mode (FACTS section 9): mean actions, run until every env has
+finished at least ceil(episodes / num_envs) episodes, and count only the task reward (the
+prior's reward is a training signal). The normalized task return is the mean per-step
+task reward of an episode, averaged over episodes (1.0 = perfect every step). For tasks
+with a success test (getup, carry) it reports the fraction of episodes that end in success
+and the fraction that ever succeed. For imitation with a reference clip it reports the
+DTW-aligned body-position error (``core.rl.dtw``) of each env's first episode. Results go
+to ``<run>/eval.json`` (atomic write).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from core.errors import DataError
+from core.files import atomic_write_text
+from core.jobs.run_dir import RunDir, dumps
+from core.rl.checkpoint import load_policy
+from core.rl.config import TrainerConfig
+from core.rl.dtw import tracking_error
+
+
+def resolve_checkpoint(run: RunDir, which: str = "best") -> Path:
+    """"best", "last" or a path; "best" falls back to the newest checkpoint."""
+    if which not in ("best", "last"):
+        return Path(which)
+    if which == "best" and run.best_path.exists():
+        return run.best_path
+    last = run.latest_checkpoint()
+    if last is None:
+        raise DataError(run.path, "the run has no checkpoints yet")
+    return last
+
+
+def _reference_clip(cfg: TrainerConfig, spec):
+    if not cfg.motion_dataset:
+        return None
+    from core.motion.library import load_library
+
+    lib = load_library(cfg.motion_dataset, spec)
+    return lib.clips[0].motion.body_states(spec)
+
+
+def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, num_envs: int | None = None,
+             seed: int = 12345, max_steps: int | None = None, dtw_envs: int = 4, write: bool = True) -> dict:
+    from core.rl.trainer import build_env, reference_init
+
+    run = RunDir(run_dir)
+    path = resolve_checkpoint(run, checkpoint)
+    net, header = load_policy(path)
+    cfg = TrainerConfig.from_dict(header["config"], str(path))
+    torch.set_num_threads(cfg.torch_threads)
+    n = int(num_envs or min(cfg.num_envs, episodes))
+    env = build_env(cfg, num_envs=n, seed=seed)
+    if cfg.state_init == "reference":
+        env.state_init = reference_init(cfg, env)
+    per_env = math.ceil(episodes / n)
+    limit = max_steps or (per_env + 1) * env.max_steps
+    ref = _reference_clip(cfg, env.spec) if cfg.task == "imitation" else None
+    k_dtw = min(dtw_envs, n) if ref is not None else 0
+    traj_pos = [[] for _ in range(k_dtw)]
+    traj_rot = [[] for _ in range(k_dtw)]
+    dtw_done = np.zeros(k_dtw, dtype=bool)
+
+    task_sum, length = np.zeros(n), np.zeros(n, dtype=np.int64)
+    ever = np.zeros(n, dtype=bool)
+    count = np.zeros(n, dtype=np.int64)
+    ep_return, ep_len, ep_success, ep_ever, ep_fall = [], [], [], [], []
+    obs, _ = env.reset(seed=seed)
+    try:
+        for _ in range(limit):
+            if (count >= per_env).all():
+                break
+            with torch.no_grad():
+                a = net.mean_action(torch.as_tensor(obs)).clamp(-1, 1).numpy()
+            obs, r, term, trunc, info = env.step(a)
+            task_sum += r
+            length += 1
+            ever |= info["success"]
+            done = term | trunc
+            for e in range(k_dtw):  # the first episode of the first envs (the last frame is lost to the reset)
+                if not dtw_done[e] and not done[e]:
+                    traj_pos[e].append(env.frame.body_pos[e].copy())
+                    traj_rot[e].append(env.frame.body_rot[e].copy())
+            for i in np.flatnonzero(done):
+                if count[i] < per_env:
+                    ep_return.append(task_sum[i] / max(length[i], 1))
+                    ep_len.append(int(length[i]))
+                    ep_success.append(bool(info["success"][i]))
+                    ep_ever.append(bool(ever[i]))
+                    ep_fall.append(bool(info["fall"][i]))
+                count[i] += 1
+                task_sum[i], length[i], ever[i] = 0.0, 0, False
+                if i < k_dtw:
+                    dtw_done[i] = True
+    finally:
+        env.close()
+    out = {"checkpoint": str(path), "iteration": header["iteration"], "samples": header["samples"],
+           "task": cfg.task, "episodes": len(ep_len),
+           "normalized_task_return": float(np.mean(ep_return)) if ep_return else None,
+           "normalized_task_return_std": float(np.std(ep_return)) if ep_return else None,
+           "episode_length": float(np.mean(ep_len)) if ep_len else None,
+           "fall_rate": float(np.mean(ep_fall)) if ep_fall else None}
+    if cfg.task in ("getup", "carry"):
+        out["success_rate"] = float(np.mean(ep_success)) if ep_success else None
+        out["success_ever_rate"] = float(np.mean(ep_ever)) if ep_ever else None
+    if ref is not None:
+        errs = []
+        for e in range(k_dtw):
+            if len(traj_pos[e]) >= 2:
+                errs.append(tracking_error(np.stack(traj_pos[e]), np.stack(traj_rot[e]), *ref))
+        out["dtw_position_error"] = float(np.mean(errs)) if errs else None
+        out["dtw_position_error_per_env"] = errs
+    if write:
+        atomic_write_text(run.path / "eval.json", json.dumps(json.loads(dumps(out)), indent=2))
+    return out
+

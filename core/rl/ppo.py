@@ -1,0 +1,301 @@
+"""PPO for the humanoid, read top to bottom (CleanRL style): networks, returns, the update.
+
+Follows the reference agent (FACTS section 7): separate actor and critic MLPs with ReLU and
+zero biases, the actor's last layer U(+-0.01), a FIXED Gaussian std in normalized action
+space, TD(lambda) value targets with GAE(lambda) advantages, the critic updated first (MSE to
+the targets, minibatch 2 * num_envs) and the actor after (clipped surrogate, advantages
+normalized and clipped to +-4, a penalty on the action mean outside [-1, 1], minibatch
+4 * num_envs). Observations pass through a running mean/std normalizer clipped to +-10,
+updated after each iteration's update so the stored log-probs stay valid.
+
+Terminal handling lives in the value targets: a fall (terminated) bootstraps with 0, a
+timeout (truncated) with V(final_obs). Prefixes: ``b_`` the whole rollout batch, ``mb_`` a
+minibatch. A non-finite loss never reaches an optimizer: the update stops and reports it,
+and the caller restores its last good state.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+
+# ==========================================================================================
+# Config
+# ==========================================================================================
+@dataclass
+class PPOConfig:
+    """PPO hyperparameters; defaults are the reference values unless noted."""
+
+    actor_hidden: tuple[int, ...] = (1024, 512)
+    """Actor MLP hidden sizes (reference [1024, 512])."""
+    critic_hidden: tuple[int, ...] = (1024, 512)
+    """Critic MLP hidden sizes (reference [1024, 512])."""
+    action_std: float = 0.05
+    """Fixed Gaussian std in normalized action space (reference 0.05)."""
+    optimizer: str = "adam"
+    """"adam" or "sgd" (the reference: SGD, momentum 0.9, lr 1e-4). Adam at 3e-4 is the default: in
+    25-iteration CPU runs (3 seeds, 32 envs) it gained most and varied least; SGD and Adam at 1e-4 tied,
+    SGD at 3e-4 varied 4x between seeds."""
+    actor_lr: float = 3e-4
+    """Actor learning rate (reference: SGD 1e-4; 5e-5 for AMP tasks)."""
+    critic_lr: float = 3e-4
+    """Critic learning rate (reference: SGD 1e-4)."""
+    momentum: float = 0.9
+    """SGD momentum (only with optimizer = "sgd")."""
+    gamma: float = 0.99
+    """Discount factor."""
+    lam: float = 0.95
+    """GAE / TD(lambda) lambda."""
+    clip: float = 0.2
+    """PPO ratio clip."""
+    critic_epochs: int = 2
+    """Critic passes over the rollout per iteration."""
+    actor_epochs: int = 5
+    """Actor passes over the rollout per iteration."""
+    critic_minibatch_envs: int = 2
+    """Critic minibatch size in multiples of num_envs."""
+    actor_minibatch_envs: int = 4
+    """Actor minibatch size in multiples of num_envs."""
+    adv_clip: float = 4.0
+    """Normalized advantages are clipped to +-this."""
+    bound_weight: float = 10.0
+    """Weight of the squared violation of the action mean outside [-1, 1]."""
+    obs_clip: float = 10.0
+    """Normalized observations are clipped to +-this."""
+    obs_norm_samples: float = 1e8
+    """The observation normalizer stops updating after this many samples."""
+
+    def __post_init__(self) -> None:
+        from core.errors import ConfigError
+
+        self.actor_hidden = tuple(int(h) for h in self.actor_hidden)
+        self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
+        if self.optimizer not in ("adam", "sgd"):
+            raise ConfigError(f"ppo.optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
+        for k in ("action_std", "actor_lr", "critic_lr", "clip", "adv_clip", "obs_clip"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"ppo.{k} must be a positive number, got {v!r}")
+        for k in ("critic_epochs", "actor_epochs", "critic_minibatch_envs", "actor_minibatch_envs"):
+            if int(getattr(self, k)) < 1:
+                raise ConfigError(f"ppo.{k} must be a positive integer, got {getattr(self, k)!r}")
+        if not (0 <= self.gamma <= 1 and 0 <= self.lam <= 1):
+            raise ConfigError(f"ppo.gamma and ppo.lam must be in [0, 1], got {self.gamma}, {self.lam}")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["actor_hidden"], d["critic_hidden"] = list(self.actor_hidden), list(self.critic_hidden)
+        return d
+
+
+# ==========================================================================================
+# Networks and the observation normalizer
+# ==========================================================================================
+def mlp(sizes: list[int], out_init: float | None = None) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        lin = nn.Linear(sizes[i], sizes[i + 1])
+        nn.init.zeros_(lin.bias)
+        layers.append(lin)
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    if out_init is not None:
+        nn.init.uniform_(layers[-1].weight, -out_init, out_init)
+    return nn.Sequential(*layers)
+
+
+class ObsNormalizer(nn.Module):
+    """Running mean/std of observations (buffers, so they live in the state dict)."""
+
+    def __init__(self, size: int, clip: float = 10.0, max_samples: float = 1e8):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(size, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.clip, self.max_samples = float(clip), float(max_samples)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, x.shape[-1]).double()
+        x = x[torch.isfinite(x).all(dim=1)]
+        n = x.shape[0]
+        if n == 0 or float(self.count) >= self.max_samples:
+            return
+        m, v = x.mean(0), x.var(0, unbiased=False)
+        total = self.count + n
+        delta = m - self.mean
+        self.mean += delta * n / total
+        self.var.copy_((self.var * self.count + v * n + delta.pow(2) * self.count * n / total) / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        std = self.var.sqrt().clamp_min(1e-4).float()
+        return ((x - self.mean.float()) / std).clamp(-self.clip, self.clip)
+
+
+class ActorCritic(nn.Module):
+    """Gaussian policy with a fixed std and a separate value network, both on normalized obs."""
+
+    def __init__(self, obs_size: int, act_size: int, cfg: PPOConfig):
+        super().__init__()
+        self.obs_norm = ObsNormalizer(obs_size, cfg.obs_clip, cfg.obs_norm_samples)
+        self.actor = mlp([obs_size, *cfg.actor_hidden, act_size], out_init=0.01)
+        self.critic = mlp([obs_size, *cfg.critic_hidden, 1])
+        self.register_buffer("log_std", torch.full((act_size,), math.log(cfg.action_std)))
+
+    def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(self.obs_norm(obs))
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(self.obs_norm(obs)).squeeze(-1)
+
+    def log_prob(self, mean: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        z = (actions - mean) / self.log_std.exp()
+        return (-0.5 * z.pow(2) - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, deterministic: bool = False,
+            generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(actions, log-probs, values) for a batch of raw observations."""
+        mean = self.mean_action(obs)
+        if deterministic:
+            a = mean
+        else:
+            a = mean + self.log_std.exp() * torch.randn(mean.shape, generator=generator)
+        return a, self.log_prob(mean, a), self.value(obs)
+
+
+# ==========================================================================================
+# Advantages and value targets
+# ==========================================================================================
+def compute_gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor,
+                dones: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE(lambda) advantages and TD(lambda) targets, all (T, N).
+
+    ``next_values[t]`` is the value of the state after step t: V(obs_{t+1}) within an
+    episode, V(final_obs) after a timeout, 0 after a fall. ``dones[t]`` (either ending)
+    stops the lambda-recursion at the episode boundary.
+    """
+    T = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(T)):
+        delta = rewards[t] + gamma * next_values[t] - values[t]
+        last = delta + gamma * lam * (1.0 - dones[t]) * last
+        advantages[t] = last
+    return advantages, advantages + values
+
+
+# ==========================================================================================
+# The update
+# ==========================================================================================
+def make_optimizer(params, lr: float, cfg: PPOConfig) -> torch.optim.Optimizer:
+    if cfg.optimizer == "sgd":
+        return torch.optim.SGD(params, lr=lr, momentum=cfg.momentum)
+    return torch.optim.Adam(params, lr=lr)
+
+
+def critic_loss(net: ActorCritic, mb_obs: torch.Tensor, mb_targets: torch.Tensor) -> torch.Tensor:
+    return (net.value(mb_obs) - mb_targets).pow(2).mean()
+
+
+def actor_loss(net: ActorCritic, mb_obs, mb_actions, mb_logp_old, mb_adv, cfg: PPOConfig):
+    """Clipped surrogate + action-bound penalty; returns (loss, surrogate, bound, clip_frac)."""
+    mean = net.mean_action(mb_obs)
+    ratio = (net.log_prob(mean, mb_actions) - mb_logp_old).exp()
+    surr = -torch.min(mb_adv * ratio, mb_adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
+    violation = (mean - 1.0).clamp_min(0).pow(2) + (-1.0 - mean).clamp_min(0).pow(2)
+    bound = violation.sum(-1).mean()
+    clip_frac = ((ratio - 1).abs() > cfg.clip).float().mean()
+    return surr + cfg.bound_weight * bound, surr, bound, clip_frac
+
+
+@dataclass
+class Batch:
+    """One rollout, flattened to (T * N, ...)."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logp: torch.Tensor
+    advantages: torch.Tensor
+    targets: torch.Tensor
+
+
+@dataclass
+class UpdateStats:
+    critic_loss: float = 0.0
+    actor_loss: float = 0.0
+    surrogate: float = 0.0
+    bound_loss: float = 0.0
+    clip_frac: float = 0.0
+    nonfinite: bool = False
+    extra: dict = field(default_factory=dict)
+
+
+class PPO:
+    """Owns the networks and the two optimizers; ``update`` runs one iteration's epochs."""
+
+    def __init__(self, obs_size: int, act_size: int, cfg: PPOConfig):
+        self.cfg = cfg
+        self.net = ActorCritic(obs_size, act_size, cfg)
+        self.actor_opt = make_optimizer(self.net.actor.parameters(), cfg.actor_lr, cfg)
+        self.critic_opt = make_optimizer(self.net.critic.parameters(), cfg.critic_lr, cfg)
+
+    def update(self, batch: Batch, num_envs: int, generator: torch.Generator | None = None) -> UpdateStats:
+        cfg, net = self.cfg, self.net
+        stats = UpdateStats()
+        b_size = batch.obs.shape[0]
+        b_adv = batch.advantages
+        b_adv = ((b_adv - b_adv.mean()) / (b_adv.std() + 1e-8)).clamp(-cfg.adv_clip, cfg.adv_clip)
+
+        # --- critic first: MSE to the TD(lambda) targets -------------------------------
+        mb_size = min(b_size, cfg.critic_minibatch_envs * num_envs)
+        losses = []
+        for _ in range(cfg.critic_epochs):
+            b_perm = torch.randperm(b_size, generator=generator)
+            for start in range(0, b_size, mb_size):
+                mb = b_perm[start:start + mb_size]
+                loss = critic_loss(net, batch.obs[mb], batch.targets[mb])
+                if not torch.isfinite(loss):
+                    stats.nonfinite = True
+                    return stats
+                self.critic_opt.zero_grad(set_to_none=True)
+                loss.backward()
+                self.critic_opt.step()
+                losses.append(loss.item())
+        stats.critic_loss = float(np.mean(losses))
+
+        # --- then the actor: clipped surrogate + action-bound penalty --------------------
+        mb_size = min(b_size, cfg.actor_minibatch_envs * num_envs)
+        rows = []
+        for _ in range(cfg.actor_epochs):
+            b_perm = torch.randperm(b_size, generator=generator)
+            for start in range(0, b_size, mb_size):
+                mb = b_perm[start:start + mb_size]
+                loss, surr, bound, cf = actor_loss(net, batch.obs[mb], batch.actions[mb], batch.logp[mb],
+                                                   b_adv[mb], cfg)
+                if not torch.isfinite(loss):
+                    stats.nonfinite = True
+                    return stats
+                self.actor_opt.zero_grad(set_to_none=True)
+                loss.backward()
+                self.actor_opt.step()
+                rows.append((loss.item(), surr.item(), bound.item(), cf.item()))
+        stats.actor_loss, stats.surrogate, stats.bound_loss, stats.clip_frac = (float(v) for v in np.mean(rows, 0))
+        if not all(torch.isfinite(p).all() for p in net.parameters()):
+            stats.nonfinite = True
+        return stats
+
+    # --- state (for checkpoints and rollback) -------------------------------------------
+    def state(self) -> dict:
+        return {"net": self.net.state_dict(), "actor_opt": self.actor_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict()}
+
+    def load_state(self, st: dict) -> None:
+        self.net.load_state_dict(st["net"])
+        self.actor_opt.load_state_dict(st["actor_opt"])
+        self.critic_opt.load_state_dict(st["critic_opt"])

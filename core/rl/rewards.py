@@ -1,0 +1,210 @@
+"""Reward models the trainer adds to the task reward: SMP (ensemble or one random timestep), none.
+
+Architecture: the trainer knows only the ``RewardModel`` protocol and a registry of builders
+keyed by ``TrainerConfig.reward``. A builder gets the config and the env and returns a model;
+the model scores a whole rollout's prior windows in one call after collection (as the
+reference does), may learn from them after the PPO update (AMP's discriminator does), and
+saves its state as JSON plus tensors inside the policy checkpoint. AMP and AMP-frozen plug in
+with ``register_reward("amp", builder)`` without touching the trainer.
+"""
+from __future__ import annotations
+
+from typing import Callable, Protocol
+
+import numpy as np
+import torch
+
+from core.errors import ConfigError, MismatchError
+
+
+class RewardModel(Protocol):
+    name: str
+
+    def rewards(self, windows: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
+        """Rewards ``(M,)`` for raw feature windows ``(M, W, C)``, plus scalar stats to log."""
+
+    def after_update(self, windows: np.ndarray) -> dict[str, float]:
+        """Called once per iteration after the PPO update (e.g. train a discriminator)."""
+
+    def state(self) -> tuple[dict, dict[str, torch.Tensor]]:
+        """(JSON-able state, tensors) to store in the checkpoint."""
+
+    def load_state(self, meta: dict, tensors: dict[str, torch.Tensor]) -> None:
+        ...
+
+
+Builder = Callable[..., RewardModel]
+_BUILDERS: dict[str, Builder] = {}
+
+
+def register_reward(name: str) -> Callable[[Builder], Builder]:
+    def deco(fn: Builder) -> Builder:
+        _BUILDERS[name] = fn
+        return fn
+    return deco
+
+
+def reward_names() -> list[str]:
+    return sorted(_BUILDERS)
+
+
+def build_reward(cfg, env) -> RewardModel:
+    try:
+        builder = _BUILDERS[cfg.reward]
+    except KeyError:
+        raise ConfigError(f"unknown reward {cfg.reward!r}; known rewards: {', '.join(reward_names())}") from None
+    return builder(cfg, env)
+
+
+# ==========================================================================================
+class NoReward:
+    """reward = "none": task reward only."""
+
+    name = "none"
+
+    def rewards(self, windows):
+        return np.zeros(len(windows)), {}
+
+    def after_update(self, windows):
+        return {}
+
+    def state(self):
+        return {}, {}
+
+    def load_state(self, meta, tensors):
+        pass
+
+
+@register_reward("none")
+def _build_none(cfg, env) -> RewardModel:
+    return NoReward()
+
+
+# ==========================================================================================
+def load_checked_prior(path: str, env):
+    """Load a prior checkpoint and refuse it (MismatchError) if it was made for another character/layout."""
+    from core.diffusion.checkpoint import load_prior
+    from core.motion.features import feature_layout
+
+    if not path:
+        raise ConfigError("reward 'smp' needs 'prior' (a prior checkpoint) or a 'recipe' that names one")
+    prior = load_prior(path)
+    check_prior_matches(prior, env)
+    return prior
+
+
+def check_prior_matches(prior, env) -> None:
+    from core.motion.features import feature_layout
+
+    want = feature_layout(env.spec)
+    if prior.character_id != env.spec.character_id:
+        raise MismatchError(f"the prior was trained for character {prior.character_id!r}, but the env simulates "
+                            f"{env.spec.character_id!r}; train a prior on this character's motions")
+    prior.layout.check_matches(want)
+    if (prior.window, prior.channels) != (want.window, want.per_frame):
+        raise MismatchError(f"the prior's windows are {prior.window}x{prior.channels}, the env makes "
+                            f"{want.window}x{want.per_frame}")
+
+
+class SMPRewardModel:
+    """The SMP reward (``core.prior.reward.SMPReward``), or the random-single-timestep ablation.
+
+    Ablation: each window gets one timestep drawn uniformly from ``[min K, max K]`` of the
+    ensemble K (so the same noise band, one level instead of three), normalized by a running
+    mean per timestep of all N, with the same exp transform.
+    """
+
+    name = "smp"
+
+    def __init__(self, prior, eps_fn, timesteps: tuple[int, ...] | None, loss_scale: float,
+                 normalizer_samples: float, bf16: bool, random_single_timestep: bool, seed: int,
+                 chunk: int = 4096):
+        from core.prior.reward import SMPReward
+
+        self.inner = SMPReward(prior, eps_fn=eps_fn, timesteps=timesteps, loss_scale=loss_scale,
+                               normalizer_samples=normalizer_samples, chunk=chunk, seed=seed, bf16=bf16)
+        self.random_single = bool(random_single_timestep)
+        n = prior.schedule.num_steps
+        self.mu = np.ones(n)
+        self.count = np.zeros(n)
+        self.rng = np.random.default_rng(seed + 1)
+
+    @property
+    def timesteps(self) -> tuple[int, ...]:
+        return self.inner.timesteps
+
+    def rewards(self, windows):
+        if self.random_single:
+            return self._single(windows)
+        out = self.inner(windows, update=True)
+        stats = {"smp_reward_mean": float(out.rewards.mean()), "smp_reward_std": float(out.rewards.std())}
+        for k, t in enumerate(self.timesteps):
+            stats[f"sds_loss_t{t}"] = float(np.nanmean(out.losses[:, k]))
+        stats["sds_loss_normalized"] = float(np.nanmean(out.normalized))
+        return out.rewards, stats
+
+    def _single(self, windows):
+        from core.diffusion.sds import sds_losses
+
+        inner = self.inner
+        x = inner.prior.normalize(inner._check(windows))
+        lo, hi = min(self.timesteps), max(self.timesteps)
+        ts = self.rng.integers(lo, hi + 1, size=len(x))
+        L = np.zeros(len(x))
+        for t in np.unique(ts):
+            sel = np.flatnonzero(ts == t)
+            L[sel] = sds_losses(inner.prior, x[torch.as_tensor(sel)], (int(t),), eps_fn=inner.eps_fn,
+                                generator=inner.generator, chunk=inner.chunk, bf16=inner.bf16)[:, 0].numpy()
+        finite = np.isfinite(L)
+        norm = L / np.maximum(self.mu[ts], 1e-4)
+        r = np.where(finite, inner.reward_scale * np.exp(-inner.loss_scale * norm), 0.0)
+        if self.count.sum() < inner.normalizer_samples:
+            for t in np.unique(ts[finite]):
+                v = np.abs(L[finite & (ts == t)])
+                total = self.count[t] + len(v)
+                self.mu[t] = (self.mu[t] * self.count[t] + v.sum()) / total
+                self.count[t] = total
+        stats = {"smp_reward_mean": float(r.mean()), "smp_reward_std": float(r.std()),
+                 "sds_loss_single": float(np.nanmean(L)), "sds_loss_normalized": float(np.nanmean(norm))}
+        return r, stats
+
+    def after_update(self, windows):
+        return {}
+
+    def state(self):
+        return {"inner": self.inner.state_dict(), "single_mu": self.mu.tolist(),
+                "single_count": self.count.tolist(), "rng": self.rng.bit_generator.state}, {}
+
+    def load_state(self, meta, tensors):
+        self.inner.load_state_dict(meta["inner"])
+        self.mu = np.asarray(meta["single_mu"], dtype=float)
+        self.count = np.asarray(meta["single_count"], dtype=float)
+        self.rng.bit_generator.state = meta["rng"]
+
+
+def smp_eps_fn(cfg, prior, env):
+    """The ε-function: the recipe's composition if one is given, else a style with CFG."""
+    if cfg.recipe:
+        from core.prior.recipe import Recipe, compile_recipe
+
+        return compile_recipe(Recipe.load(cfg.recipe).root, prior, env.spec)
+    return prior.eps_fn(cfg.style or None, cfg.cfg_weight)
+
+
+def prior_path(cfg) -> str:
+    if cfg.prior:
+        return cfg.prior
+    if cfg.recipe:
+        from core.prior.recipe import Recipe
+
+        return Recipe.load(cfg.recipe).prior
+    return ""
+
+
+@register_reward("smp")
+def _build_smp(cfg, env) -> RewardModel:
+    prior = load_checked_prior(prior_path(cfg), env)
+    ts = tuple(cfg.diffusion_steps) or None
+    return SMPRewardModel(prior, smp_eps_fn(cfg, prior, env), ts, cfg.sds_loss_scale,
+                          cfg.reward_normalizer_samples, cfg.reward_bf16, cfg.random_single_timestep,
+                          seed=cfg.seed + 7919, chunk=cfg.reward_chunk)

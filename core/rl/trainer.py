@@ -1,0 +1,299 @@
+"""The training loop: rollout, one batched prior-reward call, returns, PPO update, logging.
+
+Architecture: ``train(cfg, callback)`` is a library call with no Qt and no printing. Per
+iteration it collects ``rollout_steps`` steps from every env, scores all the rollout's prior
+windows (each ending at the post-step state) in ONE call to the reward model, mixes
+r = w_prior r_prior + w_task r_task, computes GAE/TD(lambda) with the env's terminal flags
+(fall -> 0, timeout -> V(final_obs)), updates PPO, appends a row to ``metrics.jsonl`` and
+calls ``callback(row)``; a False return stops the run (checkpoint written). Checkpoints go to
+the run folder every ``checkpoint_every`` iterations; rerunning with the same ``out``
+resumes from the newest one and continues the iteration count (the envs restart fresh).
+A non-finite update is undone from an in-memory copy of the last good state and logged; the
+run fails after ``max_rollbacks`` in a row. Broken weights are never saved.
+"""
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from core.errors import MismatchError, SMPError
+from core.jobs.run_dir import RunDir
+from core.rl import checkpoint as ckpt
+from core.rl.config import RESUME_SAFE, TrainerConfig
+from core.rl.ppo import PPO, Batch, compute_gae
+from core.rl.rewards import RewardModel, build_reward
+
+Callback = Callable[[dict], bool | None]
+
+
+class TrainingError(SMPError, RuntimeError):
+    """Training cannot go on (e.g. the update stays non-finite after rollbacks)."""
+
+
+@dataclass
+class TrainResult:
+    run_dir: RunDir
+    iteration: int
+    stopped: bool
+    last_metrics: dict | None
+
+
+def build_env(cfg: TrainerConfig, num_envs: int | None = None, seed: int | None = None):
+    from core.sim.vec_env import VecEnv
+
+    return VecEnv(num_envs or cfg.num_envs, task=cfg.task, task_config=cfg.task_config or None,
+                  seed=cfg.seed if seed is None else seed, substeps=cfg.substeps, timestep=1.0 / (30 * cfg.substeps),
+                  num_threads=cfg.threads, episode_seconds=cfg.episode_seconds)
+
+
+def reference_init(cfg: TrainerConfig, env):
+    """An env ``state_init`` for RSI from the config's motion dataset."""
+    from core.motion.library import load_library
+    from core.sim.state_init import reference_states
+
+    lib = load_library(cfg.motion_dataset, env.spec)
+    nq, nv = env.scene.char_nq, env.scene.char_nv
+    return lambda ids, rng: reference_states(lib, rng, len(ids), nq, nv)
+
+
+class EpisodeTracker:
+    """Per-env running sums; collects finished episodes' returns and lengths."""
+
+    def __init__(self, n: int):
+        self.ret = np.zeros(n)
+        self.task = np.zeros(n)
+        self.len = np.zeros(n, dtype=np.int64)
+        self.done_ret: list[float] = []
+        self.done_task: list[float] = []
+        self.done_len: list[int] = []
+
+    def add(self, total: np.ndarray, task: np.ndarray, done: np.ndarray) -> None:
+        self.ret += total
+        self.task += task
+        self.len += 1
+        for i in np.flatnonzero(done):
+            self.done_ret.append(float(self.ret[i]))
+            self.done_task.append(float(self.task[i] / max(self.len[i], 1)))
+            self.done_len.append(int(self.len[i]))
+            self.ret[i] = self.task[i] = self.len[i] = 0
+
+    def pop(self) -> dict:
+        out = {"episodes": len(self.done_len),
+               "mean_return": float(np.mean(self.done_ret)) if self.done_ret else None,
+               "mean_task_return": float(np.mean(self.done_task)) if self.done_task else None,
+               "episode_length": float(np.mean(self.done_len)) if self.done_len else None}
+        self.done_ret, self.done_task, self.done_len = [], [], []
+        return out
+
+
+class Trainer:
+    def __init__(self, cfg: TrainerConfig):
+        self.cfg = cfg
+        torch.set_num_threads(cfg.torch_threads)
+        self.run = RunDir(cfg.out)
+        self.env = build_env(cfg)
+        self.reward_model: RewardModel = build_reward(cfg, self.env)
+        if cfg.state_init == "reference":
+            self.env.state_init = reference_init(cfg, self.env)
+        elif cfg.state_init == "gsi":
+            from core.prior.gsi import GSIBuffer
+
+            inner = self.reward_model.inner
+            self.gsi = GSIBuffer(inner.prior, self.env.spec, self.env.model, eps_fn=inner.eps_fn,
+                                 size=cfg.gsi_size, refresh_count=max(1, cfg.gsi_size // 4), seed=cfg.seed)
+            self.env.state_init = self.gsi
+        self.ppo = PPO(self.env.obs_size, self.env.num_actions, cfg.ppo)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.iteration = 0
+        self.samples = 0
+        self.best_score = -np.inf
+        self.nonfinite_updates = 0
+        self.consecutive_bad = 0
+        self.tracker = EpisodeTracker(self.env.num_envs)
+        self.recipe, self.recipe_hash = self._recipe()
+
+    def _recipe(self):
+        if not self.cfg.recipe:
+            return None, None
+        from core.prior.recipe import Recipe
+
+        r = Recipe.load(self.cfg.recipe)
+        return r.to_dict(), r.content_hash()
+
+    # --- checkpoints -------------------------------------------------------------------
+    def header(self) -> dict:
+        meta, _ = self.reward_model.state()
+        return {"iteration": self.iteration, "samples": self.samples, "config": self.cfg.to_dict(),
+                "obs_size": self.env.obs_size, "act_size": self.env.num_actions, "task": self.cfg.task,
+                "reward_state": meta, "env_rng": self.env._rng.bit_generator.state,
+                "recipe": self.recipe, "recipe_hash": self.recipe_hash, "best_score": self.best_score,
+                "nonfinite_updates": self.nonfinite_updates, "saved_at": time.time()}
+
+    def save(self, score: float | None) -> None:
+        if not all(torch.isfinite(v).all() for v in self.ppo.net.state_dict().values() if v.is_floating_point()):
+            self.run.log(f"iteration {self.iteration}: weights are not finite; checkpoint NOT written")
+            return
+        _, tensors = self.reward_model.state()
+        is_best = score is not None and score > self.best_score
+        if is_best:
+            self.best_score = float(score)
+        path = self.run.checkpoint_path(self.iteration)
+        ckpt.save_checkpoint(path, self.ppo.state(), self.header(), self.gen.get_state(), tensors)
+        if is_best:
+            ckpt.save_checkpoint(self.run.best_path, self.ppo.state(), self.header(), self.gen.get_state(), tensors)
+        self.run.prune_checkpoints(self.cfg.keep_checkpoints)
+        self.run.event("checkpoint_written", iteration=self.iteration, path=str(path), best=is_best)
+
+    def resume(self, path) -> None:
+        header, st, rng, tensors = ckpt.load_checkpoint(path)
+        old = {k: v for k, v in header["config"].items() if k not in RESUME_SAFE}
+        new = {k: v for k, v in self.cfg.to_dict().items() if k not in RESUME_SAFE}
+        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        if diff:
+            raise MismatchError(f"{self.run.path} holds a run with different settings ({', '.join(diff)}); "
+                                f"use another 'out' folder to start a new run, or restore those settings to resume")
+        self.ppo.load_state(st)
+        self.gen.set_state(rng)
+        self.reward_model.load_state(header["reward_state"], tensors)
+        self.env._rng.bit_generator.state = header["env_rng"]
+        self.iteration, self.samples = int(header["iteration"]), int(header["samples"])
+        self.best_score = float(header["best_score"]) if header.get("best_score") is not None else -np.inf
+        self.nonfinite_updates = int(header.get("nonfinite_updates", 0))
+        self.run.truncate_metrics(self.iteration)
+        self.run.event("resumed", iteration=self.iteration, checkpoint=str(path))
+
+    # --- one iteration -----------------------------------------------------------------
+    def rollout(self, obs: np.ndarray):
+        T, N = self.cfg.rollout_steps, self.env.num_envs
+        net = self.ppo.net
+        b_obs = torch.zeros((T, N, self.env.obs_size))
+        b_act = torch.zeros((T, N, self.env.num_actions))
+        b_logp, b_val = torch.zeros((T, N)), torch.zeros((T, N))
+        r_task = np.zeros((T, N))
+        term, trunc = np.zeros((T, N), dtype=bool), np.zeros((T, N), dtype=bool)
+        windows = np.zeros((T, N) + tuple(self.env.history.windows().shape[1:]), dtype=np.float32)
+        final_obs = {}
+        falls = 0
+        for t in range(T):
+            o = torch.as_tensor(obs)
+            a, logp, v = net.act(o, generator=self.gen)
+            obs, r, te, tr, info = self.env.step(a.numpy())
+            b_obs[t], b_act[t], b_logp[t], b_val[t] = o, a, logp, v
+            r_task[t], windows[t] = r, info["windows"]
+            term[t] = te | info["nonfinite"]  # a blown-up state is not worth bootstrapping
+            trunc[t] = tr & ~info["nonfinite"]
+            falls += int(info["fall"].sum())
+            if trunc[t].any():
+                final_obs[t] = (np.flatnonzero(trunc[t]), info["final_obs"][trunc[t]])
+        with torch.no_grad():
+            last_v = net.value(torch.as_tensor(obs))
+            next_v = torch.cat([b_val[1:], last_v[None]], 0)
+            for t, (ids, fo) in final_obs.items():
+                next_v[t, torch.as_tensor(ids)] = net.value(torch.as_tensor(fo))
+        next_v[torch.as_tensor(term)] = 0.0
+        roll = dict(obs=b_obs, act=b_act, logp=b_logp, val=b_val, next_v=next_v, r_task=r_task,
+                    term=term, trunc=trunc, windows=windows, falls=falls)
+        return obs, roll
+
+    def iterate(self, obs: np.ndarray) -> tuple[np.ndarray, dict]:
+        cfg, T, N = self.cfg, self.cfg.rollout_steps, self.env.num_envs
+        t0 = time.perf_counter()
+        obs, roll = self.rollout(obs)
+        t1 = time.perf_counter()
+        flat_w = roll["windows"].reshape((T * N,) + roll["windows"].shape[2:])
+        r_prior, prior_stats = self.reward_model.rewards(flat_w)
+        r_prior = np.asarray(r_prior, dtype=np.float64).reshape(T, N)
+        t2 = time.perf_counter()
+        total = cfg.prior_weight * r_prior + cfg.task_weight * roll["r_task"]
+        for t in range(T):
+            self.tracker.add(total[t], roll["r_task"][t], roll["term"][t] | roll["trunc"][t])
+        rewards = torch.as_tensor(total, dtype=torch.float32)
+        dones = torch.as_tensor(roll["term"] | roll["trunc"], dtype=torch.float32)
+        adv, targets = compute_gae(rewards, roll["val"], roll["next_v"], dones, cfg.ppo.gamma, cfg.ppo.lam)
+        batch = Batch(obs=roll["obs"].reshape(T * N, -1), actions=roll["act"].reshape(T * N, -1),
+                      logp=roll["logp"].reshape(-1), advantages=adv.reshape(-1), targets=targets.reshape(-1))
+        snapshot = copy.deepcopy(self.ppo.state())
+        finite_inputs = bool(torch.isfinite(batch.advantages).all() and torch.isfinite(batch.targets).all())
+        stats = self.ppo.update(batch, N, self.gen) if finite_inputs else None
+        bad = stats is None or stats.nonfinite
+        if bad:
+            self.ppo.load_state(snapshot)
+            self.nonfinite_updates += 1
+            self.consecutive_bad += 1
+            self.run.event("nonfinite_update", iteration=self.iteration + 1, rolled_back=True,
+                           consecutive=self.consecutive_bad)
+            if self.consecutive_bad > cfg.max_rollbacks:
+                raise TrainingError(f"the PPO update was non-finite {self.consecutive_bad} times in a row "
+                                    f"(iteration {self.iteration + 1}); lower the learning rates or check the rewards")
+        else:
+            self.consecutive_bad = 0
+            self.ppo.net.obs_norm.update(batch.obs)
+        post = self.reward_model.after_update(flat_w)
+        t3 = time.perf_counter()
+        self.iteration += 1
+        self.samples += T * N
+        if cfg.state_init == "gsi" and self.iteration % cfg.gsi_every == 0:
+            self.gsi.refresh()
+        row = {"iteration": self.iteration, "samples": self.samples, "sps": T * N / (t3 - t0),
+               "time_rollout": t1 - t0, "time_reward": t2 - t1, "time_update": t3 - t2,
+               **self.tracker.pop(),
+               "reward_total_mean": float(total.mean()), "reward_task_mean": float(roll["r_task"].mean()),
+               "reward_prior_mean": float(r_prior.mean()), "reward_prior_std": float(r_prior.std()),
+               **prior_stats, **post, "falls": roll["falls"],
+               "critic_loss": None if bad else stats.critic_loss, "actor_loss": None if bad else stats.actor_loss,
+               "surrogate": None if bad else stats.surrogate, "bound_loss": None if bad else stats.bound_loss,
+               "clip_frac": None if bad else stats.clip_frac, "update_skipped": bad,
+               "nonfinite_updates": self.nonfinite_updates, "nonfinite_env_resets": int(self.env.nonfinite_resets),
+               "nonfinite_rewards": int((~np.isfinite(r_prior)).sum())}
+        return obs, row
+
+    def score(self, row: dict) -> float:
+        """What ``best`` ranks by: mean per-step task reward, or the prior reward without a task."""
+        return row["reward_task_mean"] if self.cfg.task_weight > 0 else row["reward_prior_mean"]
+
+    # --- the loop ----------------------------------------------------------------------
+    def run_loop(self, callback: Callback | None = None) -> TrainResult:
+        cfg = self.cfg
+        self.run.create()
+        latest = self.run.latest_checkpoint()
+        if latest is not None:
+            self.resume(latest)
+        else:
+            for f in (self.run.metrics_file,):
+                f.unlink(missing_ok=True)
+        self.run.write_spec({"config": cfg.to_dict(), "obs_size": self.env.obs_size,
+                             "act_size": self.env.num_actions, "recipe_hash": self.recipe_hash,
+                             "torch": torch.__version__})
+        self.run.event("started", iteration=self.iteration, target=cfg.iterations)
+        obs, _ = self.env.reset()  # fresh envs; a resumed run continues the env RNG it saved
+        row, stopped = None, False
+        try:
+            while self.iteration < cfg.iterations:
+                obs, row = self.iterate(obs)
+                self.run.append_metrics(row)
+                self.run.log(f"iter {row['iteration']} samples {row['samples']} sps {row['sps']:.0f} "
+                             f"reward {row['reward_total_mean']:.4f} task {row['reward_task_mean']:.4f}")
+                go = callback(row) if callback is not None else True
+                stopped = go is False
+                if stopped or self.iteration % cfg.checkpoint_every == 0 or self.iteration >= cfg.iterations:
+                    if not row["update_skipped"]:
+                        self.save(self.score(row))
+                if stopped:
+                    break
+        except BaseException as exc:
+            self.run.event("failed", iteration=self.iteration, message=f"{type(exc).__name__}: {exc}")
+            raise
+        finally:
+            self.env.close()
+        self.run.event("finished", iteration=self.iteration, reason="stopped" if stopped else "completed")
+        return TrainResult(self.run, self.iteration, stopped, row)
+
+
+def train(cfg: TrainerConfig, callback: Callback | None = None) -> TrainResult:
+    """Train (or resume) the run in ``cfg.out``; ``callback(metrics_row) -> False`` stops it."""
+    return Trainer(cfg).run_loop(callback)

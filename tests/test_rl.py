@@ -1,0 +1,365 @@
+"""PPO trainer: end to end with a tiny prior, resume, learning checks, refusals, NaN rollback."""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from core.errors import ConfigError, MismatchError
+from core.jobs.run_dir import RunDir
+from core.rl import ppo as P
+from core.rl.checkpoint import load_checkpoint, load_policy
+from core.rl.config import TrainerConfig, load_trainer_config
+from core.rl.trainer import TrainingError, train
+
+TINY_PPO = dict(actor_hidden=[32, 32], critic_hidden=[32, 32])
+
+
+def _save_tiny_prior(path, character_id=None):
+    from core.character.humanoid import humanoid
+    from core.diffusion.checkpoint import save_prior
+    from core.diffusion.denoiser import Denoiser, DenoiserConfig
+    from core.diffusion.schedule import NoiseSchedule
+    from core.motion.features import FeatureNormalizer, feature_layout
+
+    torch.manual_seed(0)
+    layout = feature_layout(humanoid())
+    if character_id:
+        layout = dataclasses.replace(layout, character_id=character_id)
+    net = Denoiser(DenoiserConfig(width=32, layers=1, heads=2, mlp_ratio=2, time_channels=32)).eval()
+    norm = FeatureNormalizer(mean=np.zeros(114), std=np.ones(114))
+    return save_prior(path, model=net, ema=net, normalizer=norm, layout=layout, schedule=NoiseSchedule(50),
+                      styles=[], data_summary={}, step=0)
+
+
+@pytest.fixture(scope="module")
+def tiny_prior(tmp_path_factory):
+    return str(_save_tiny_prior(tmp_path_factory.mktemp("prior") / "prior.safetensors"))
+
+
+def _cfg(out, **kw) -> TrainerConfig:
+    base = dict(out=str(out), task="target_speed", num_envs=8, rollout_steps=16, iterations=2,
+                checkpoint_every=1, threads=1, ppo=dict(TINY_PPO))  # 1 thread: fast on a busy 2-core box
+    base.update(kw)
+    return TrainerConfig(**base)
+
+
+# --- end to end ----------------------------------------------------------------------------
+def test_smp_training_end_to_end_and_resume(tmp_path, tiny_prior):
+    cfg = _cfg(tmp_path / "run", prior=tiny_prior)
+    seen = []
+    res = train(cfg, callback=lambda row: seen.append(row) or True)
+    assert res.iteration == 2 and [r["iteration"] for r in seen] == [1, 2]
+    run = RunDir(cfg.out)
+    rows = run.metrics()
+    assert [r["iteration"] for r in rows] == [1, 2]
+    for r in rows:
+        for k in ("sps", "reward_total_mean", "reward_prior_mean", "critic_loss", "actor_loss", "sds_loss_t22"):
+            assert np.isfinite(r[k]), k
+        assert 0 < r["reward_prior_mean"] <= 1 and r["samples"] == r["iteration"] * 128
+    assert [e["event"] for e in run.events()][0] == "started" and run.status() == "finished"
+    assert run.read_spec()["config"]["prior_weight"] == 0.5
+    header, st, _, _ = load_checkpoint(run.latest_checkpoint())
+    assert header["iteration"] == 2 and header["reward_state"]["inner"]["count"] == 2 * 128
+    net, _ = load_policy(run.latest_checkpoint())
+    assert all(torch.isfinite(v).all() for v in net.state_dict().values())
+
+    # Rerun the same command with more iterations: continues at 3.
+    res2 = train(dataclasses.replace(cfg, iterations=4), callback=lambda row: seen.append(row) or True)
+    assert res2.iteration == 4 and [r["iteration"] for r in seen[2:]] == [3, 4]
+    assert [r["iteration"] for r in run.metrics()] == [1, 2, 3, 4]
+    assert "resumed" in [e["event"] for e in run.events()]
+    mu = load_checkpoint(run.latest_checkpoint())[0]["reward_state"]["inner"]
+    assert mu["count"] == 4 * 128  # the reward normalizer carried over
+    assert [i for i, _ in run.list_checkpoints()] == [2, 3, 4]  # keep_checkpoints = 3
+    assert run.best_path.exists()
+
+    # A different setting in the same folder is refused, naming it.
+    with pytest.raises(MismatchError, match="num_envs"):
+        train(dataclasses.replace(cfg, iterations=5, num_envs=4))
+
+
+def test_stop_from_callback_writes_checkpoint(tmp_path):
+    cfg = _cfg(tmp_path / "run", reward="none", iterations=10, checkpoint_every=100)
+    res = train(cfg, callback=lambda row: False)
+    assert res.stopped and res.iteration == 1
+    assert RunDir(cfg.out).latest_checkpoint().name == "iter_000001.safetensors"
+
+
+def test_random_single_timestep_ablation(tmp_path, tiny_prior):
+    cfg = _cfg(tmp_path / "run", prior=tiny_prior, iterations=1, random_single_timestep=True)
+    row = train(cfg).last_metrics
+    assert np.isfinite(row["sds_loss_single"]) and 0 < row["smp_reward_mean"] <= 1
+
+
+# --- refusals ------------------------------------------------------------------------------
+def test_bad_config_keys_are_named(tmp_path):
+    p = tmp_path / "x.toml"
+    p.write_text('task = "target_speed"\nnum_envz = 4\n')
+    with pytest.raises(ConfigError, match="num_envz"):
+        load_trainer_config(p)
+    p.write_text('[ppo]\nactor_lr = 1e-4\nclipp = 0.2\n')
+    with pytest.raises(ConfigError, match="ppo.clipp"):
+        load_trainer_config(p)
+    with pytest.raises(ConfigError, match="bogus"):
+        load_trainer_config(None, ["bogus=1"])
+    cfg = load_trainer_config(None, ["iterations=7", "ppo.actor_lr=3e-4", "task=imitation", "reward=none"])
+    assert cfg.iterations == 7 and cfg.ppo.actor_lr == 3e-4 and cfg.task_weight == 1.0
+    with pytest.raises(ConfigError, match="unknown reward 'amp2'"):
+        train(_cfg(tmp_path / "r", reward="amp2"))
+
+
+def test_prior_for_another_character_is_refused(tmp_path):
+    other = _save_tiny_prior(tmp_path / "other.safetensors", character_id="robot_v9")
+    with pytest.raises(MismatchError, match="robot_v9"):
+        train(_cfg(tmp_path / "run", prior=str(other)))
+
+
+# --- non-finite update ---------------------------------------------------------------------
+def test_nan_loss_is_skipped_and_rolled_back(tmp_path, monkeypatch):
+    cfg = _cfg(tmp_path / "run", reward="none", iterations=3)
+    real = P.actor_loss
+    calls = {"n": 0}
+    states = {}
+
+    def poisoned(net, *a, **k):
+        loss, surr, bound, cf = real(net, *a, **k)
+        calls["n"] += 1
+        if calls["n"] == 3:  # inside iteration 1's actor epochs, after some real steps
+            return loss * float("nan"), surr, bound, cf
+        return loss, surr, bound, cf
+
+    monkeypatch.setattr(P, "actor_loss", poisoned)
+
+    def cb(row):
+        states[row["iteration"]] = row
+        return True
+
+    res = train(cfg, callback=cb)
+    assert res.iteration == 3
+    assert states[1]["update_skipped"] and states[1]["nonfinite_updates"] == 1
+    assert not states[2]["update_skipped"] and np.isfinite(states[2]["actor_loss"])
+    run = RunDir(cfg.out)
+    assert any(e["event"] == "nonfinite_update" for e in run.events())
+    assert [i for i, _ in run.list_checkpoints()] == [2, 3]  # no checkpoint of the skipped iteration
+    net, _ = load_policy(run.latest_checkpoint())
+    assert all(torch.isfinite(v).all() for v in net.state_dict().values())
+
+    monkeypatch.setattr(P, "actor_loss", lambda *a, **k: (torch.tensor(float("nan")),) * 4)
+    with pytest.raises(TrainingError, match="non-finite"):
+        train(dataclasses.replace(cfg, out=str(tmp_path / "run2"), max_rollbacks=1))
+    assert RunDir(tmp_path / "run2").status() == "failed"
+
+
+# --- PPO math and learning -----------------------------------------------------------------
+def test_gae_by_hand():
+    r = torch.tensor([[1.0], [1.0], [1.0]])
+    v = torch.tensor([[0.5], [0.5], [0.5]])
+    nv = torch.tensor([[0.5], [0.0], [2.0]])  # step 1 fell (0); step 2 timed out (bootstrap 2.0)
+    d = torch.tensor([[0.0], [1.0], [1.0]])
+    adv, tgt = P.compute_gae(r, v, nv, d, gamma=0.9, lam=0.5)
+    a2 = 1 + 0.9 * 2.0 - 0.5
+    a1 = 1 + 0.0 - 0.5
+    a0 = (1 + 0.9 * 0.5 - 0.5) + 0.45 * a1
+    torch.testing.assert_close(adv[:, 0], torch.tensor([a0, a1, a2]))
+    torch.testing.assert_close(tgt, adv + v)
+
+
+def test_obs_normalizer_matches_numpy():
+    x = torch.randn(1000, 5, dtype=torch.float64) * 3 + 2
+    n = P.ObsNormalizer(5)
+    n.update(x[:300].float())
+    n.update(x[300:].float())
+    np.testing.assert_allclose(n.mean.numpy(), x.mean(0).numpy(), rtol=1e-5)
+    np.testing.assert_allclose(n.var.numpy(), x.var(0, unbiased=False).numpy(), rtol=1e-4)
+
+
+def test_ppo_learns_a_point_mass_task():
+    """obs = position x, action = velocity; reward exp(-x^2). Can fail: asserts a clear margin."""
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    cfg = P.PPOConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), action_std=0.3, actor_lr=1e-3, critic_lr=1e-3)
+    agent = P.PPO(1, 1, cfg)
+    g = torch.Generator().manual_seed(0)
+    N, T = 64, 32
+
+    def rollout():
+        x = torch.rand(N, generator=g) * 4 - 2
+        obs, acts, logps, vals, rews = [], [], [], [], []
+        for _ in range(T):
+            o = x[:, None].clone()
+            a, lp, v = agent.net.act(o, generator=g)
+            x = (x + 0.2 * a[:, 0].clamp(-1, 1)).clamp(-3, 3)
+            obs.append(o), acts.append(a), logps.append(lp), vals.append(v), rews.append(torch.exp(-x ** 2))
+        with torch.no_grad():
+            last = agent.net.value(x[:, None])
+        vals_t = torch.stack(vals)
+        nv = torch.cat([vals_t[1:], last[None]])
+        dones = torch.zeros(T, N)
+        dones[-1] = 1.0  # timeout: bootstrap from the last value
+        adv, tgt = P.compute_gae(torch.stack(rews), vals_t, nv, dones, cfg.gamma, cfg.lam)
+        b = P.Batch(torch.cat(obs), torch.cat(acts), torch.cat(logps), adv.reshape(-1), tgt.reshape(-1))
+        return b, torch.stack(rews).mean().item()
+
+    first = [rollout()[1] for _ in range(3)]
+    for _ in range(25):
+        b, _ = rollout()
+        agent.net.obs_norm.update(b.obs)
+        assert not agent.update(b, N, g).nonfinite
+    last = [rollout()[1] for _ in range(3)]
+    assert np.mean(last) > np.mean(first) + 0.2, (first, last)
+
+
+def test_trainer_learns_a_directly_controllable_task(tmp_path, monkeypatch):
+    """A test task rewarding the right hand's height above the root: a few iterations must raise it."""
+    from core.tasks import registry
+    from core.tasks.base import Task
+
+    class HandUp(Task):
+        name = "test_hand_up"
+        episode_seconds = 2.0
+
+        def reward(self, frame):
+            h = frame.body_pos[:, 5, 2] - frame.body_pos[:, 0, 2]  # right_hand over pelvis
+            return np.clip(0.5 + h, 0.0, 1.0)
+
+    monkeypatch.setitem(registry._TASKS, "test_hand_up", HandUp)
+    rows = []
+    cfg = _cfg(tmp_path / "run", task="test_hand_up", reward="none", num_envs=16, iterations=20,
+               checkpoint_every=100, ppo=dict(TINY_PPO, action_std=0.2, actor_lr=3e-3, critic_lr=3e-3))
+    train(cfg, callback=lambda r: rows.append(r["reward_task_mean"]) or True)
+    # Measured over 3 seeds: 0.68 -> 0.82..0.85; a learner that does nothing stays near 0.70.
+    assert np.mean(rows[-3:]) > np.mean(rows[:2]) + 0.08, rows
+
+
+# --- run folder and DTW --------------------------------------------------------------------
+def test_run_dir_ignores_torn_lines(tmp_path):
+    run = RunDir(tmp_path)
+    run.append_metrics({"iteration": 1, "x": float("nan")})
+    with open(run.metrics_file, "a") as f:
+        f.write('{"iteration": 2, "x"')
+    assert run.metrics() == [{"iteration": 1, "x": None}]
+    run.truncate_metrics(0)
+    assert run.metrics() == []
+    with pytest.raises(ValueError, match="unknown event"):
+        run.event("exploded")
+
+
+def test_dtw_known_sequences():
+    from core.rl.dtw import dtw, dtw_mean_cost
+
+    a = np.array([0.0, 1.0, 2.0, 3.0])
+    b = np.array([0.0, 0.0, 1.0, 2.0, 2.0, 3.0])
+    cost = np.abs(a[:, None] - b[None, :])
+    total, path = dtw(cost)
+    assert total == 0.0 and path[0] == (0, 0) and path[-1] == (3, 5)
+    assert all(i2 - i1 in (0, 1) and j2 - j1 in (0, 1) for (i1, j1), (i2, j2) in zip(path, path[1:]))
+    c = np.abs(np.array([0.0, 1.0])[:, None] - np.array([1.0, 1.0])[None, :])
+    assert dtw(c)[0] == 1.0 and dtw_mean_cost(c) in (pytest.approx(0.5), pytest.approx(1 / 3))  # tied paths
+    # Subsequence: [5, 6] is found inside [0, 5, 6, 9] at zero cost.
+    c = np.abs(np.array([5.0, 6.0])[:, None] - np.array([0.0, 5.0, 6.0, 9.0])[None, :])
+    total, path = dtw(c, subsequence=True)
+    assert total == 0.0 and path == [(0, 1), (1, 2)]
+
+
+def test_tracking_error_of_a_clip_against_itself_is_zero():
+    from core.character.humanoid import humanoid
+    from core.rl.dtw import tracking_error
+
+    spec = humanoid()
+    rng = np.random.default_rng(0)
+    T, B = 40, spec.num_bodies
+    pos = rng.normal(size=(T, B, 3))
+    rot = np.tile([1.0, 0, 0, 0], (T, B, 1))
+    shifted = pos + np.array([3.0, -2.0, 0.0])  # translation does not count
+    assert tracking_error(shifted[7:30], rot[7:30], pos, rot) == pytest.approx(0.0, abs=1e-9)
+    assert tracking_error(pos, rot, pos + rng.normal(size=pos.shape) * 0.1, rot) > 0.01
+
+
+# --- evaluation and the CLI entry ----------------------------------------------------------
+def test_evaluate_imitation_with_dtw(tmp_path):
+    from core.rl.evaluate import evaluate
+
+    ds = tmp_path / "walk.toml"
+    ds.write_text('name = "walk"\n[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\n')
+    cfg = _cfg(tmp_path / "run", task="imitation", reward="none", iterations=1, state_init="reference",
+               motion_dataset=str(ds), episode_seconds=1.0)
+    train(cfg)
+    out = evaluate(cfg.out, episodes=4, num_envs=2, dtw_envs=2)
+    assert out["episodes"] >= 4 and 0 < out["episode_length"] <= 30
+    assert out["normalized_task_return"] == 0.0  # imitation: only the prior rewards
+    assert out["dtw_position_error"] is not None and 0 < out["dtw_position_error"] < 1.0
+    assert json.loads((tmp_path / "run" / "eval.json").read_text())["episodes"] == out["episodes"]
+
+
+def test_evaluate_getup_reports_success(tmp_path):
+    from core.rl.evaluate import evaluate
+
+    cfg = _cfg(tmp_path / "run", task="getup", reward="none", iterations=1, episode_seconds=0.5,
+               task_config={"fallen_count": 8})
+    train(cfg)
+    out = evaluate(cfg.out, episodes=4, num_envs=4)
+    assert out["success_rate"] is not None and 0 <= out["success_rate"] <= 1
+    assert 0 <= out["normalized_task_return"] <= 1
+
+
+def test_train_main_cli(tmp_path, capsys):
+    from core.rl.cli import eval_main, train_main
+
+    p = tmp_path / "exp.toml"
+    p.write_text(f'out = "{tmp_path / "run"}"\ntask = "target_speed"\nreward = "none"\nnum_envs = 4\n'
+                 f'rollout_steps = 8\niterations = 1\nthreads = 1\n[ppo]\nactor_hidden = [16]\ncritic_hidden = [16]\n')
+    assert train_main(p, ["iterations=2"]) == 0
+    assert [r["iteration"] for r in RunDir(tmp_path / "run").metrics()] == [1, 2]
+    assert train_main(p, ["num_envz=3"]) == 2
+    assert "num_envz" in capsys.readouterr().err
+    assert eval_main(tmp_path / "run", episodes=2) == 0
+
+
+def test_kill_9_then_rerun_resumes(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time as _time
+
+    from core.rl.cli import train_main
+
+    out = tmp_path / "run"
+    p = tmp_path / "exp.toml"
+    p.write_text(f'out = "{out}"\ntask = "target_speed"\nreward = "none"\nnum_envs = 4\nrollout_steps = 8\n'
+                 f'iterations = 1000\ncheckpoint_every = 2\nthreads = 1\n[ppo]\nactor_hidden = [16]\ncritic_hidden = [16]\n')
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    proc = subprocess.Popen([sys.executable, "-m", "core.rl.cli", str(p)], cwd=root,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = RunDir(out)
+    try:
+        deadline = _time.time() + 60
+        while _time.time() < deadline and len(run.list_checkpoints()) < 2:
+            _time.sleep(0.1)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    last = run.list_checkpoints()[-1][0]
+    assert last >= 4 and run.status() == "running"  # killed: no finished event
+    assert train_main(p, [f"iterations={last + 2}"]) == 0
+    its = [r["iteration"] for r in run.metrics()]
+    assert its == list(range(1, last + 3))
+    assert run.status() == "finished"
+
+
+def test_experiment_configs_load():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent / "resources" / "experiments"
+    files = sorted(root.glob("*.toml"))
+    assert len(files) >= 8
+    for f in files:
+        cfg = load_trainer_config(f)
+        assert cfg.task and cfg.out.startswith("runs/train/")
+        if cfg.motion_dataset:
+            assert Path(cfg.motion_dataset).is_file(), f
+    assert load_trainer_config(root / "ablation_run_single_timestep.toml").random_single_timestep

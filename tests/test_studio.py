@@ -1,0 +1,188 @@
+"""The studio window (needs an X display for the GL viewer): docks, menus, playback, layout
+persistence, motion errors, and a trained checkpoint played with live reward plots."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from PySide6.QtCore import QSettings, Qt
+from PySide6.QtWidgets import QMessageBox
+
+pytestmark = pytest.mark.gl
+
+
+@pytest.fixture
+def settings_path(tmp_path):
+    return tmp_path / "studio.ini"
+
+
+@pytest.fixture
+def make(qtbot, tmp_path, settings_path):
+    from app.studio import make_window, studio_settings
+
+    windows = []
+
+    def _make():
+        w = make_window(studio_settings(settings_path), tmp_path / "runs")
+        qtbot.addWidget(w)
+        windows.append(w)
+        return w
+
+    yield _make
+    for w in windows:
+        w.close()
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A real (tiny) SMP training run: random-weight prior with two styles, 2 envs, 2 iterations."""
+    from core.character.humanoid import humanoid
+    from core.diffusion.checkpoint import save_prior
+    from core.diffusion.denoiser import Denoiser, DenoiserConfig
+    from core.diffusion.schedule import NoiseSchedule
+    from core.motion.features import FeatureNormalizer, feature_layout
+    from core.rl.config import TrainerConfig
+    from core.rl.trainer import train
+
+    root = tmp_path_factory.mktemp("studio_run")
+    torch.manual_seed(0)
+    cfg = DenoiserConfig(width=32, layers=1, heads=2, mlp_ratio=2, num_styles=2, time_channels=32)
+    net = Denoiser(cfg).eval()
+    norm = FeatureNormalizer(mean=np.zeros(114), std=np.ones(114))
+    prior = save_prior(root / "prior", model=net, ema=net, normalizer=norm, layout=feature_layout(humanoid()),
+                       schedule=NoiseSchedule(50), styles=["happy", "sad"], data_summary={}, step=0)
+    run = root / "runs" / "tiny"
+    train(TrainerConfig(out=str(run), task="target_speed", reward="smp", prior=str(prior), style="happy",
+                        num_envs=2, rollout_steps=8, iterations=2, checkpoint_every=1, threads=1,
+                        ppo={"actor_hidden": [32], "critic_hidden": [32]}))
+    return run, prior
+
+
+def test_window_plays_walk_with_docks_menus_and_keys(qtbot, make):
+    from app.studio import load_default_clip
+
+    w = make()
+    assert set(w.docks) == {"Motions", "Checkpoints", "Prior editor", "Plots", "Training queue"}
+    menus = [a.text() for a in w.menuBar().actions()]
+    assert menus == ["&File", "&Playback", "&View", "&Help"]
+    view_menu = w.menuBar().actions()[2].menu()
+    assert [a.text() for a in view_menu.actions() if a.text()][:5] == list(w.docks)
+    assert w.centralWidget() is w.view
+    assert load_default_clip(w) and w.player.motion is not None
+    w.show()
+    qtbot.waitExposed(w)
+    t0 = w.player.time
+    qtbot.waitUntil(lambda: w.player.time > t0 + 0.2, timeout=5000)
+    qtbot.waitUntil(lambda: w.view.frames_per_second() > 0, timeout=5000)
+    assert "walk" in w.time_label.text()
+    w.activateWindow()
+    qtbot.waitUntil(w.isActiveWindow, timeout=5000)
+    qtbot.keyClick(w.view, Qt.Key.Key_Space)
+    assert not w.player.playing
+    t = w.player.time
+    qtbot.keyClick(w.view, Qt.Key.Key_Right)
+    assert w.player.time == pytest.approx(t + w.player.frame_dt)
+    qtbot.keyClick(w.view, Qt.Key.Key_S)
+    assert w.player.slow
+    qtbot.keyClick(w.view, Qt.Key.Key_T)
+    assert not w.view.is_tracking() and not w.track_action.isChecked()
+
+
+def test_layout_persists_and_resets(qtbot, make, settings_path):
+    w = make()
+    w.show()
+    qtbot.waitExposed(w)
+    w.docks["Prior editor"].toggleViewAction().trigger()
+    assert not w.docks["Prior editor"].isVisible()
+    w.close()
+    assert QSettings(str(settings_path), QSettings.Format.IniFormat).value("window/state") is not None
+    w2 = make()
+    w2.show()
+    qtbot.waitExposed(w2)
+    assert not w2.docks["Prior editor"].isVisible()
+    w2.reset_layout_action.trigger()
+    assert all(d.isVisible() for d in w2.docks.values() if not w2.tabifiedDockWidgets(d)) \
+        and w2.docks["Prior editor"].isVisible()
+
+
+def test_bad_bvh_shows_the_reason_and_the_studio_goes_on(qtbot, make, tmp_path):
+    from app.studio import load_default_clip
+
+    w = make()
+    load_default_clip(w)
+    w.show()
+    qtbot.waitExposed(w)
+    walk = w.player.motion
+    bad = tmp_path / "odd.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+                   " End Site\n {\n OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 1\nFrame Time: 0.033\n0 0 0\n")
+    assert w.motions.import_file(bad) is False
+    assert "odd.bvh" in w.last_error and "retarget map" in w.last_error
+    assert w.player.motion is walk
+    t0 = w.player.time
+    qtbot.waitUntil(lambda: w.player.time > t0, timeout=5000)  # still playing
+    for box in w.findChildren(QMessageBox):
+        box.close()
+
+
+def test_checkpoint_browser_plays_a_policy_with_live_rewards(qtbot, make, tiny_run):
+    run, _ = tiny_run
+    w = make()
+    w.checkpoints.set_root(run.parent)
+    items = w.checkpoints.checkpoint_items()
+    labels = [i.text(0) for i in items]
+    assert "iter 2" in labels and "iter 1" in labels
+    top = w.checkpoints.tree.topLevelItem(0)
+    assert top.text(1) == "finished" and top.text(2) == "2"
+    w.show()
+    qtbot.waitExposed(w)
+    with qtbot.waitSignal(w.checkpoints.play_requested):
+        w.checkpoints._on_activated(items[labels.index("iter 2")])
+    assert w.policy is not None and w.policy.timesteps
+    qtbot.waitUntil(lambda: w.policy.steps >= 10, timeout=20000)
+    w.plots.reward_plot.redraw()
+    w.plots.loss_plot.redraw()
+    assert w.plots.reward_plot.curve_names() == ["r_smp", "r_task", "total"]
+    assert w.plots.loss_plot.curve_names() == [f"L(t={t})" for t in w.policy.timesteps]
+    _, y = w.plots.reward_plot.buffer.get("r_smp")
+    assert np.isfinite(y).all() and ((y >= 0) & (y <= 1)).all()
+    qpos = w.policy.qpos()
+    assert np.isfinite(qpos).all()
+    w.stop_policy_action.trigger()
+    assert w.policy is None
+
+    w.checkpoints.tree.setCurrentItem(top)
+    w.checkpoints.curves_button.click()
+    assert str(run) in w.plots.runs() and "tiny" in w.plots.curves.curve_names()
+
+
+def test_a_broken_checkpoint_is_a_message_not_a_crash(qtbot, make, tmp_path):
+    w = make()
+    bad = tmp_path / "iter_000001.safetensors"
+    bad.write_bytes(b"not a checkpoint")
+    assert w.play_checkpoint(str(bad)) is False
+    assert "not a policy checkpoint" in w.last_error and w.policy is None
+    for box in w.findChildren(QMessageBox):
+        box.close()
+
+
+def test_prior_editor_reads_styles_and_its_recipe_compiles(qtbot, make, tiny_run, tmp_path):
+    from core.character.humanoid import humanoid
+    from core.diffusion.checkpoint import load_prior
+    from core.prior.recipe import Recipe, compile_recipe
+
+    _, prior = tiny_run
+    w = make()
+    ed = w.prior_editor
+    assert ed.set_prior(str(prior)) and ed.styles == ["happy", "sad"]
+    ed.mode_masked.setChecked(True)
+    ed.preset_box.setCurrentText("arms / legs / spine")
+    ed.parts.cellWidget(0, 1).setCurrentText("sad")
+    ed.rest_box.setCurrentText("happy")
+    out = tmp_path / "recipe.json"
+    assert ed.save(out)
+    r = Recipe.load(out)
+    p = load_prior(r.prior)
+    eps = compile_recipe(r.root, p, humanoid())
+    x = torch.zeros(2, p.window, p.channels)
+    assert eps(x, torch.full((2,), 10)).shape == x.shape

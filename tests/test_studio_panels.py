@@ -1,0 +1,169 @@
+"""Studio panels without GL: plots, motions, prior editor (run on Qt's offscreen platform too)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PySide6.QtCore import QSettings
+
+from viewers.plots import CurvesPlot, RingBuffer, StreamPlot, ema
+
+
+@pytest.fixture
+def settings(tmp_path):
+    s = QSettings(str(tmp_path / "studio.ini"), QSettings.Format.IniFormat)
+    yield s
+    s.sync()
+
+
+# --- plots ------------------------------------------------------------------------------------
+
+def test_ring_buffer_keeps_the_newest_samples_in_order():
+    rb = RingBuffer(4)
+    for i in range(6):
+        rb.append(i, {"a": i * 10, "b": None if i == 5 else i})
+    x, a = rb.get("a")
+    assert list(x) == [2, 3, 4, 5] and list(a) == [20, 30, 40, 50]
+    _, b = rb.get("b")
+    assert np.isnan(b[-1]) and list(b[:3]) == [2, 3, 4]
+
+
+def test_ema_smooths_debiased_and_skips_nan():
+    y = [1.0, 1.0, float("nan"), 1.0]
+    out = ema(y, 0.9)
+    assert np.allclose(out[[0, 1, 3]], 1.0) and np.isnan(out[2])
+    assert np.array_equal(ema([1, 2, 3], 0), [1, 2, 3])
+
+
+def test_stream_plot_one_curve_per_series(qtbot):
+    p = StreamPlot("t", capacity=10, redraw_ms=0)
+    qtbot.addWidget(p)
+    for i in range(15):
+        p.append(**{"L(t=22)": i, "L(t=8)": 2 * i})
+    assert p.curve_names() == ["L(t=22)", "L(t=8)"]
+    x, y = p._curves["L(t=8)"].getData()
+    assert len(x) == 10 and y[-1] == 28
+    p.clear_samples()
+    assert p.curve_names() == [] and len(p.buffer) == 0
+
+
+def _write_run(path: Path, n: int, scale: float) -> Path:
+    path.mkdir(parents=True)
+    with open(path / "metrics.jsonl", "w") as f:
+        for i in range(1, n + 1):
+            f.write(json.dumps({"iteration": i, "reward_total_mean": scale * i, "sps": 100.0}) + "\n")
+        f.write('{"iteration": ')  # a torn last line from a killed worker
+    return path
+
+
+def test_plots_panel_live_and_training_curves(qtbot, tmp_path):
+    from app.panels.plots import PlotsPanel
+
+    panel = PlotsPanel()
+    qtbot.addWidget(panel)
+    panel.set_noise_levels([22, 15, 8])
+    panel.loss_plot.redraw_ms = panel.reward_plot.redraw_ms = 0
+    for k in range(5):
+        panel.append_live([0.1, 0.2, 0.3], r_smp=0.5, r_task=0.2, total=0.35)
+    assert panel.loss_plot.curve_names() == ["L(t=22)", "L(t=15)", "L(t=8)"]
+    assert panel.reward_plot.curve_names() == ["r_smp", "r_task", "total"]
+    panel.append_live(None, r_smp=None, r_task=0.1, total=0.05)  # no prior: a gap in r_smp
+
+    a = _write_run(tmp_path / "run_a", 10, 1.0)
+    b = _write_run(tmp_path / "run_b", 6, 2.0)
+    panel.add_run(a)
+    panel.add_run(b)
+    panel.add_run(a)  # once only
+    assert panel.runs() == [str(a), str(b)]
+    assert panel.metric_box.currentText() == "reward_total_mean"
+    assert panel.curves.curve_names() == ["run_a", "run_b"]
+    panel.smooth_slider.setValue(0)
+    assert panel.curves.smoothed("run_b")[-1] == 12.0
+    panel.run_list.item(1).setCheckState(panel.run_list.item(0).checkState().Unchecked)
+    assert panel.curves.curve_names() == ["run_a"]
+    with open(a / "metrics.jsonl", "a") as f:  # the run goes on: the panel follows it
+        f.write('\n{"iteration": 11, "reward_total_mean": 11.0}\n')
+    panel.refresh()
+    x, _ = panel.curves._series["run_a"]
+    assert x[-1] == 11
+
+
+# --- motions ----------------------------------------------------------------------------------
+
+def test_motions_panel_lists_clips_plays_and_survives_a_bad_bvh(qtbot, settings, tmp_path):
+    from app.panels.motions import MotionsPanel
+
+    panel = MotionsPanel(settings)
+    qtbot.addWidget(panel)
+    top = panel.tree.topLevelItem(0)
+    names = [top.child(i).text(0) for i in range(top.childCount())]
+    assert "walk" in names
+    walk = top.child(names.index("walk"))
+    with qtbot.waitSignal(panel.motion_loaded, timeout=10000) as sig:
+        panel._on_item(walk)
+    motion, path = sig.args
+    assert motion.num_frames > 10 and path.endswith("humanoid3d_walk.txt")
+
+    bad = tmp_path / "clips" / "broken.bvh"
+    bad.parent.mkdir()
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+                   " End Site\n {\n OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 1\nFrame Time: 0.033\n0 0 0\n")
+    with qtbot.waitSignal(panel.error, timeout=10000) as err:
+        assert panel.import_file(bad) is False
+    assert "broken.bvh" in err.args[0] and "retarget map" in err.args[0]
+    assert "broken.bvh" in panel.message.text()
+    assert panel.current_path == path  # the walk stays current
+
+    panel.add_folder(bad.parent)
+    again = MotionsPanel(settings)  # folders persist
+    qtbot.addWidget(again)
+    labels = [again.tree.topLevelItem(i).text(0) for i in range(again.tree.topLevelItemCount())]
+    assert "clips" in labels
+    folder = again.tree.topLevelItem(labels.index("clips"))
+    assert folder.child(0).text(0) == "broken.bvh"
+    again.remove_folder(str(bad.parent.resolve()))
+    assert again.folders() == []
+
+
+# --- prior editor -----------------------------------------------------------------------------
+
+def test_prior_editor_builds_saves_and_loads_recipes(qtbot, settings, tmp_path):
+    from app.panels.prior_editor import UNCOND, PriorEditorPanel
+    from core.prior.recipe import Recipe
+
+    panel = PriorEditorPanel(settings)
+    qtbot.addWidget(panel)
+    panel._set_style_items(["happy", "sad"])  # as read from a prior's header
+    panel.prior_edit.setText(str(tmp_path / "prior.safetensors"))
+    panel.name_edit.setText("happy walk")
+    panel.mode_style.setChecked(True)
+    panel.style_box.setCurrentText("happy")
+    panel.cfg_slider.setValue(25)
+    r = panel.recipe()
+    assert r.root == {"kind": "style", "style": "happy", "cfg_weight": 2.5}
+    assert json.loads(panel.preview.toPlainText())["root"]["style"] == "happy"
+
+    panel.mode_masked.setChecked(True)
+    panel.preset_box.setCurrentText("upper / lower")
+    panel.parts.cellWidget(0, 1).setCurrentText("sad")
+    panel.rest_box.setCurrentText(UNCOND)
+    r = panel.recipe()
+    assert [p["groups"] for p in r.root["parts"]] == [["upper"], ["lower"]]
+    assert r.root["parts"][0]["recipe"]["style"] == "sad" and r.root["rest"] == {"kind": "uncond"}
+    out = tmp_path / "r.json"
+    assert panel.save(out)
+    assert Recipe.load(out) == r
+
+    fresh = PriorEditorPanel(None)
+    qtbot.addWidget(fresh)
+    assert fresh.load(out)
+    assert fresh.mode_masked.isChecked() and fresh.recipe() == r
+    assert fresh.part_rows()[0] == ("upper", "sad", 1.0)
+
+    panel.prior_edit.setText("")
+    panel._changed()
+    assert "Choose a prior" in panel.status.text()
+    with qtbot.waitSignal(panel.error):
+        assert panel.save(tmp_path / "bad.json") is False

@@ -1,0 +1,170 @@
+"""Plot widgets (pyqtgraph): a streaming plot of live samples and a plot of training curves.
+
+Architecture: both widgets are handed plain numbers and arrays and own only what drawing needs.
+``StreamPlot`` keeps a fixed-size ring buffer per named series (snapshots: old samples fall
+off the end) and redraws at most every ``redraw_ms``; ``CurvesPlot`` is handed whole curves
+(one per run) and draws them smoothed, with the raw curve faint behind. Neither knows where
+the numbers come from (a policy being played, ``metrics.jsonl`` of a run).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+import pyqtgraph as pg
+
+PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
+
+
+def colour(i: int) -> tuple[int, int, int]:
+    return PALETTE[i % len(PALETTE)]
+
+
+def ema(y: Sequence[float], weight: float) -> np.ndarray:
+    """TensorBoard-style exponential smoothing (``weight`` in [0, 1), 0 = none); NaNs are skipped."""
+    y = np.asarray(y, dtype=float)
+    if weight <= 0 or len(y) == 0:
+        return y.copy()
+    out = np.empty_like(y)
+    last, n = 0.0, 0
+    for i, v in enumerate(y):
+        if not math.isfinite(v):
+            out[i] = np.nan
+            continue
+        last = last * weight + (1 - weight) * v
+        n += 1
+        out[i] = last / (1 - weight ** n)  # debiased, so the start is not pulled to 0
+    return out
+
+
+class RingBuffer:
+    """The last ``capacity`` samples of named series, sharing one x axis."""
+
+    def __init__(self, capacity: int = 600):
+        self.capacity = int(capacity)
+        self.x = np.full(self.capacity, np.nan)
+        self.series: dict[str, np.ndarray] = {}
+        self.count = 0
+
+    def append(self, x: float, values: Mapping[str, float]) -> None:
+        i = self.count % self.capacity
+        self.x[i] = x
+        for k in values:
+            if k not in self.series:
+                self.series[k] = np.full(self.capacity, np.nan)
+        for k, arr in self.series.items():
+            v = values.get(k)
+            arr[i] = np.nan if v is None else float(v)
+        self.count += 1
+
+    def __len__(self) -> int:
+        return min(self.count, self.capacity)
+
+    def _order(self) -> np.ndarray:
+        n = len(self)
+        start = self.count % self.capacity if self.count > self.capacity else 0
+        return (np.arange(n) + start) % self.capacity
+
+    def get(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        idx = self._order()
+        return self.x[idx], self.series[name][idx]
+
+    def clear(self) -> None:
+        self.x[:] = np.nan
+        self.series.clear()
+        self.count = 0
+
+
+class StreamPlot(pg.PlotWidget):
+    """Live samples of a few named series (one curve each) over the last ``capacity`` steps."""
+
+    def __init__(self, title: str = "", capacity: int = 600, y_label: str = "", redraw_ms: float = 50.0,
+                 parent=None):
+        super().__init__(parent=parent)
+        self.setBackground("w")
+        self.buffer = RingBuffer(capacity)
+        self.redraw_ms = redraw_ms
+        self._curves: dict[str, pg.PlotDataItem] = {}
+        self._last_draw = 0.0
+        self._step = 0
+        item = self.getPlotItem()
+        item.setTitle(title, color="#333", size="10pt")
+        item.showGrid(x=True, y=True, alpha=0.25)
+        item.setLabel("bottom", "step")
+        if y_label:
+            item.setLabel("left", y_label)
+        self.legend = item.addLegend(offset=(-10, 10), labelTextColor="#333")
+
+    def append(self, step: float | None = None, **values: float | None) -> None:
+        """Add one sample per named series (missing or None: a gap); ``step`` defaults to a counter."""
+        self._step = self._step + 1 if step is None else step
+        self.buffer.append(self._step, values)
+        now = time.monotonic() * 1000
+        if now - self._last_draw >= self.redraw_ms:
+            self.redraw()
+
+    def redraw(self) -> None:
+        self._last_draw = time.monotonic() * 1000
+        for i, name in enumerate(self.buffer.series):
+            curve = self._curves.get(name)
+            if curve is None:
+                curve = self.plot([], [], name=name, pen=pg.mkPen(colour(len(self._curves)), width=2))
+                self._curves[name] = curve
+            x, y = self.buffer.get(name)
+            curve.setData(x, y, connect="finite")
+
+    def clear_samples(self) -> None:
+        self.buffer.clear()
+        for c in self._curves.values():
+            self.removeItem(c)
+        self.legend.clear()
+        self._curves.clear()
+        self._step = 0
+
+    def curve_names(self) -> list[str]:
+        return list(self._curves)
+
+
+class CurvesPlot(pg.PlotWidget):
+    """Whole curves (e.g. one training metric of several runs), smoothed, raw curve faint behind."""
+
+    def __init__(self, title: str = "", x_label: str = "iteration", parent=None):
+        super().__init__(parent=parent)
+        self.setBackground("w")
+        item = self.getPlotItem()
+        item.setTitle(title, color="#333", size="10pt")
+        item.showGrid(x=True, y=True, alpha=0.25)
+        item.setLabel("bottom", x_label)
+        self.legend = item.addLegend(offset=(-10, 10), labelTextColor="#333")
+        self.smoothing = 0.6
+        self._series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def set_title(self, title: str) -> None:
+        self.getPlotItem().setTitle(title, color="#333", size="10pt")
+
+    def set_smoothing(self, weight: float) -> None:
+        self.smoothing = float(min(max(weight, 0.0), 0.99))
+        self._draw()
+
+    def set_curves(self, curves: Mapping[str, tuple[Iterable[float], Iterable[float]]]) -> None:
+        """Replace all curves: ``{name: (x, y)}``."""
+        self._series = {k: (np.asarray(list(x), float), np.asarray(list(y), float)) for k, (x, y) in curves.items()}
+        self._draw()
+
+    def curve_names(self) -> list[str]:
+        return list(self._series)
+
+    def smoothed(self, name: str) -> np.ndarray:
+        return ema(self._series[name][1], self.smoothing)
+
+    def _draw(self) -> None:
+        self.clear()
+        self.legend.clear()
+        for i, (name, (x, y)) in enumerate(self._series.items()):
+            c = colour(i)
+            if self.smoothing > 0:
+                self.plot(x, y, pen=pg.mkPen((*c, 60), width=1), connect="finite")
+            self.plot(x, ema(y, self.smoothing), pen=pg.mkPen(c, width=2), name=name, connect="finite")
