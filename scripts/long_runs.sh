@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The long CPU runs behind docs/results.md, in order; each step resumes from its last
+# checkpoint, so rerunning this script after an interruption continues where it stopped.
+# Logs go to each run folder.   usage: nohup scripts/long_runs.sh &
+set -u
+cd "$(dirname "$0")/.."
+py=.venv/bin/python
+prior() {  # $1 = prior config name
+    mkdir -p runs/priors/$1
+    $py main.py prior train --config resources/priors/$1.toml --out runs/priors/$1 \
+        --set progress_bar=false --set threads=1 >>runs/priors/$1/log.txt 2>&1
+}
+policy() {  # $1 = experiment name
+    mkdir -p runs/train/$1
+    $py main.py train --config resources/experiments/$1.toml >>runs/train/$1/log.txt 2>&1
+}
+prior walk_jog_run_cpu
+prior clip_walk_cpu
+policy target_speed_cpu
+policy imitation_walk_cpu
+prior locomotion_cpu
