@@ -17,6 +17,9 @@ from core.errors import ConfigError
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
+CLIP_X0 = 15.0  # normalized units; real locomotion windows reach about ±10.6 (root travel over 0.3 s)
+
+
 def _noise(shape, generator, device) -> torch.Tensor:
     return torch.randn(shape, generator=generator, device=device)
 
@@ -24,8 +27,13 @@ def _noise(shape, generator, device) -> torch.Tensor:
 @torch.no_grad()
 def ddpm_sample(eps_fn: EpsFn, schedule: NoiseSchedule, shape: tuple[int, ...],
                 generator: torch.Generator | None = None, device: str | torch.device = "cpu",
-                x_T: torch.Tensor | None = None) -> torch.Tensor:
-    """Ancestral sampling through all N steps."""
+                x_T: torch.Tensor | None = None, clip_x0: float | None = CLIP_X0) -> torch.Tensor:
+    """Ancestral sampling through all N steps.
+
+    x̂0 is clamped to ±``clip_x0`` (normalized units) at every step, as diffusers' samplers do
+    by default: at t = N−1 the cosine schedule's ᾱ is ~1e-6, so any ε error is amplified
+    ~1000× in x̂0, and an imperfect prior would otherwise diverge.
+    """
     ab = schedule.alphas_cumprod.to(device)
     betas = schedule.betas.to(device)
     x = _noise(shape, generator, device) if x_T is None else x_T.to(device).float()
@@ -35,6 +43,8 @@ def ddpm_sample(eps_fn: EpsFn, schedule: NoiseSchedule, shape: tuple[int, ...],
         a_t = ab[t]
         a_prev = ab[t - 1] if t > 0 else torch.ones((), dtype=ab.dtype, device=device)
         x0 = (x - (1 - a_t).sqrt() * eps) / a_t.sqrt()
+        if clip_x0 is not None:
+            x0 = x0.clamp(-clip_x0, clip_x0)
         c0 = a_prev.sqrt() * betas[t] / (1 - a_t)
         ct = (1 - betas[t]).sqrt() * (1 - a_prev) / (1 - a_t)
         x = (c0 * x0 + ct * x).float()
@@ -54,8 +64,8 @@ def ddim_timesteps(num_steps: int, k: int) -> list[int]:
 @torch.no_grad()
 def ddim_sample(eps_fn: EpsFn, schedule: NoiseSchedule, shape: tuple[int, ...], steps: int = 10,
                 generator: torch.Generator | None = None, device: str | torch.device = "cpu",
-                x_T: torch.Tensor | None = None) -> torch.Tensor:
-    """Deterministic DDIM (η = 0) in ``steps`` steps."""
+                x_T: torch.Tensor | None = None, clip_x0: float | None = CLIP_X0) -> torch.Tensor:
+    """Deterministic DDIM (η = 0) in ``steps`` steps (x̂0 clamped as in :func:`ddpm_sample`)."""
     ab = schedule.alphas_cumprod.to(device)
     ts = ddim_timesteps(schedule.num_steps, steps)
     ratio = schedule.num_steps // steps
@@ -66,6 +76,9 @@ def ddim_sample(eps_fn: EpsFn, schedule: NoiseSchedule, shape: tuple[int, ...], 
         a_t = ab[t]
         a_prev = ab[t - ratio] if t - ratio >= 0 else torch.ones((), dtype=ab.dtype, device=device)
         x0 = (x - (1 - a_t).sqrt() * eps) / a_t.sqrt()
+        if clip_x0 is not None:
+            x0 = x0.clamp(-clip_x0, clip_x0)
+            eps = (x - a_t.sqrt() * x0) / (1 - a_t).sqrt()  # keep ε consistent with the clamped x̂0
         x = (a_prev.sqrt() * x0 + (1 - a_prev).sqrt() * eps).float()
     return x
 
