@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The long CPU runs behind docs/results.md, in order; each step resumes from its last
-# checkpoint, so rerunning this script after an interruption continues where it stopped.
-# Logs go to each run folder.   usage: nohup scripts/long_runs.sh &
+# The long CPU runs behind docs/results.md. Two chains run side by side (one core each);
+# every step resumes from its last checkpoint, so rerunning after an interruption continues
+# where it stopped. Logs go to each run folder.
+#   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
 set -u
 cd "$(dirname "$0")/.."
 py=.venv/bin/python
@@ -12,10 +13,11 @@ prior() {  # $1 = prior config name
 }
 policy() {  # $1 = experiment name
     mkdir -p runs/train/$1
-    $py main.py train --config resources/experiments/$1.toml >>runs/train/$1/log.txt 2>&1
+    $py main.py train --config resources/experiments/$1.toml >>runs/train/$1/log.txt 2>&1 &&
+        $py main.py eval runs/train/$1 >>runs/train/$1/log.txt 2>&1
 }
-prior walk_jog_run_cpu
-prior clip_walk_cpu
-policy target_speed_cpu
-policy imitation_walk_cpu
-prior locomotion_cpu
+case "${1:-}" in
+    speed) prior walk_jog_run_cpu && policy target_speed_cpu ;;
+    walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
+    *) echo "usage: $0 speed|walk" >&2; exit 2 ;;
+esac
