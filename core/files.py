@@ -48,3 +48,38 @@ def _discard(tmp: str) -> None:
         os.unlink(tmp)
     except OSError:
         pass
+
+
+class FolderBusyError(SMPError, RuntimeError):
+    """Another live process is already writing into this output folder."""
+
+
+@contextmanager
+def folder_lock(folder: str | Path, what: str = "a job") -> Iterator[None]:
+    """Hold an exclusive lock on ``folder`` for the duration (one writer per run folder).
+
+    Uses ``flock`` on ``folder/.lock``: the kernel drops it when the holder dies, even by
+    ``kill -9``, so a crashed run never leaves a stale lock behind.
+    """
+    import fcntl
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    f = open(folder / ".lock", "a+")
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "unknown"
+        f.close()
+        raise FolderBusyError(f"{folder}: another process (pid {holder}) is already running {what} here; "
+                              "wait for it or use another output folder") from None
+    try:
+        f.seek(0)
+        f.truncate()
+        f.write(str(os.getpid()))
+        f.flush()
+        yield
+    finally:
+        fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        f.close()

@@ -74,3 +74,21 @@ def test_motion_view_renders_offscreen(shared_data, tmp_path):
     import imageio.v3 as iio
     img = iio.imread(frames[0])
     assert img.shape[:2] == (120, 160) and np.asarray(img).std() > 5
+
+
+def test_one_writer_per_run_folder(tmp_path):
+    """A second process training into the same folder is refused with a clear message."""
+    from core.files import FolderBusyError, folder_lock
+
+    with folder_lock(tmp_path / "run", "a test"):
+        r = subprocess.run([sys.executable, "-c", "import sys; sys.path.insert(0, %r)\n"
+                            "from core.files import folder_lock\n"
+                            "with folder_lock(%r): pass" % (str(ROOT), str(tmp_path / "run"))],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode != 0 and "FolderBusyError" in r.stderr and "already running" in r.stderr
+    with folder_lock(tmp_path / "run"):  # released: free again
+        pass
+    with pytest.raises(FolderBusyError):
+        with folder_lock(tmp_path / "x"):
+            with folder_lock(tmp_path / "x"):
+                pass

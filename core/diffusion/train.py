@@ -153,8 +153,16 @@ def eval_loss(net: Denoiser, schedule: NoiseSchedule, x0: torch.Tensor, styles: 
 
 def train_prior(cfg: TrainConfig, progress: Callable[[dict], bool | None] | None = None,
                 library=None) -> TrainResult:
+    """Train (or resume) the prior in ``cfg.out``; one process per output folder at a time."""
+    from core.files import folder_lock
+
     if not cfg.out:
         raise ConfigError("TrainConfig.out (the output folder) is required")
+    with folder_lock(cfg.out, "prior training"):
+        return _train_prior(cfg, progress, library)
+
+
+def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)

@@ -295,5 +295,11 @@ class Trainer:
 
 
 def train(cfg: TrainerConfig, callback: Callback | None = None) -> TrainResult:
-    """Train (or resume) the run in ``cfg.out``; ``callback(metrics_row) -> False`` stops it."""
-    return Trainer(cfg).run_loop(callback)
+    """Train (or resume) the run in ``cfg.out``; ``callback(metrics_row) -> False`` stops it.
+
+    Only one process may train into a run folder at a time (FolderBusyError otherwise).
+    """
+    from core.files import folder_lock
+
+    with folder_lock(cfg.out, "a policy training"):
+        return Trainer(cfg).run_loop(callback)
