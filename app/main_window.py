@@ -135,6 +135,10 @@ class StudioWindow(QMainWindow):
         self.track_action = self._action("Track character", self.view.set_tracking, Qt.Key.Key_T, checkable=True)
         self.track_action.setChecked(True)
         self.view.tracking_changed.connect(self._on_tracking_changed)
+        self.heat_action = self._action("SDS heat", self._set_heat, Qt.Key.Key_H, checkable=True)
+        self.heat_action.setChecked(True)
+        self.heat_action.setToolTip("Colour each body by how unnatural the prior finds its motion "
+                                    "(SDS residual / running mean: blue as expected, red far off)")
         self.stop_policy_action = self._action("Stop policy", self.stop_policy, "Ctrl+.")
         self.reset_layout_action = self._action("Reset layout", self.reset_layout)
         self.about_action = self._action("About SMP Studio", self.show_about)
@@ -142,7 +146,7 @@ class StudioWindow(QMainWindow):
         bar = self.addToolBar("Playback")
         bar.setObjectName("playback_toolbar")
         for a in (self.play_action, self.back_action, self.step_action, self.slow_action, self.reset_action,
-                  self.track_action, self.stop_policy_action):
+                  self.track_action, self.heat_action, self.stop_policy_action):
             bar.addAction(a)
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.slider.setRange(0, 1000)
@@ -159,7 +163,7 @@ class StudioWindow(QMainWindow):
         f.addAction(self.quit_action)
         p = mb.addMenu("&Playback")
         for a in (self.play_action, self.step_action, self.back_action, self.slow_action, self.reset_action,
-                  self.track_action, self.stop_policy_action):
+                  self.track_action, self.heat_action, self.stop_policy_action):
             p.addAction(a)
         v = mb.addMenu("&View")
         for d in self.docks.values():
@@ -235,6 +239,7 @@ class StudioWindow(QMainWindow):
         finally:
             self.unsetCursor()
         self.stop_policy()
+        player.heat = self.heat_action.isChecked()
         self.policy = player
         self.player.playing = False
         self._policy_time = 0.0
@@ -252,6 +257,7 @@ class StudioWindow(QMainWindow):
             self.policy.close()
             self.policy = None
             self.policy_paused = False
+            self.view.set_geom_rgba(None)
             self._refresh_controls()
 
     def open_run(self, path: str) -> None:
@@ -302,9 +308,19 @@ class StudioWindow(QMainWindow):
             self.player.seek_phase(value / 1000.0)
             self._refresh_controls(move_slider=False)
 
+    def _set_heat(self, on: bool) -> None:
+        if self.policy is not None:
+            self.policy.heat = bool(on)
+        if not on:
+            self.view.set_geom_rgba(None)
+
     def _policy_step(self) -> None:
+        from viewers.heat import heat_rgba
+
         s = self.policy.step()
         self.view.set_state(s.qpos[:self.model.nq])
+        if s.body_heat is not None and self.heat_action.isChecked():
+            self.view.set_geom_rgba(heat_rgba(self.model.geom_bodyid, s.body_heat))
         self.plots.append_live(s.losses, s.r_smp, s.r_task, s.total, step=s.step)
 
     def _tick(self) -> None:

@@ -24,6 +24,7 @@ class PlaybackSample:
     r_task: float
     total: float
     done: bool
+    body_heat: np.ndarray | None = None  # per-body SDS residual / running mean (about 1 = as the prior expects)
 
 
 class PolicyPlayer:
@@ -59,6 +60,7 @@ class PolicyPlayer:
         self._torch = torch
         self.obs, _ = self.env.reset(seed=seed)
         self.steps = 0
+        self.heat = True  # compute per-body SDS heat each step (the viewer's heat colouring)
 
     @property
     def timesteps(self) -> tuple[int, ...]:
@@ -76,15 +78,17 @@ class PolicyPlayer:
             a = self.net.mean_action(self._torch.as_tensor(self.obs)).numpy()
         self.obs, r, te, tr, info = self.env.step(a)
         self.steps += 1
-        losses, r_smp = None, None
+        losses, r_smp, heat = None, None, None
         if self.reward is not None:
             out = self.reward(info["windows"], update=False)
             losses = tuple(float(v) for v in out.losses[0])
             r_smp = float(out.rewards[0])
+            if self.heat:
+                heat = self.reward.body_heat(info["windows"], self.env.spec)[0]
         r_task = float(r[0])
         total = self.cfg.prior_weight * (r_smp or 0.0) + self.cfg.task_weight * r_task
         return PlaybackSample(self.steps, self.env.qpos(0), losses, r_smp, r_task, float(total),
-                              bool(te[0] or tr[0]))
+                              bool(te[0] or tr[0]), heat)
 
     def close(self) -> None:
         self.env.close()

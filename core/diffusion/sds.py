@@ -50,3 +50,19 @@ def sds_losses(prior, windows_normalized: torch.Tensor, timesteps: Sequence[int]
         err = (eps_hat.float() - eps).pow(2).mean(dim=(1, 2))
         out.append(err.view(T, B).T)
     return torch.cat(out)
+
+
+@torch.no_grad()
+def sds_residuals(prior, windows_normalized: torch.Tensor, timesteps: Sequence[int] = DEFAULT_TIMESTEPS,
+                  eps_fn: EpsFn | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Squared ε error per channel, ``(B, len(timesteps), W, C)``: where in the window (and so
+    on which body) the prior disagrees. Its mean over the last two axes is :func:`sds_losses`."""
+    x0 = torch.as_tensor(windows_normalized, dtype=torch.float32)
+    fn = eps_fn if eps_fn is not None else prior.eps_fn()
+    ts = torch.as_tensor(list(timesteps), dtype=torch.long)
+    B, T = x0.shape[0], len(ts)
+    x = x0.repeat(T, 1, 1)
+    t = ts.repeat_interleave(B)
+    eps = torch.randn(x.shape, generator=generator)
+    err = (fn(prior.schedule.q_sample(x, t, eps), t).float() - eps).pow(2)
+    return err.view(T, B, *x0.shape[1:]).transpose(0, 1)
