@@ -45,7 +45,8 @@ def _path_row(edit: QLineEdit, title: str, pattern: str) -> QWidget:
 
 
 class JobDialog(QDialog):
-    def __init__(self, parent=None, base: JobSpec | None = None):
+    def __init__(self, parent=None, base: JobSpec | None = None, runners: tuple[str, ...] = ("local",)):
+        """``runners``: where jobs may run ("local", and "ray" when the studio has a Ray cluster)."""
         super().__init__(parent)
         self.setWindowTitle("Queue training")
         base = base or JobSpec()
@@ -74,6 +75,22 @@ class JobDialog(QDialog):
         self.threads = QSpinBox()
         self.threads.setRange(1, 256)
         self.threads.setValue(base.torch_threads)
+        self.runner = QComboBox()
+        self.runner.addItems(list(dict.fromkeys(("local", *runners))))
+        self.runner.setCurrentText(base.runner)
+        self.runner.setToolTip("local: a worker process on this machine; ray: a Ray cluster (start with --ray ADDRESS)")
+        self.cpus = QDoubleSpinBox()
+        self.cpus.setRange(0.0, 256.0)
+        self.cpus.setValue(base.cpus)
+        self.cpus.setSpecialValueText("= torch threads")
+        self.cpus.setToolTip("CPUs Ray reserves for the job (0: as many as torch threads)")
+        self.gpus = QDoubleSpinBox()
+        self.gpus.setRange(0.0, 16.0)
+        self.gpus.setSingleStep(0.25)
+        self.gpus.setValue(base.gpus)
+        self.gpus.setToolTip("GPUs Ray reserves for the job (fractions share a GPU)")
+        self.runner.currentTextChanged.connect(self._runner_changed)
+        self._runner_changed(self.runner.currentText())
         self.sweep = QCheckBox("Sweep styles × seeds")
         self.styles = QLineEdit(base.style)
         self.styles.setPlaceholderText("style, or comma-separated styles for a sweep")
@@ -93,6 +110,9 @@ class JobDialog(QDialog):
         form.addRow("Iterations", self.iterations)
         form.addRow("Seed", self.seed)
         form.addRow("Torch threads", self.threads)
+        form.addRow("Runner", self.runner)
+        form.addRow("Ray CPUs", self.cpus)
+        form.addRow("Ray GPUs", self.gpus)
         form.addRow(self.sweep)
         form.addRow("Seeds", self.seeds)
         buttons = QDialogButtonBox(QDialogButtonBox.StandardButton.Ok | QDialogButtonBox.StandardButton.Cancel)
@@ -106,7 +126,12 @@ class JobDialog(QDialog):
                        prior=self.prior.text().strip(), style=styles[0] if len(styles) == 1 else "",
                        w_prior=self.w_prior.value(), w_task=self.w_task.value(), num_envs=self.envs.value(),
                        iterations=self.iterations.value(), seed=self.seed.value(),
-                       torch_threads=self.threads.value())
+                       torch_threads=self.threads.value(), runner=self.runner.currentText(),
+                       cpus=self.cpus.value(), gpus=self.gpus.value())
+
+    def _runner_changed(self, runner: str) -> None:
+        self.cpus.setEnabled(runner == "ray")
+        self.gpus.setEnabled(runner == "ray")
 
     def sweep_axes(self) -> tuple[list[str], list[int]] | None:
         """(styles, seeds) when sweeping, else None. ConfigError for bad seeds."""

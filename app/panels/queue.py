@@ -1,7 +1,9 @@
 """Training queue dock: jobs and sweeps, their progress, ETA and live log; start/pause/cancel/retry.
 
 Architecture: a thin Qt view over ``core.jobs.queue.JobQueue`` (the model, which persists
-itself) and ``core.jobs.local_runner.LocalRunner`` (which owns the worker processes). The
+itself) and a runner (``core.jobs.local_runner.LocalRunner``, which owns the worker processes,
+or ``core.jobs.ray_runner.Runners``: local and Ray jobs in one queue; the Runner column says
+which runs each job). The
 panel subscribes to the queue's change events and redraws; every button goes through a queue
 or runner method. A timer calls ``runner.poll()`` (reap finished or dead workers, start queued
 jobs) and refreshes progress and the selected job's log from its run folder. Training never
@@ -20,7 +22,8 @@ from core.jobs.local_runner import LocalRunner
 from core.jobs.queue import ACTIVE, DONE, Job, JobQueue, JobSpec
 
 POLL_MS = 500
-COLUMNS = ("Job", "Status", "Progress", "ETA", "Message")
+COLUMNS = ("Job", "Status", "Progress", "ETA", "Message", "Runner")
+MESSAGE_COLUMN, RUNNER_COLUMN = 4, 5
 
 
 def format_eta(seconds: float | None) -> str:
@@ -69,9 +72,13 @@ class JobTableModel(QAbstractTableModel):
                 if col == 2:
                     return f"{p.iteration}/{p.total} ({100 * p.fraction:.0f}%)" if job.run_dir else f"0/{p.total}"
                 return format_eta(p.eta_seconds)
-            if col == 4:
+            if col == MESSAGE_COLUMN:
                 return job.message.splitlines()[0] if job.message else ""
+            if col == RUNNER_COLUMN:
+                return job.runner
         if role == Qt.ItemDataRole.ToolTipRole:
+            if col == RUNNER_COLUMN:
+                return job.runner + (f" ({job.runner_id})" if job.runner_id else "")
             return (job.message or job.run_dir or job.name)
         if role == Qt.ItemDataRole.ForegroundRole and col == 1:
             from PySide6.QtGui import QColor
@@ -98,7 +105,8 @@ class QueuePanel(QWidget):
         self.table.setSelectionBehavior(QAbstractItemView.SelectionBehavior.SelectRows)
         self.table.setSelectionMode(QAbstractItemView.SelectionMode.SingleSelection)
         self.table.horizontalHeader().setSectionResizeMode(0, QHeaderView.ResizeMode.ResizeToContents)
-        self.table.horizontalHeader().setStretchLastSection(True)
+        self.table.horizontalHeader().setSectionResizeMode(MESSAGE_COLUMN, QHeaderView.ResizeMode.Stretch)
+        self.table.horizontalHeader().setSectionResizeMode(RUNNER_COLUMN, QHeaderView.ResizeMode.ResizeToContents)
         self.table.verticalHeader().setVisible(False)
         self.log = QPlainTextEdit()
         self.log.setReadOnly(True)
@@ -254,7 +262,7 @@ class QueuePanel(QWidget):
     def open_dialog(self) -> None:
         from app.panels.job_dialog import JobDialog
 
-        dlg = JobDialog(self)
+        dlg = JobDialog(self, runners=getattr(self.runner, "runners", ("local",)))
         if dlg.exec() != QDialog.DialogCode.Accepted:
             return
         try:

@@ -7,7 +7,10 @@ learns goes back into the queue through ``mark_*``. Workers run ``python -m core
 in a new session (own process group), with torch/OpenMP thread counts set in their
 environment, so pause (SIGSTOP), resume (SIGCONT) and cancel (SIGTERM, then SIGKILL after a
 grace period) reach the whole worker, and a worker keeps training if the studio quits: on the
-next start the runner finds it again by pid and watches its run folder.
+next start the runner finds it again by pid and watches its run folder. It starts and watches
+only jobs whose ``runner`` is "local"; Ray jobs in the same queue belong to
+``core.jobs.ray_runner``. ``job_progress``, ``job_log_text`` and ``failure_message`` read a run
+folder only, so every runner shares them.
 """
 from __future__ import annotations
 
@@ -88,6 +91,47 @@ def _pid_is_worker(pid: int, run_dir: str) -> bool:
     return b"core.jobs.worker" in cmd and run_dir.encode() in cmd
 
 
+def failure_message(rd: RunDir, rc: int | None, gone: str = "") -> str:
+    """Why a worker ended badly: its ``failed`` event, else its exit code or signal; plus its last output."""
+    failed = [e for e in rd.events() if e.get("event") == "failed"]
+    if failed and failed[-1].get("message"):
+        why = str(failed[-1]["message"])
+    elif rc is None:
+        why = gone or "the worker is gone (it ended while the studio was closed, or was killed)"
+    elif rc < 0:
+        try:
+            name = signal.Signals(-rc).name
+        except ValueError:
+            name = f"signal {-rc}"
+        why = f"the worker was killed by {name}"
+    else:
+        why = f"the worker exited with code {rc}"
+    tail = tail_text(rd.path / WORKER_LOG, lines=8).strip()
+    return why + (f"\nlast output:\n{tail}" if tail and tail not in why else "")
+
+
+def job_progress(job: Job) -> Progress:
+    """Progress of a job from the last metrics row of its run folder (any runner)."""
+    total = job.spec.iterations
+    last = read_last_row(RunDir(job.run_dir).metrics_file) if job.run_dir else None
+    it = int(last.get("iteration", 0)) if last else 0
+    frac = min(1.0, it / total) if total else 0.0
+    eta = None
+    if job.status == "running" and job.started and it > 0:
+        eta = (time.time() - job.started) / it * max(0, total - it)
+    if job.status == "finished":
+        frac = 1.0
+    return Progress(it, total, frac, eta, last or {})
+
+
+def job_log_text(job: Job, lines: int = 200) -> str:
+    """The tail of a job's ``log.txt`` and worker output (any runner)."""
+    if not job.run_dir:
+        return ""
+    parts = [tail_text(Path(job.run_dir) / "log.txt", lines), tail_text(Path(job.run_dir) / WORKER_LOG, lines)]
+    return "\n".join(p for p in parts if p)
+
+
 class LocalRunner:
     """Start, pause, resume and cancel the queue's jobs as local worker processes."""
 
@@ -102,10 +146,13 @@ class LocalRunner:
         self._logs: dict[str, object] = {}
 
     # --- the loop -----------------------------------------------------------------------
+    RUNNER = "local"
+
     def poll(self) -> None:
         for job in self.queue.with_status(*ACTIVE):
-            self._check(job)
-        for job in self.queue.next_to_start():
+            if job.runner == self.RUNNER:
+                self._check(job)
+        for job in self.queue.next_to_start(self.RUNNER):
             self.start(job)
 
     def _check(self, job: Job) -> None:
@@ -136,21 +183,7 @@ class LocalRunner:
             self.queue.mark_done(job.id, "failed", self._failure_message(job, rd, rc))
 
     def _failure_message(self, job: Job, rd: RunDir, rc: int | None) -> str:
-        failed = [e for e in rd.events() if e.get("event") == "failed"]
-        if failed and failed[-1].get("message"):
-            why = str(failed[-1]["message"])
-        elif rc is None:
-            why = "the worker is gone (it ended while the studio was closed, or was killed)"
-        elif rc < 0:
-            try:
-                name = signal.Signals(-rc).name
-            except ValueError:
-                name = f"signal {-rc}"
-            why = f"the worker was killed by {name}"
-        else:
-            why = f"the worker exited with code {rc}"
-        tail = tail_text(rd.path / WORKER_LOG, lines=8).strip()
-        return why + (f"\nlast output:\n{tail}" if tail and tail not in why else "")
+        return failure_message(rd, rc)
 
     def _reap(self, job_id: str) -> None:
         self._procs.pop(job_id, None)
@@ -176,7 +209,7 @@ class LocalRunner:
                                     start_new_session=True)
         except OSError as exc:
             log.close()
-            self.queue.mark_running(job.id, str(rd.path), 0)
+            self.queue.mark_running(job.id, str(rd.path), None)
             self.queue.mark_done(job.id, "failed", f"cannot start the worker: {exc}")
             return
         self._procs[job.id] = proc
@@ -184,7 +217,7 @@ class LocalRunner:
         self.queue.mark_running(job.id, str(rd.path), proc.pid)
 
     def _signal(self, job: Job, sig: int) -> bool:
-        if job.pid is None:
+        if not job.pid or job.runner != self.RUNNER:  # never pid 0 (our own group), never a remote pid
             return False
         try:
             os.killpg(job.pid, sig)
@@ -224,7 +257,8 @@ class LocalRunner:
         """Forget the processes (they keep running and are adopted next time), or stop them first."""
         if stop_workers:
             for job in self.queue.with_status(*ACTIVE):
-                self.cancel(job.id)
+                if job.runner == self.RUNNER:
+                    self.cancel(job.id)
             end = time.time() + timeout
             while self._procs and time.time() < end:
                 self.poll()
@@ -239,19 +273,7 @@ class LocalRunner:
 
     # --- watching -----------------------------------------------------------------------
     def progress(self, job: Job) -> Progress:
-        total = job.spec.iterations
-        last = read_last_row(RunDir(job.run_dir).metrics_file) if job.run_dir else None
-        it = int(last.get("iteration", 0)) if last else 0
-        frac = min(1.0, it / total) if total else 0.0
-        eta = None
-        if job.status == "running" and job.started and it > 0:
-            eta = (time.time() - job.started) / it * max(0, total - it)
-        if job.status == "finished":
-            frac = 1.0
-        return Progress(it, total, frac, eta, last or {})
+        return job_progress(job)
 
     def log_text(self, job: Job, lines: int = 200) -> str:
-        if not job.run_dir:
-            return ""
-        parts = [tail_text(Path(job.run_dir) / "log.txt", lines), tail_text(Path(job.run_dir) / WORKER_LOG, lines)]
-        return "\n".join(p for p in parts if p)
+        return job_log_text(job, lines)

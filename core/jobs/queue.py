@@ -8,6 +8,10 @@ runner (``core.jobs.local_runner``) reads ``next_to_start()``, launches workers,
 back through ``mark_*``. So the same queue file serves the studio, a script, or a later
 session: a job that was running when the app quit is found again on load.
 
+Each job names its runner (``JobSpec.runner``: "local" worker processes, or "ray" for a Ray
+cluster, ``core.jobs.ray_runner``); every runner starts and watches only its own jobs, and a
+job's ``runner_id`` (the Ray actor's name) is saved so a later session finds the job again.
+
 Status lifecycle::
 
     queued -> running <-> paused -> finished | failed | cancelled
@@ -31,6 +35,7 @@ STATUSES = ("queued", "running", "paused", "finished", "failed", "cancelled")
 ACTIVE = ("running", "paused")
 DONE = ("finished", "failed", "cancelled")
 DEFAULT_ENTRY = "core.rl.trainer:train"
+RUNNERS = ("local", "ray")
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,12 @@ class JobSpec:
     """More trainer config keys, passed through as given."""
     entry: str = DEFAULT_ENTRY
     """``module:function`` the worker calls as ``function(config, callback)``."""
+    runner: str = "local"
+    """Where the job runs: "local" (a worker process here) or "ray" (a Ray cluster)."""
+    cpus: float = 0.0
+    """CPUs the Ray runner reserves for the job; 0: ``torch_threads``. The local runner ignores it."""
+    gpus: float = 0.0
+    """GPUs the Ray runner reserves for the job (may be fractional). The local runner ignores it."""
 
     def __post_init__(self) -> None:
         for k in ("num_envs", "iterations", "torch_threads"):
@@ -73,6 +84,17 @@ class JobSpec:
                 raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
         if ":" not in self.entry:
             raise ConfigError(f"job entry must be 'module:function', got {self.entry!r}")
+        if self.runner not in RUNNERS:
+            raise ConfigError(f"job runner must be one of {RUNNERS}, got {self.runner!r}")
+        for k in ("cpus", "gpus"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+                raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
+
+    @property
+    def cpus_needed(self) -> float:
+        """The CPUs to reserve: ``cpus``, or ``torch_threads`` when ``cpus`` is 0."""
+        return float(self.cpus) if self.cpus > 0 else float(self.torch_threads)
 
     def label(self) -> str:
         bits = [self.task]
@@ -105,10 +127,16 @@ class Job:
     started: float | None = None
     ended: float | None = None
     sweep: str = ""
+    runner_id: str = ""
+    """The runner's handle on the job, kept across sessions (Ray: the detached actor's name)."""
 
     @property
     def name(self) -> str:
         return self.spec.label()
+
+    @property
+    def runner(self) -> str:
+        return self.spec.runner
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -162,12 +190,23 @@ class JobQueue:
     def with_status(self, *statuses: str) -> list[Job]:
         return [j for j in self.jobs if j.status in statuses]
 
-    def next_to_start(self) -> list[Job]:
-        """Queued jobs that may start now, in queue order, within the concurrency limit."""
+    def next_to_start(self, runner: str | None = None, limit: int | None = None) -> list[Job]:
+        """Queued jobs that may start now, in queue order, within the concurrency limit.
+
+        With ``runner``, only that runner's jobs, counted against ``limit`` (default: the
+        queue's ``max_concurrent``) running jobs of that runner; ``limit`` 0 means no limit.
+        """
         if not self.running_allowed:
             return []
-        free = self.max_concurrent - len(self.with_status("running"))
-        return self.with_status("queued")[:max(0, free)]
+        running = self.with_status("running")
+        queued = self.with_status("queued")
+        if runner is not None:
+            running = [j for j in running if j.runner == runner]
+            queued = [j for j in queued if j.runner == runner]
+        cap = self.max_concurrent if limit is None else int(limit)
+        if cap <= 0:
+            return queued
+        return queued[:max(0, cap - len(running))]
 
     # --- edits --------------------------------------------------------------------------
     def add(self, spec: JobSpec, sweep: str = "") -> Job:
@@ -216,13 +255,23 @@ class JobQueue:
         job = self.get(job_id)
         if job.status not in DONE:
             raise ConfigError(f"job {job.name} is {job.status}; only finished, failed or cancelled jobs are retried")
-        self._update(job, status="queued", pid=None, message="", started=None, ended=None, run_dir="")
+        self._update(job, status="queued", pid=None, message="", started=None, ended=None, run_dir="",
+                     runner_id="")
 
     # --- runner reports -----------------------------------------------------------------
-    def mark_running(self, job_id: str, run_dir: str, pid: int) -> None:
+    def mark_running(self, job_id: str, run_dir: str, pid: int | None, runner_id: str = "",
+                     message: str = "") -> None:
+        """``pid``: the local worker's process id (None for a job on another machine)."""
         job = self.get(job_id)
-        self._update(job, status="running", run_dir=str(run_dir), pid=int(pid), attempts=job.attempts + 1,
-                     started=time.time(), ended=None, message="")
+        self._update(job, status="running", run_dir=str(run_dir), pid=None if pid is None else int(pid),
+                     attempts=job.attempts + 1, started=time.time(), ended=None, message=message,
+                     runner_id=str(runner_id))
+
+    def set_message(self, job_id: str, message: str) -> None:
+        """A runner's note on an active job (e.g. "waiting for cluster resources"); saved only when it changes."""
+        job = self.get(job_id)
+        if job.message != message:
+            self._update(job, message=message)
 
     def mark_paused(self, job_id: str, paused: bool) -> None:
         self._update(self.get(job_id), status="paused" if paused else "running")
