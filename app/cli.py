@@ -85,6 +85,28 @@ def _eval(args: argparse.Namespace) -> int:
     return eval_main(args.run, checkpoint=args.checkpoint, episodes=args.episodes)
 
 
+def _queue(args: argparse.Namespace) -> int:
+    from core.jobs import cli as qcli
+
+    return {"add": qcli.add_cmd, "sweep": qcli.sweep_cmd, "list": qcli.list_cmd, "run": qcli.run_cmd}[
+        args.queue_command](args)
+
+
+def _job_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="task name (target_speed, steering, target_location, ...)")
+    p.add_argument("--recipe", help="recipe JSON (prior + style/CFG/masks)")
+    p.add_argument("--prior", help="prior checkpoint (when no recipe is given)")
+    p.add_argument("--style", help="style label for a style prior")
+    p.add_argument("--w-prior", type=float, default=0.5)
+    p.add_argument("--w-task", type=float, default=0.5)
+    p.add_argument("--envs", type=int, default=64)
+    p.add_argument("--iterations", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--on-ray", action="store_true", help="run this job on the Ray cluster (`queue run --ray`)")
+    p.add_argument("--cpus", type=float, default=0.0, help="CPUs to reserve on Ray (0: the worker's threads)")
+    p.add_argument("--gpus", type=float, default=0.0, help="GPUs to reserve on Ray")
+
+
 def _studio(args: argparse.Namespace) -> int:
     try:
         from app.studio import run_studio
@@ -156,6 +178,22 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--checkpoint", default="best", help="'best', 'latest' or a checkpoint file")
     ev.add_argument("--episodes", type=int, default=32)
     ev.set_defaults(func=_eval)
+
+    queue = sub.add_parser("queue", help="the training queue without a window (shared with the studio)")
+    queue.add_argument("--runs", default="runs/studio", help="runs folder holding queue.json (the studio's default)")
+    qsub = queue.add_subparsers(dest="queue_command", required=True)
+    qa = qsub.add_parser("add", help="queue one training job")
+    _job_options(qa)
+    qs = qsub.add_parser("sweep", help="queue styles x seeds")
+    _job_options(qs)
+    qs.add_argument("--styles", nargs="+", required=True)
+    qs.add_argument("--seeds", nargs="+", type=int, default=[0])
+    qsub.add_parser("list", help="list the jobs and their states")
+    qr = qsub.add_parser("run", help="run queued jobs until every job is finished, failed or cancelled")
+    qr.add_argument("--ray", metavar="ADDRESS", help="Ray cluster for jobs queued with --on-ray (e.g. 127.0.0.1:6379)")
+    qr.add_argument("--max-concurrent", type=int, help="local jobs at once")
+    qr.add_argument("--poll-seconds", type=float, default=1.0)
+    queue.set_defaults(func=_queue)
     return p
 
 
