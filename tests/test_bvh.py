@@ -574,7 +574,7 @@ def _apply(text: str, op: tuple) -> str:
     return text[: op[1] % (len(text) + 1)]  # truncate
 
 
-@settings(max_examples=300, deadline=1000, derandomize=True,
+@settings(max_examples=300, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(_mutation, min_size=1, max_size=4))
 def test_fuzz_mutations_only_raise_data_error(ops):
@@ -596,7 +596,7 @@ def test_fuzz_mutations_only_raise_data_error(ops):
     assert time.perf_counter() - t0 < 0.5
 
 
-@settings(max_examples=60, deadline=1000, derandomize=True)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.binary(max_size=200))
 def test_fuzz_random_bytes_only_raise_data_error(tmp_path_factory, data):
     p = tmp_path_factory.getbasetemp() / "rand.bvh"

@@ -134,8 +134,16 @@ def _subdict(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.T
 def build_denoiser(file: Path, header: dict, state: dict[str, torch.Tensor]) -> Denoiser:
     try:
         cfg = DenoiserConfig.from_dict(header["denoiser"])
-    except (ConfigError, TypeError, ValueError, AttributeError) as exc:
+    except (ConfigError, TypeError, ValueError, AttributeError, ArithmeticError) as exc:
         raise DataError(file, f"bad denoiser config in the checkpoint ({exc})") from None
+    try:
+        with torch.device("meta"):  # sizes from the header, checked against the weights before allocating
+            shapes = {k: tuple(v.shape) for k, v in Denoiser(cfg).state_dict().items()}
+    except (TypeError, ValueError, OverflowError, RuntimeError) as exc:
+        raise DataError(file, f"bad denoiser config in the checkpoint ({exc})") from None
+    if shapes != {k: tuple(v.shape) for k, v in state.items()}:
+        raise DataError(file, "the weights do not fit the stored denoiser config (missing, extra or "
+                              "differently shaped tensors)")
     net = Denoiser(cfg)
     try:
         net.load_state_dict(state, strict=True)
@@ -170,12 +178,16 @@ def load_prior(path: str | Path, expect_layout: FeatureLayout | None = None,
     if net.cfg.channels != layout.per_frame or net.cfg.window != layout.window:
         raise DataError(file, f"denoiser shape ({net.cfg.window}, {net.cfg.channels}) disagrees with its layout "
                               f"({layout.window}, {layout.per_frame})")
+    if not isinstance(header["styles"], list) or not all(isinstance(x, str) for x in header["styles"]):
+        raise DataError(file, "the checkpoint's 'styles' must be a list of style names")
     if len(header["styles"]) != net.cfg.num_styles:
         raise DataError(file, f"{len(header['styles'])} style names for a denoiser with {net.cfg.num_styles} styles")
     try:
         norm = FeatureNormalizer(mean=tensors["normalizer.mean"].numpy(), std=tensors["normalizer.std"].numpy())
     except KeyError:
         raise DataError(file, "the checkpoint has no normalizer") from None
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise DataError(file, f"the checkpoint's normalizer is unusable ({exc})") from None
     meta = {k: header.get(k) for k in ("data", "step", "train_config")}
     meta["file"] = str(file)
     return Prior(net, norm, layout, schedule, list(header["styles"]), meta)

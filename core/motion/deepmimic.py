@@ -17,6 +17,7 @@ from core.files import atomic_write_text
 from core.motion.motion import Motion
 
 FRAME_WIDTH = 44
+MAX_FRAMES = 1_000_000  # resampling uneven frame times onto a grid may not exceed this
 
 # DeepMimic frame layout: (our body name, start column, "quat" | "angle").
 _LAYOUT = (
@@ -49,6 +50,8 @@ def load_deepmimic(path: str | Path, spec: CharacterSpec | None = None) -> Motio
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise DataError(path, f"not valid JSON: {exc.msg}", where=f"line {exc.lineno}, column {exc.colno}") from None
+    except RecursionError:
+        raise DataError(path, "not a DeepMimic motion: the JSON is nested too deeply") from None
     if not isinstance(doc, dict) or "Frames" not in doc:
         raise DataError(path, "expected a JSON object with a 'Frames' list (DeepMimic motion format)")
     frames = doc["Frames"]
@@ -66,7 +69,10 @@ def load_deepmimic(path: str | Path, spec: CharacterSpec | None = None) -> Motio
         for v in fr:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise DataError(path, f"frame values must be numbers, found {v!r}", where=f"frame {i}")
-    data = np.asarray(frames, dtype=float)
+    try:
+        data = np.asarray(frames, dtype=float)
+    except OverflowError:
+        raise DataError(path, "a frame value is too large to be a number", where="field 'Frames'") from None
     bad = ~np.isfinite(data).all(axis=1)
     if bad.any():
         raise DataError(path, "the frame contains NaN or infinity", where=f"frame {int(np.argmax(bad))}")
@@ -93,6 +99,10 @@ def load_deepmimic(path: str | Path, spec: CharacterSpec | None = None) -> Motio
     if uneven and T > 1:
         # A few DeepMimic clips hold a frame longer than the rest: put them on an even grid.
         times = np.concatenate([[0.0], np.cumsum(durations[: T - 1])])
+        grid = times[-1] * fps
+        if not np.isfinite(grid) or grid > MAX_FRAMES:
+            raise DataError(path, f"the frame durations span {times[-1]:g} s at {fps:g} fps, more than the "
+                                  f"{MAX_FRAMES} frames a clip may have", where="column 0 (frame durations)")
         root_pos, root_rot, joint_rot = _even_grid(times, fps, root_pos, root_rot, joint_rot)
     m = Motion(fps=fps, root_pos=root_pos, root_rot=root_rot, joint_rot=joint_rot,
                loop="wrap" if loop == "wrap" else "clamp", name=path.stem.replace("humanoid3d_", ""),

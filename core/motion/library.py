@@ -52,6 +52,7 @@ class MotionLibrary:
     @property
     def weights(self) -> np.ndarray:
         w = np.array([c.weight for c in self.clips], dtype=float)
+        w = w / w.max()  # first, so that huge weights cannot overflow the sum
         return w / w.sum()
 
     @property
@@ -117,16 +118,22 @@ def load_dataset_file(path: str | Path) -> dict:
             doc = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise DataError(path, f"not valid YAML: {exc}") from None
+        except RecursionError:
+            raise DataError(path, "not a dataset file: the YAML is nested too deeply") from None
     else:
         try:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise DataError(path, f"not valid TOML: {exc}") from None
+        except RecursionError:
+            raise DataError(path, "not a dataset file: the TOML is nested too deeply") from None
     if not isinstance(doc, dict):
         raise DataError(path, "expected a table with a 'clips' list")
     unknown = set(doc) - _TOP_KEYS
     if unknown:
-        raise DataError(path, f"unknown field(s) {sorted(unknown)}; allowed: {sorted(_TOP_KEYS)}")
+        raise DataError(path, f"unknown field(s) {sorted(map(str, unknown))}; allowed: {sorted(_TOP_KEYS)}")
+    if not isinstance(doc.get("name", ""), str):
+        raise DataError(path, "'name' must be a string", where="field 'name'")
     clips = doc.get("clips")
     if not isinstance(clips, list) or not clips:
         raise DataError(path, "'clips' must be a non-empty list of clip tables", where="field 'clips'")
@@ -136,11 +143,21 @@ def load_dataset_file(path: str | Path) -> dict:
             raise DataError(path, "each clip must be a table with at least 'file'", where=where)
         bad = set(c) - _CLIP_KEYS
         if bad:
-            raise DataError(path, f"unknown field(s) {sorted(bad)}; allowed: {sorted(_CLIP_KEYS)}", where=where)
+            raise DataError(path, f"unknown field(s) {sorted(map(str, bad))}; allowed: {sorted(_CLIP_KEYS)}",
+                            where=where)
+        for k in ("style", "content", "map", "name"):
+            if c.get(k) is not None and not isinstance(c[k], str):
+                raise DataError(path, f"'{k}' must be a string, got {c[k]!r}", where=where)
+        if not isinstance(c.get("mirror", False), bool):
+            raise DataError(path, f"'mirror' must be true or false, got {c['mirror']!r}", where=where)
+        for k in ("start", "end"):
+            v = c.get(k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+                raise DataError(path, f"'{k}' must be a frame number >= 0, got {v!r}", where=where)
         if not isinstance(c.get("file"), str):
             raise DataError(path, "'file' must be a path string", where=where)
         w = c.get("weight", 1.0)
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not np.isfinite(w) or w <= 0:
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 < w <= 1e300:
             raise DataError(path, f"'weight' must be a positive number, got {w!r}", where=where)
     return doc
 
@@ -153,11 +170,13 @@ def load_library(path: str | Path, spec: CharacterSpec | None = None, fps: float
     spec = spec or humanoid()
     doc = load_dataset_file(path)
     entries: list[ClipEntry] = []
-    for c in doc["clips"]:
+    for i, c in enumerate(doc["clips"]):
         file = resolve_clip_path(c["file"], path.parent)
         m = load_any(file, spec, c.get("map"))
         if "start" in c or "end" in c:
-            m = m.sliced(int(c.get("start", 0)), c.get("end"))
+            m = m.sliced(int(c.get("start") or 0), c.get("end"))
+            if m.num_frames < 1:
+                raise DataError(path, f"'start'/'end' leave no frames of {file.name}", where=f"clip {i + 1}")
         m = m.resampled(fps)
         w = float(c.get("weight", 1.0))
         label = dict(style=c.get("style"), content=c.get("content"), source=str(file))

@@ -52,6 +52,8 @@ class RetargetMap:
             raise DataError(path, "retarget map not found") from None
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise DataError(path, f"cannot read the retarget map ({exc})") from None
+        except RecursionError:
+            raise DataError(path, "cannot read the retarget map (nested too deeply)") from None
         joints = doc.get("joints")
         if not isinstance(joints, dict):
             raise DataError(path, "missing [joints] table mapping landmarks to BVH joint names")
@@ -60,12 +62,18 @@ class RetargetMap:
         if missing or unknown:
             raise DataError(path, f"[joints] must name exactly the landmarks {list(LANDMARKS)}; "
                                   f"missing {missing}, unknown {unknown}")
+        bad = [k for k, v in joints.items() if not isinstance(v, str)]
+        if bad:
+            raise DataError(path, f"[joints] values must be BVH joint names (strings); not for {bad}")
+        detect = doc.get("detect", list(joints.values())[:4])
+        if not isinstance(detect, list) or not all(isinstance(d, str) for d in detect):
+            raise DataError(path, "'detect' must be a list of BVH joint names", where="field 'detect'")
         up = str(doc.get("up_axis", "y")).lower()
         if up not in _UP_AXES:
             raise DataError(path, f"'up_axis' must be one of {sorted(_UP_AXES)}, got {up!r}", where="field 'up_axis'")
         return cls(name=str(doc.get("name", path.stem)), source=str(path), up_axis=up,
                    joints={k: str(v) for k, v in joints.items()},
-                   detect=tuple(doc.get("detect", list(joints.values())[:4])))
+                   detect=tuple(detect))
 
 
 def available_maps() -> dict[str, Path]:

@@ -18,6 +18,7 @@ from core.motion.motion import Motion
 FORMAT = "smp-motion"
 VERSION = 1
 SUFFIX = ".npz"
+MAX_ELEMENTS = 50_000_000  # per array: hours of motion; a bigger one is refused before it is read
 
 
 def save_motion(motion: Motion, path: str | Path) -> Path:
@@ -34,7 +35,11 @@ def save_motion(motion: Motion, path: str | Path) -> Path:
 def load_motion_npz(path: str | Path) -> Motion:
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
+        z = np.load(path, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):  # a bare .npy array
+            raise DataError(path, "not an .npz archive of arrays; not an SMP motion file")
+        with z:
+            _check_array_sizes(z, path)
             names = set(z.files)
             need = {"header", "root_pos", "root_rot", "joint_rot"}
             if not need <= names:
@@ -45,7 +50,8 @@ def load_motion_npz(path: str | Path) -> Motion:
         raise
     except FileNotFoundError:
         raise DataError(path, "file not found") from None
-    except (OSError, ValueError, zipfile.BadZipFile, UnicodeDecodeError, json.JSONDecodeError, EOFError) as exc:
+    except (OSError, ValueError, TypeError, zipfile.BadZipFile, UnicodeDecodeError, json.JSONDecodeError, EOFError,
+            MemoryError, RecursionError) as exc:
         raise DataError(path, f"not a readable SMP motion file ({exc})") from None
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise DataError(path, f"header field 'format' must be {FORMAT!r}", where="header")
@@ -58,3 +64,20 @@ def load_motion_npz(path: str | Path) -> Motion:
     except (KeyError, TypeError, ValueError) as exc:
         raise DataError(path, f"bad header ({exc})", where="header") from None
     return m.validated(str(path))
+
+
+def _check_array_sizes(z, path: Path) -> None:
+    """Read each array's .npy header (not its data) and refuse absurd sizes before allocating."""
+    from numpy.lib import format as npf
+
+    for entry in z.zip.namelist():
+        with z.zip.open(entry) as f:
+            version = npf.read_magic(f)
+            if version == (1, 0):
+                shape, _, _ = npf.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, _, _ = npf.read_array_header_2_0(f)
+            else:
+                raise DataError(path, f"array {entry!r} uses .npy format {version}; not an SMP motion file")
+        if int(np.prod(shape, dtype=object)) > MAX_ELEMENTS:
+            raise DataError(path, f"array {entry!r} declares shape {shape}, more than {MAX_ELEMENTS} values")

@@ -188,8 +188,15 @@ class AMPReward:
             raise DataError(path, f"not a readable AMP discriminator ({exc})") from None
         if meta.get("format") != "smp-amp-discriminator":
             raise DataError(path, "not an SMP AMP discriminator file")
-        if int(meta["frames"]) != self.frames or int(meta["channels"]) != self.channels:
+        try:
+            frames, channels = int(meta["frames"]), int(meta["channels"])
+        except (KeyError, TypeError, ValueError):
+            raise DataError(path, "the discriminator file lacks valid 'frames'/'channels' metadata") from None
+        if frames != self.frames or channels != self.channels:
             raise DataError(path, f"discriminator reads {meta['frames']} frames x {meta['channels']} channels, "
                                   f"this setup {self.frames} x {self.channels}")
-        self.disc.load_state_dict(state)
+        try:
+            self.disc.load_state_dict(state)
+        except RuntimeError as exc:
+            raise DataError(path, f"the weights do not fit this discriminator ({exc})") from None
         self.frozen = frozen

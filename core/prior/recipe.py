@@ -72,6 +72,10 @@ class Recipe:
             raise DataError(source, f"unknown field(s) {sorted(unknown)}")
         if not isinstance(d.get("prior"), str) or not d["prior"]:
             raise DataError(source, "field 'prior' must name a prior checkpoint path", where="field 'prior'")
+        if d.get("character_id") is not None and not isinstance(d["character_id"], str):
+            raise DataError(source, "field 'character_id' must be a string", where="field 'character_id'")
+        if not isinstance(d.get("name", ""), str):
+            raise DataError(source, "field 'name' must be a string", where="field 'name'")
         _check_part(d.get("root"), source, "root")
         return cls(prior=d["prior"], root=d["root"], name=str(d.get("name", "")),
                    character_id=d.get("character_id"))
@@ -87,6 +91,8 @@ class Recipe:
             raise DataError(path, f"cannot read the recipe ({exc})") from None
         except json.JSONDecodeError as exc:
             raise DataError(path, f"not valid JSON: {exc.msg}", where=f"line {exc.lineno}") from None
+        except RecursionError:
+            raise DataError(path, "not a recipe: the JSON is nested too deeply") from None
         return cls.from_dict(doc, str(path))
 
 

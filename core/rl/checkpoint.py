@@ -75,23 +75,42 @@ def load_checkpoint(path: str | Path) -> tuple[dict, dict, torch.Tensor, dict[st
         raise DataError(path, f"not a policy checkpoint ({exc})") from None
     if meta.get("format") != FORMAT:
         raise DataError(path, f"format is {meta.get('format')!r}, expected {FORMAT!r}")
-    if int(meta.get("format_version", "0")) > FORMAT_VERSION:
+    try:
+        version = int(meta.get("format_version", "0"))
+    except ValueError:
+        raise DataError(path, f"bad format_version {meta.get('format_version')!r}") from None
+    if version > FORMAT_VERSION:
         raise DataError(path, "checkpoint is from a newer SMP Studio; update it")
-    net = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
-    ppo_state = {"net": net,
-                 "actor_opt": _optim_state("actor_opt", header["actor_opt_groups"], tensors),
-                 "critic_opt": _optim_state("critic_opt", header["critic_opt_groups"], tensors)}
-    reward = {k[7:]: v for k, v in tensors.items() if k.startswith("reward.")}
-    return header, ppo_state, tensors["rng.torch"], reward
+    try:
+        net = {k[4:]: v for k, v in tensors.items() if k.startswith("net.")}
+        ppo_state = {"net": net,
+                     "actor_opt": _optim_state("actor_opt", header["actor_opt_groups"], tensors),
+                     "critic_opt": _optim_state("critic_opt", header["critic_opt_groups"], tensors)}
+        reward = {k[7:]: v for k, v in tensors.items() if k.startswith("reward.")}
+        rng = tensors["rng.torch"]
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise DataError(path, f"the policy checkpoint is incomplete or damaged ({type(exc).__name__}: {exc})") from None
+    return header, ppo_state, rng, reward
 
 
 def load_policy(path: str | Path):
     """A ready ``ActorCritic`` (eval mode) and the checkpoint header, for evaluation and playback."""
     from core.rl.ppo import ActorCritic, PPOConfig
 
+    from core.errors import SMPError
+
     header, st, _, _ = load_checkpoint(path)
-    cfg = header["config"]
-    ppo_cfg = PPOConfig(**cfg["ppo"])
-    net = ActorCritic(int(header["obs_size"]), int(header["act_size"]), ppo_cfg)
+    try:
+        ppo_cfg = PPOConfig(**header["config"]["ppo"])
+        obs_size, act_size = int(header["obs_size"]), int(header["act_size"])
+        with torch.device("meta"):  # sizes from the header, checked against the weights before allocating
+            shapes = {k: tuple(v.shape) for k, v in ActorCritic(obs_size, act_size, ppo_cfg).state_dict().items()}
+    except (SMPError, KeyError, TypeError, ValueError, OverflowError, RuntimeError) as exc:
+        raise DataError(path, f"bad network settings in the policy checkpoint ({type(exc).__name__}: {exc})") from None
+    stored = {k: tuple(v.shape) for k, v in st["net"].items()}
+    if shapes != stored:
+        raise DataError(path, "the stored weights do not fit the network the checkpoint describes "
+                              f"(obs_size {obs_size}, act_size {act_size})")
+    net = ActorCritic(obs_size, act_size, ppo_cfg)
     net.load_state_dict(st["net"])
     return net.eval(), header

@@ -97,6 +97,27 @@ class TrainerConfig:
     def __post_init__(self) -> None:
         if isinstance(self.ppo, dict):
             self.ppo = ppo_from_dict(self.ppo)
+        if not isinstance(self.ppo, PPOConfig):
+            raise ConfigError(f"ppo must be a table of PPO settings, got {self.ppo!r}")
+        for k in ("out", "name", "description", "task", "reward", "prior", "recipe", "style", "state_init",
+                  "motion_dataset"):
+            if not isinstance(getattr(self, k), str):
+                raise ConfigError(f"{k} must be a string, got {getattr(self, k)!r}")
+        for k in ("random_single_timestep", "reward_bf16"):
+            if not isinstance(getattr(self, k), bool):
+                raise ConfigError(f"{k} must be true or false, got {getattr(self, k)!r}")
+        for k in ("seed", "max_rollbacks"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ConfigError(f"{k} must be an integer >= 0, got {v!r}")
+        for k, v in (("episode_seconds", self.episode_seconds),
+                     ("reward_normalizer_samples", self.reward_normalizer_samples)):
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                                  or v <= 0):
+                raise ConfigError(f"{k} must be a positive number, got {v!r}")
+        if not isinstance(self.diffusion_steps, (list, tuple)) or not all(
+                isinstance(t, int) and not isinstance(t, bool) and t >= 0 for t in self.diffusion_steps):
+            raise ConfigError(f"diffusion_steps must be a list of integers >= 0, got {self.diffusion_steps!r}")
         for k in ("num_envs", "rollout_steps", "iterations", "checkpoint_every", "keep_checkpoints",
                   "threads", "torch_threads", "substeps", "reward_chunk", "gsi_size", "gsi_every"):
             v = getattr(self, k)
@@ -149,6 +170,8 @@ class TrainerConfig:
 def ppo_from_dict(d: dict, source: str = "<config>") -> PPOConfig:
     if isinstance(d, PPOConfig):
         return d
+    if not isinstance(d, dict):
+        raise ConfigError(f"{source}: ppo must be a table of PPO settings, got {d!r}")
     known = {f.name for f in dataclasses.fields(PPOConfig)}
     for k in d:
         if k not in known:
@@ -188,11 +211,13 @@ def load_trainer_config(path: str | Path | None = None, overrides: dict | list[s
             doc = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise DataError(path, "trainer config not found") from None
-        except (OSError, tomllib.TOMLDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise DataError(path, f"cannot read the trainer config ({exc})") from None
+        except RecursionError:
+            raise DataError(path, "cannot read the trainer config (nested too deeply)") from None
         base = path.parent
         for k in ("recipe", "motion_dataset"):
-            if doc.get(k) and not Path(doc[k]).is_absolute():
+            if doc.get(k) and isinstance(doc[k], str) and not Path(doc[k]).is_absolute():
                 doc[k] = str((base / doc[k]).resolve())
     items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides or [])
     for k, v in items:

@@ -16,6 +16,7 @@ and the caller restores its last good state.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -72,16 +73,26 @@ class PPOConfig:
     def __post_init__(self) -> None:
         from core.errors import ConfigError
 
+        for k in ("actor_hidden", "critic_hidden"):
+            v = getattr(self, k)
+            if not isinstance(v, (list, tuple)) or not all(isinstance(h, numbers.Integral) and not isinstance(h, bool)
+                                                           and h >= 1 for h in v):
+                raise ConfigError(f"ppo.{k} must be a list of positive integers (layer widths), got {v!r}")
         self.actor_hidden = tuple(int(h) for h in self.actor_hidden)
         self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
         if self.optimizer not in ("adam", "sgd"):
             raise ConfigError(f"ppo.optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
         for k in ("action_std", "actor_lr", "critic_lr", "clip", "adv_clip", "obs_clip"):
             v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"ppo.{k} must be a positive number, got {v!r}")
+        for k in ("momentum", "bound_weight", "obs_norm_samples", "gamma", "lam"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"ppo.{k} must be a finite number >= 0, got {v!r}")
         for k in ("critic_epochs", "actor_epochs", "critic_minibatch_envs", "actor_minibatch_envs"):
-            if int(getattr(self, k)) < 1:
+            v = getattr(self, k)
+            if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(f"ppo.{k} must be a positive integer, got {getattr(self, k)!r}")
         if not (0 <= self.gamma <= 1 and 0 <= self.lam <= 1):
             raise ConfigError(f"ppo.gamma and ppo.lam must be in [0, 1], got {self.gamma}, {self.lam}")

@@ -114,6 +114,7 @@ class Trainer:
         self.best_score = -np.inf
         self.nonfinite_updates = 0
         self.consecutive_bad = 0
+        self.rollout_nonfinite_obs = 0
         self.tracker = EpisodeTracker(self.env.num_envs)
         self.recipe, self.recipe_hash = self._recipe()
 
@@ -179,7 +180,9 @@ class Trainer:
         windows = np.zeros((T, N) + tuple(self.env.history.windows().shape[1:]), dtype=np.float32)
         final_obs = {}
         falls = 0
+        self.rollout_nonfinite_obs = 0
         for t in range(T):
+            obs = self._finite_obs(obs)
             o = torch.as_tensor(obs)
             a, logp, v = net.act(o, generator=self.gen)
             obs, r, te, tr, info = self.env.step(a.numpy())
@@ -189,7 +192,8 @@ class Trainer:
             trunc[t] = tr & ~info["nonfinite"]
             falls += int(info["fall"].sum())
             if trunc[t].any():
-                final_obs[t] = (np.flatnonzero(trunc[t]), info["final_obs"][trunc[t]])
+                final_obs[t] = (np.flatnonzero(trunc[t]), self._finite_obs(info["final_obs"][trunc[t]]))
+        obs = self._finite_obs(obs)
         with torch.no_grad():
             last_v = net.value(torch.as_tensor(obs))
             next_v = torch.cat([b_val[1:], last_v[None]], 0)
@@ -199,6 +203,15 @@ class Trainer:
         roll = dict(obs=b_obs, act=b_act, logp=b_logp, val=b_val, next_v=next_v, r_task=r_task,
                     term=term, trunc=trunc, windows=windows, falls=falls)
         return obs, roll
+
+    def _finite_obs(self, obs: np.ndarray) -> np.ndarray:
+        """Observations with NaN/inf entries zeroed (counted per rollout): a non-finite value must
+        never reach the policy (NaN actions), the observation normalizer or a saved checkpoint."""
+        bad = ~np.isfinite(obs).all(axis=-1)
+        if bad.any():
+            self.rollout_nonfinite_obs += int(bad.sum())
+            obs = np.where(np.isfinite(obs), obs, 0.0).astype(obs.dtype, copy=False)
+        return obs
 
     def iterate(self, obs: np.ndarray) -> tuple[np.ndarray, dict]:
         cfg, T, N = self.cfg, self.cfg.rollout_steps, self.env.num_envs
@@ -249,7 +262,7 @@ class Trainer:
                "surrogate": None if bad else stats.surrogate, "bound_loss": None if bad else stats.bound_loss,
                "clip_frac": None if bad else stats.clip_frac, "update_skipped": bad,
                "nonfinite_updates": self.nonfinite_updates, "nonfinite_env_resets": int(self.env.nonfinite_resets),
-               "nonfinite_rewards": int((~np.isfinite(r_prior)).sum())}
+               "nonfinite_rewards": int((~np.isfinite(total)).sum()), "nonfinite_obs": self.rollout_nonfinite_obs}
         return obs, row
 
     def score(self, row: dict) -> float:
