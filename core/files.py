@@ -79,7 +79,22 @@ def folder_lock(folder: str | Path, what: str = "a job") -> Iterator[None]:
         f.truncate()
         f.write(str(os.getpid()))
         f.flush()
+        _remove_stale_temps(folder)
         yield
     finally:
         fcntl.flock(f.fileno(), fcntl.LOCK_UN)
         f.close()
+
+
+def _remove_stale_temps(folder: Path) -> None:
+    """Delete temp files that a killed writer left mid-save (``.<name>.*.tmp``, see atomic_open).
+
+    Only called while holding the folder's lock, when no other writer can be mid-save there.
+    """
+    for sub in (folder, folder / "checkpoints"):
+        if sub.is_dir():
+            for p in sub.glob(".*.tmp"):
+                try:
+                    p.unlink()
+                except OSError:
+                    pass

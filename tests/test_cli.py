@@ -103,3 +103,17 @@ def test_cli_reference_is_current(monkeypatch):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert (ROOT / "docs/cli.md").read_text() == mod.render(), "run: python scripts/make_cli_docs.py"
+
+
+def test_lock_holder_clears_temp_files_left_by_a_killed_save(tmp_path):
+    from core.files import folder_lock
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    stale = [run / ".metrics.jsonl.abc.tmp", run / "checkpoints" / ".iter_000004.safetensors.xyz.tmp"]
+    for p in stale:
+        p.write_bytes(b"half a file")
+    keep = run / "checkpoints" / "iter_000003.safetensors"
+    keep.write_bytes(b"good")
+    with folder_lock(run):
+        assert not any(p.exists() for p in stale) and keep.read_bytes() == b"good"

@@ -21,7 +21,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from core.errors import MismatchError, SMPError
+from core.errors import DataError, MismatchError, SMPError
 from core.jobs.run_dir import RunDir
 from core.rl import checkpoint as ckpt
 from core.rl.config import RESUME_SAFE, TrainerConfig
@@ -152,6 +152,9 @@ class Trainer:
 
     def resume(self, path) -> None:
         header, st, rng, tensors = ckpt.load_checkpoint(path)
+        missing = [k for k in ("config", "reward_state", "env_rng", "iteration", "samples") if k not in header]
+        if missing:
+            raise DataError(path, f"checkpoint header lacks {missing}; not a resumable training checkpoint")
         old = {k: v for k, v in header["config"].items() if k not in RESUME_SAFE}
         new = {k: v for k, v in self.cfg.to_dict().items() if k not in RESUME_SAFE}
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
