@@ -11,6 +11,7 @@ Qt fixtures come from pytest-qt (``qtbot``).
 from __future__ import annotations
 
 import os
+import resource
 from pathlib import Path
 
 import pytest
@@ -69,3 +70,28 @@ def tmp_run_dir(tmp_path: Path) -> Path:
     d = tmp_path / "run"
     d.mkdir()
     return d
+
+
+def _vm_size_bytes() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmSize:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+@pytest.fixture(scope="module")
+def address_space_cap():
+    """Cap this process's address space while fuzzing: a loader that tries to allocate gigabytes
+    fails the test with MemoryError instead of taking the machine's memory (restored after)."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    vm = _vm_size_bytes()
+    if vm:
+        cap = vm + (3 << 30)  # 3 GiB above what the process had mapped
+        if hard != resource.RLIM_INFINITY:
+            cap = min(cap, hard)
+        resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))

@@ -32,8 +32,7 @@ from hypothesis import strategies as st
 
 from core.errors import SMPError
 
-pytestmark = pytest.mark.timeout(600)
-MEMORY_HEADROOM_BYTES = 3 << 30  # 3 GiB above what the process had mapped
+pytestmark = [pytest.mark.timeout(600), pytest.mark.usefixtures("address_space_cap")]
 
 CASES: Counter = Counter()
 CASE_SECONDS = 10.0  # one input must be dealt with in this time (a hang check; ~0.05 s typical, loaded CI boxes are slower)
@@ -41,31 +40,6 @@ RSS_GROWTH_LIMIT_MB = 400  # peak RSS growth over the whole module
 FUZZ = settings(max_examples=300, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                        HealthCheck.function_scoped_fixture])
-
-
-def _vm_size_bytes() -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmSize:"):
-                return int(line.split()[1]) * 1024
-    return 0
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _address_space_cap():
-    """Cap this process's address space while fuzzing: a loader that tries to allocate gigabytes
-    fails the test with MemoryError instead of taking the machine's memory (restored after)."""
-    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-    vm = _vm_size_bytes()
-    if vm:
-        cap = vm + MEMORY_HEADROOM_BYTES
-        if hard != resource.RLIM_INFINITY:
-            cap = min(cap, hard)
-        resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
-    try:
-        yield
-    finally:
-        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
 def _rss_mb() -> float:

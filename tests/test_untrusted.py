@@ -13,7 +13,6 @@ from __future__ import annotations
 import io
 import json
 import pickle
-import resource
 import struct
 import time
 import zipfile
@@ -27,34 +26,8 @@ from hypothesis import strategies as st
 
 from core.errors import SMPError
 
-pytestmark = pytest.mark.timeout(120)
-MEMORY_HEADROOM_BYTES = 3 << 30  # 3 GiB above what the process had mapped
+pytestmark = [pytest.mark.timeout(120), pytest.mark.usefixtures("address_space_cap")]
 CASES: Counter = Counter()
-
-
-def _vm_size_bytes() -> int:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmSize:"):
-                return int(line.split()[1]) * 1024
-    return 0
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _address_space_cap():
-    """Cap this process's address space while fuzzing: a loader that tries to allocate gigabytes
-    fails the test with MemoryError instead of taking the machine's memory (restored after)."""
-    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
-    vm = _vm_size_bytes()
-    if vm:
-        cap = vm + MEMORY_HEADROOM_BYTES
-        if hard != resource.RLIM_INFINITY:
-            cap = min(cap, hard)
-        resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
-    try:
-        yield
-    finally:
-        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
 class _Evil:
