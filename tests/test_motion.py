@@ -139,3 +139,14 @@ def test_missing_and_unknown_files(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"PK\x03\x04garbage")
     with pytest.raises(DataError, match="bad.npz"):
         load_any(tmp_path / "bad.npz")
+
+
+def test_npz_with_non_real_arrays_is_refused(shared_data, tmp_path):
+    m = load_deepmimic(dm_path(shared_data, "walk"))
+    save_motion(m, tmp_path / "ok.npz")
+    with np.load(tmp_path / "ok.npz") as z:
+        parts = {k: z[k] for k in z.files}
+    parts["root_pos"] = parts["root_pos"].astype(complex)
+    np.savez(tmp_path / "complex.npz", **parts)
+    with pytest.raises(DataError, match="complex.npz.*root_pos.*real numbers"):
+        load_motion_npz(tmp_path / "complex.npz")

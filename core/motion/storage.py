@@ -45,7 +45,11 @@ def load_motion_npz(path: str | Path) -> Motion:
             if not need <= names:
                 raise DataError(path, f"missing arrays {sorted(need - names)}; not an SMP motion file")
             header = json.loads(bytes(z["header"].astype(np.uint8)).decode("utf-8"))
-            arrays = {k: np.array(z[k], dtype=float) for k in ("root_pos", "root_rot", "joint_rot")}
+            raw = {k: z[k] for k in ("root_pos", "root_rot", "joint_rot")}
+            for k, a in raw.items():
+                if a.dtype.kind not in "biuf":  # complex, strings, dates: not pose numbers
+                    raise DataError(path, f"array {k!r} has dtype {a.dtype}; expected real numbers")
+            arrays = {k: np.array(a, dtype=float) for k, a in raw.items()}
     except DataError:
         raise
     except FileNotFoundError:
