@@ -98,3 +98,71 @@ def _remove_stale_temps(folder: Path) -> None:
                     p.unlink()
                 except OSError:
                     pass
+
+
+# --- reading files a user (or a stranger) hands us ---------------------------------------
+def read_text(path: str | Path, what: str) -> str:
+    """The file's UTF-8 text; DataError naming the file when it is missing or unreadable."""
+    from core.errors import DataError
+
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise DataError(path, f"{what} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(path, f"cannot read the {what} ({exc})") from None
+
+
+def read_toml(path: str | Path, what: str) -> dict:
+    """A parsed TOML file; every failure is a DataError naming the file and the problem."""
+    import tomllib
+
+    from core.errors import DataError
+
+    text = read_text(path, what)
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise DataError(path, f"cannot read the {what}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise DataError(path, f"cannot read the {what} (nested too deeply)") from None
+
+
+def read_json(path: str | Path, what: str):
+    """A parsed JSON file; syntax errors name the line and column."""
+    import json
+
+    from core.errors import DataError
+
+    text = read_text(path, what)
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(path, f"not valid JSON: {exc.msg}", where=f"line {exc.lineno}, column {exc.colno}") from None
+    except RecursionError:
+        raise DataError(path, f"cannot read the {what} (nested too deeply)") from None
+
+
+def read_safetensors(path: str | Path, what: str):
+    """Tensors and string metadata of a safetensors file (no code runs); DataError otherwise."""
+    import json
+
+    from safetensors.torch import load
+
+    from core.errors import DataError
+
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise DataError(path, f"{what} not found") from None
+    except OSError as exc:
+        raise DataError(path, f"cannot read the {what} ({exc})") from None
+    try:
+        tensors = load(raw)
+        n = int.from_bytes(raw[:8], "little")
+        meta = json.loads(raw[8:8 + n]).get("__metadata__", {}) or {}
+    except Exception as exc:  # safetensors raises its own error types for corrupt files
+        raise DataError(path, f"not a {what} (expected a safetensors file written by SMP Studio: {exc})") from None
+    return tensors, meta

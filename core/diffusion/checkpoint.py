@@ -16,14 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from core.diffusion.denoiser import Denoiser, DenoiserConfig
 from core.diffusion.prior import Prior
 from core.diffusion.schedule import NoiseSchedule
 from core.errors import ConfigError, DataError, MismatchError
-from core.files import atomic_open
+from core.files import atomic_open, read_safetensors
 from core.motion.features import FeatureLayout, FeatureNormalizer
 
 FORMAT = "smp-prior"
@@ -92,17 +91,7 @@ def save_prior(
 def read_checkpoint(path: str | Path) -> tuple[dict, dict[str, torch.Tensor]]:
     """The header and tensors of a checkpoint file, validated; DataError names the file."""
     file = checkpoint_file(path)
-    try:
-        raw = file.read_bytes()
-    except FileNotFoundError:
-        raise DataError(file, "prior checkpoint not found") from None
-    except OSError as exc:
-        raise DataError(file, f"cannot read the prior checkpoint ({exc})") from None
-    try:
-        tensors = st_load(raw)
-        meta = _metadata(raw)
-    except Exception as exc:  # safetensors raises its own error types; none run code
-        raise DataError(file, f"not a prior checkpoint (expected a safetensors file written by SMP Studio: {exc})") from None
+    tensors, meta = read_safetensors(file, "prior checkpoint")
     if meta.get("format") != FORMAT:
         raise DataError(file, f"not a prior checkpoint: format is {meta.get('format')!r}, expected {FORMAT!r}")
     try:
@@ -119,11 +108,6 @@ def read_checkpoint(path: str | Path) -> tuple[dict, dict[str, torch.Tensor]]:
     if missing:
         raise DataError(file, f"the checkpoint header lacks {missing}")
     return header, tensors
-
-
-def _metadata(raw: bytes) -> dict:
-    n = int.from_bytes(raw[:8], "little")
-    return json.loads(raw[8:8 + n]).get("__metadata__", {}) or {}
 
 
 def _subdict(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import copy
 import json
 import time
-import tomllib
 import warnings
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -28,6 +27,7 @@ from core.diffusion.denoiser import Denoiser, DenoiserConfig
 from core.diffusion.prior import Prior
 from core.diffusion.schedule import NoiseSchedule
 from core.errors import ConfigError, DataError
+from core.files import read_toml
 from core.motion.features import FeatureNormalizer, feature_layout
 
 
@@ -73,10 +73,7 @@ class TrainConfig:
 def load_train_config(path: str | Path, **overrides) -> TrainConfig:
     """A TrainConfig from a TOML file; ``dataset`` is relative to that file."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise DataError(path, f"cannot read the prior config ({exc})") from None
+    doc = read_toml(path, "prior config")
     doc.update(overrides)
     known = {f.name for f in fields(TrainConfig)}
     bad = set(doc) - known - {"name", "description"}

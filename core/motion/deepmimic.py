@@ -13,7 +13,7 @@ import numpy as np
 
 from core.character.humanoid import CharacterSpec, humanoid
 from core.errors import DataError
-from core.files import atomic_write_text
+from core.files import atomic_write_text, read_json
 from core.motion.motion import Motion
 
 FRAME_WIDTH = 44
@@ -40,18 +40,7 @@ def _quat_ours_to_dm(q: np.ndarray) -> np.ndarray:
 def load_deepmimic(path: str | Path, spec: CharacterSpec | None = None) -> Motion:
     path = Path(path)
     spec = spec or humanoid()
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DataError(path, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(path, f"cannot read the file as text ({exc})") from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataError(path, f"not valid JSON: {exc.msg}", where=f"line {exc.lineno}, column {exc.colno}") from None
-    except RecursionError:
-        raise DataError(path, "not a DeepMimic motion: the JSON is nested too deeply") from None
+    doc = read_json(path, "DeepMimic motion file")
     if not isinstance(doc, dict) or "Frames" not in doc:
         raise DataError(path, "expected a JSON object with a 'Frames' list (DeepMimic motion format)")
     frames = doc["Frames"]

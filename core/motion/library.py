@@ -16,7 +16,6 @@ Relative paths are relative to the dataset file; ``data:`` paths to ``$SMP_DATA_
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 
 from core.character.humanoid import CharacterSpec, humanoid
 from core.errors import DataError
+from core.files import read_text, read_toml
 from core.motion.features import FEATURE_FPS, WINDOW, motion_windows
 from core.motion.motion import Motion
 
@@ -105,15 +105,10 @@ def resolve_clip_path(raw: str, base: Path) -> Path:
 
 def load_dataset_file(path: str | Path) -> dict:
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DataError(path, "dataset file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(path, f"cannot read the dataset file ({exc})") from None
     if path.suffix.lower() in (".yaml", ".yml"):
         import yaml
 
+        text = read_text(path, "dataset file")
         try:
             doc = yaml.safe_load(text)
         except yaml.YAMLError as exc:
@@ -121,12 +116,7 @@ def load_dataset_file(path: str | Path) -> dict:
         except RecursionError:
             raise DataError(path, "not a dataset file: the YAML is nested too deeply") from None
     else:
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise DataError(path, f"not valid TOML: {exc}") from None
-        except RecursionError:
-            raise DataError(path, "not a dataset file: the TOML is nested too deeply") from None
+        doc = read_toml(path, "dataset file")
     if not isinstance(doc, dict):
         raise DataError(path, "expected a table with a 'clips' list")
     unknown = set(doc) - _TOP_KEYS

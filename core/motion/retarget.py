@@ -12,7 +12,6 @@ the clip is then set on the floor.
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 
 from core.character.humanoid import CharacterSpec, humanoid
 from core.errors import DataError
+from core.files import read_toml
 from core.geom import quat
 from core.motion.motion import Motion
 from core.paths import RESOURCES
@@ -46,14 +46,7 @@ class RetargetMap:
     @classmethod
     def load(cls, path: str | Path) -> "RetargetMap":
         path = Path(path)
-        try:
-            doc = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise DataError(path, "retarget map not found") from None
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise DataError(path, f"cannot read the retarget map ({exc})") from None
-        except RecursionError:
-            raise DataError(path, "cannot read the retarget map (nested too deeply)") from None
+        doc = read_toml(path, "retarget map")
         joints = doc.get("joints")
         if not isinstance(joints, dict):
             raise DataError(path, "missing [joints] table mapping landmarks to BVH joint names")

@@ -173,19 +173,10 @@ class AMPReward:
         atomic_write_bytes(path, save(state, metadata=meta))
 
     def load(self, path: str | Path, frozen: bool = True) -> None:
-        import json
-        import struct
-
-        from safetensors.torch import load
+        from core.files import read_safetensors
 
         path = Path(path)
-        try:
-            raw = path.read_bytes()
-            state = load(raw)
-            n = struct.unpack("<Q", raw[:8])[0]
-            meta = json.loads(raw[8:8 + n]).get("__metadata__", {})
-        except Exception as exc:  # safetensors raises its own error types for corrupt files
-            raise DataError(path, f"not a readable AMP discriminator ({exc})") from None
+        state, meta = read_safetensors(path, "AMP discriminator")
         if meta.get("format") != "smp-amp-discriminator":
             raise DataError(path, "not an SMP AMP discriminator file")
         try:

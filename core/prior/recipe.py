@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from core.errors import ConfigError, DataError
-from core.files import atomic_write_text
+from core.files import atomic_write_text, read_json
 
 FORMAT = "smp-recipe"
 VERSION = 1
@@ -82,17 +82,7 @@ class Recipe:
 
     @classmethod
     def load(cls, path: str | Path) -> "Recipe":
-        path = Path(path)
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise DataError(path, "recipe file not found") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise DataError(path, f"cannot read the recipe ({exc})") from None
-        except json.JSONDecodeError as exc:
-            raise DataError(path, f"not valid JSON: {exc.msg}", where=f"line {exc.lineno}") from None
-        except RecursionError:
-            raise DataError(path, "not a recipe: the JSON is nested too deeply") from None
+        doc = read_json(path, "recipe file")
         return cls.from_dict(doc, str(path))
 
 

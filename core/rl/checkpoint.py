@@ -13,11 +13,10 @@ import json
 from pathlib import Path
 
 import torch
-from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from core.errors import DataError
-from core.files import atomic_write_bytes
+from core.files import atomic_write_bytes, read_safetensors
 
 FORMAT = "smp-policy"
 FORMAT_VERSION = 1
@@ -62,17 +61,11 @@ def save_checkpoint(path: str | Path, ppo_state: dict, header: dict, rng_torch: 
 def load_checkpoint(path: str | Path) -> tuple[dict, dict, torch.Tensor, dict[str, torch.Tensor]]:
     """(header, ppo_state, rng_torch, reward_tensors) of a policy checkpoint; DataError names the file."""
     path = Path(path)
+    tensors, meta = read_safetensors(path, "policy checkpoint")
     try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise DataError(path, f"cannot read the policy checkpoint ({exc})") from None
-    try:
-        tensors = st_load(raw)
-        n = int.from_bytes(raw[:8], "little")
-        meta = json.loads(raw[8:8 + n]).get("__metadata__", {}) or {}
         header = json.loads(meta["header"])
-    except Exception as exc:  # safetensors' own errors; nothing here runs code
-        raise DataError(path, f"not a policy checkpoint ({exc})") from None
+    except (KeyError, TypeError, ValueError, RecursionError) as exc:
+        raise DataError(path, f"not a policy checkpoint (bad header: {exc})") from None
     if meta.get("format") != FORMAT:
         raise DataError(path, f"format is {meta.get('format')!r}, expected {FORMAT!r}")
     try:

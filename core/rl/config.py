@@ -14,7 +14,8 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from core.errors import ConfigError, DataError
+from core.errors import ConfigError
+from core.files import read_toml
 from core.rl.ppo import PPOConfig
 
 RESUME_SAFE = ("iterations", "checkpoint_every", "keep_checkpoints", "max_rollbacks", "name", "description")
@@ -207,14 +208,7 @@ def load_trainer_config(path: str | Path | None = None, overrides: dict | list[s
     if path is not None:
         path = Path(path)
         source = str(path)
-        try:
-            doc = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise DataError(path, "trainer config not found") from None
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise DataError(path, f"cannot read the trainer config ({exc})") from None
-        except RecursionError:
-            raise DataError(path, "cannot read the trainer config (nested too deeply)") from None
+        doc = read_toml(path, "trainer config")
         base = path.parent
         for k in ("recipe", "motion_dataset"):
             if doc.get(k) and isinstance(doc[k], str) and not Path(doc[k]).is_absolute():

@@ -73,22 +73,28 @@ class PPOConfig:
     def __post_init__(self) -> None:
         from core.errors import ConfigError
 
+        def _finite(v) -> bool:
+            try:
+                return math.isfinite(v)
+            except OverflowError:  # an int too large for a float
+                return False
+
         for k in ("actor_hidden", "critic_hidden"):
             v = getattr(self, k)
             if not isinstance(v, (list, tuple)) or not all(isinstance(h, numbers.Integral) and not isinstance(h, bool)
-                                                           and h >= 1 for h in v):
-                raise ConfigError(f"ppo.{k} must be a list of positive integers (layer widths), got {v!r}")
+                                                           and 1 <= h <= MAX_WIDTH for h in v):
+                raise ConfigError(f"ppo.{k} must be a list of layer widths in 1..{MAX_WIDTH}, got {v!r}")
         self.actor_hidden = tuple(int(h) for h in self.actor_hidden)
         self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
         if self.optimizer not in ("adam", "sgd"):
             raise ConfigError(f"ppo.optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
         for k in ("action_std", "actor_lr", "critic_lr", "clip", "adv_clip", "obs_clip"):
             v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and _finite(v) and v > 0):
                 raise ConfigError(f"ppo.{k} must be a positive number, got {v!r}")
         for k in ("momentum", "bound_weight", "obs_norm_samples", "gamma", "lam"):
             v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and _finite(v) and v >= 0):
                 raise ConfigError(f"ppo.{k} must be a finite number >= 0, got {v!r}")
         for k in ("critic_epochs", "actor_epochs", "critic_minibatch_envs", "actor_minibatch_envs"):
             v = getattr(self, k)
@@ -224,6 +230,8 @@ def actor_loss(net: ActorCritic, mb_obs, mb_actions, mb_logp_old, mb_adv, cfg: P
     clip_frac = ((ratio - 1).abs() > cfg.clip).float().mean()
     return surr + cfg.bound_weight * bound, surr, bound, clip_frac
 
+
+MAX_WIDTH = 65536  # wider layers are a typo, not a network this machine can hold
 
 @dataclass
 class Batch:
