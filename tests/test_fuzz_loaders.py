@@ -512,3 +512,18 @@ def test_odd_clip_weights(workdir, dataset_valid, weight):
     text = ('[[clips]]\nfile = "clip.txt"\nweight = ' + weight + '\n[[clips]]\nfile = "clip.txt"\n'
             'weight = ' + weight + '\n[[clips]]\nfile = "clip.txt"\n')
     _expect_load_or_smp_error("dataset", _load_dataset, _write(workdir / "w.toml", text))
+
+
+def test_numbers_too_large_for_a_float_are_refused():
+    """10**400 is a valid TOML/JSON integer but no float: a clear error, never OverflowError."""
+    from core.errors import SMPError
+    from core.prior.recipe import Recipe
+    from core.rl.config import TrainerConfig
+
+    with pytest.raises(SMPError, match="prior_weight"):
+        TrainerConfig.from_dict({"prior_weight": 10 ** 400})
+    with pytest.raises(SMPError, match="actor_lr"):
+        TrainerConfig.from_dict({"ppo": {"actor_lr": 10 ** 400}})
+    with pytest.raises(SMPError, match="cfg_weight"):
+        Recipe.from_dict({"format": "smp-recipe", "version": 1, "prior": "x",
+                          "root": {"kind": "style", "style": "a", "cfg_weight": 10 ** 400}})

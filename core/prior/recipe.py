@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -27,6 +26,7 @@ import torch
 
 from core.errors import ConfigError, DataError
 from core.files import atomic_write_text, read_json
+from core.values import is_finite_number
 
 FORMAT = "smp-recipe"
 VERSION = 1
@@ -116,7 +116,7 @@ def _check_part(p: Any, source: str, where: str, depth: int = 0) -> None:
         if not isinstance(p.get("style"), str):
             raise DataError(source, "a style part needs 'style': a style name", where=where)
         w = p.get("cfg_weight", 1.0)
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) \
+        if not is_finite_number(w) \
                 or not CFG_RANGE[0] <= w <= CFG_RANGE[1]:
             raise DataError(source, f"'cfg_weight' must be a number in [{CFG_RANGE[0]:g}, {CFG_RANGE[1]:g}], got {w!r}",
                             where=f"{where}.cfg_weight")

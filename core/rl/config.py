@@ -9,7 +9,6 @@ relative to the working directory (they point at run products, as the prior conf
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -17,6 +16,7 @@ from pathlib import Path
 from core.errors import ConfigError
 from core.files import read_toml
 from core.rl.ppo import PPOConfig
+from core.values import is_finite_number
 
 RESUME_SAFE = ("iterations", "checkpoint_every", "keep_checkpoints", "max_rollbacks", "name", "description")
 
@@ -113,7 +113,7 @@ class TrainerConfig:
                 raise ConfigError(f"{k} must be an integer >= 0, got {v!r}")
         for k, v in (("episode_seconds", self.episode_seconds),
                      ("reward_normalizer_samples", self.reward_normalizer_samples)):
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+            if v is not None and (not is_finite_number(v)
                                   or v <= 0):
                 raise ConfigError(f"{k} must be a positive number, got {v!r}")
         if not isinstance(self.diffusion_steps, (list, tuple)) or not all(
@@ -138,7 +138,7 @@ class TrainerConfig:
             self.task_weight = 0.0 if imitation and has_prior else (0.5 if has_prior else 1.0)
         for k in ("prior_weight", "task_weight", "sds_loss_scale", "cfg_weight"):
             v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            if not is_finite_number(v) or v < 0:
                 raise ConfigError(f"{k} must be a finite number >= 0, got {v!r}")
         self.diffusion_steps = [int(t) for t in self.diffusion_steps]
         if not isinstance(self.task_config, dict):

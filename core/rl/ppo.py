@@ -23,6 +23,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from core.values import is_finite_number
+
 
 # ==========================================================================================
 # Config
@@ -73,12 +75,6 @@ class PPOConfig:
     def __post_init__(self) -> None:
         from core.errors import ConfigError
 
-        def _finite(v) -> bool:
-            try:
-                return math.isfinite(v)
-            except OverflowError:  # an int too large for a float
-                return False
-
         for k in ("actor_hidden", "critic_hidden"):
             v = getattr(self, k)
             if not isinstance(v, (list, tuple)) or not all(isinstance(h, numbers.Integral) and not isinstance(h, bool)
@@ -90,11 +86,11 @@ class PPOConfig:
             raise ConfigError(f"ppo.optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
         for k in ("action_std", "actor_lr", "critic_lr", "clip", "adv_clip", "obs_clip"):
             v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and _finite(v) and v > 0):
+            if not (is_finite_number(v) and v > 0):
                 raise ConfigError(f"ppo.{k} must be a positive number, got {v!r}")
         for k in ("momentum", "bound_weight", "obs_norm_samples", "gamma", "lam"):
             v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and _finite(v) and v >= 0):
+            if not (is_finite_number(v) and v >= 0):
                 raise ConfigError(f"ppo.{k} must be a finite number >= 0, got {v!r}")
         for k in ("critic_epochs", "actor_epochs", "critic_minibatch_envs", "actor_minibatch_envs"):
             v = getattr(self, k)

@@ -1,0 +1,14 @@
+"""Checks of numbers read from user files (configs, recipes, datasets)."""
+from __future__ import annotations
+
+import math
+
+
+def is_finite_number(v) -> bool:
+    """A real, finite int or float (not a bool); ints too large for a float are not."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
