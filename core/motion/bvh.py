@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from core.errors import DataError
+from core.geom import quat
+from core.motion import bvh_pose
 
 __all__ = [
     "BvhSkeleton",
@@ -45,7 +47,6 @@ __all__ = [
 #: The six channel names BVH knows, in their canonical spelling.
 CHANNEL_NAMES = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CANONICAL_CHANNEL = {n.lower(): n for n in CHANNEL_NAMES}
-_AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 #: Deepest joint nesting accepted (the parser is iterative; this bounds silly inputs).
 MAX_DEPTH = 256
@@ -211,59 +212,27 @@ class BvhClip:
         Rotations compose in listed order as intrinsic rotations; joints without rotation
         channels get the identity.
         """
-        return np.ascontiguousarray(self._local_rotations_cm().transpose(2, 1, 0))
+        return np.ascontiguousarray(bvh_pose.local_rotations_cm(self).transpose(2, 1, 0))
 
     def local_translations(self) -> np.ndarray:
         """(T, J, 3) local translations: the OFFSET, with position channels replacing the
         components they carry."""
-        return np.ascontiguousarray(self._local_translations_cm().transpose(2, 1, 0))
+        return np.ascontiguousarray(bvh_pose.local_translations_cm(self).transpose(2, 1, 0))
 
     def global_transforms(self) -> tuple[np.ndarray, np.ndarray]:
         """World positions (T, J, 3) and rotations (T, J, 4) of every joint, in the file's
         world frame and units."""
-        gp, gq = _forward_kinematics_cm(
-            self.skeleton.parents, self._local_translations_cm(), self._local_rotations_cm()
+        gp, gq = bvh_pose.forward_kinematics_cm(
+            self.skeleton.parents, bvh_pose.local_translations_cm(self), bvh_pose.local_rotations_cm(self)
         )
         return (np.ascontiguousarray(gp.transpose(2, 1, 0)),
                 np.ascontiguousarray(gq.transpose(2, 1, 0)))
-
-    # component-major internals: (4 or 3, J, T), so every per-joint row is contiguous
-    def _local_rotations_cm(self) -> np.ndarray:
-        sk = self.skeleton
-        t = self.num_frames
-        cols = np.ascontiguousarray(self.frames.T)
-        out = np.zeros((4, sk.num_joints, t))
-        out[0] = 1.0
-        for j, chans in enumerate(sk.channels):
-            start = sk.channel_starts[j]
-            q = None
-            for k, c in enumerate(chans):
-                if not c.endswith("rotation"):
-                    continue
-                half = np.deg2rad(cols[start + k]) * 0.5
-                q = _qmul_axis(q, _AXIS[c[0]], np.cos(half), np.sin(half), t)
-            if q is not None:
-                w, x, y, z = q
-                inv = 1.0 / np.sqrt(w * w + x * x + y * y + z * z)
-                out[0, j], out[1, j], out[2, j], out[3, j] = w * inv, x * inv, y * inv, z * inv
-        return out
-
-    def _local_translations_cm(self) -> np.ndarray:
-        sk = self.skeleton
-        out = np.empty((3, sk.num_joints, self.num_frames))
-        out[...] = sk.offsets.T[:, :, None]
-        for j, chans in enumerate(sk.channels):
-            start = sk.channel_starts[j]
-            for k, c in enumerate(chans):
-                if c.endswith("position"):
-                    out[_AXIS[c[0]], j] = self.frames[:, start + k]
-        return out
 
     def end_site_positions(self) -> dict[int, np.ndarray]:
         """Joint index -> (T, 3) world position of that joint's End Site."""
         pos, rot = self.global_transforms()
         return {
-            j: pos[:, j] + _qrotate(rot[:, j], np.broadcast_to(off, (self.num_frames, 3)))
+            j: pos[:, j] + quat.rotate(rot[:, j], np.broadcast_to(off, (self.num_frames, 3)))
             for j, off in self.skeleton.end_sites.items()
         }
 
@@ -276,65 +245,6 @@ def rest_global_positions(skeleton: BvhSkeleton) -> np.ndarray:
     for j, p in enumerate(skeleton.parents):
         out[j] = off[j] if p < 0 else out[p] + off[j]
     return out
-
-
-# ----------------------------------------------------------------------------------------
-# quaternion helpers (private; w, x, y, z; Hamilton)
-# ----------------------------------------------------------------------------------------
-
-
-def _qrotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors v (..., 3) by unit quaternions q (..., 4): v + 2w(u x v) + 2u x (u x v)."""
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    out = np.empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]) + (3,))
-    out[..., 0] = vx + w * tx + (y * tz - z * ty)
-    out[..., 1] = vy + w * ty + (z * tx - x * tz)
-    out[..., 2] = vz + w * tz + (x * ty - y * tx)
-    return out
-
-
-def _qmul_axis(q, axis: int, c: np.ndarray, s: np.ndarray, t: int):
-    """q * (c, s * e_axis) for component tuples q = (w, x, y, z); q None means identity."""
-    if q is None:
-        zero = np.zeros(t)
-        return (c, s, zero, zero.copy()) if axis == 0 else (
-            (c, zero, s, zero.copy()) if axis == 1 else (c, zero, zero.copy(), s))
-    w, x, y, z = q
-    if axis == 0:
-        return (w * c - x * s, w * s + x * c, y * c + z * s, z * c - y * s)
-    if axis == 1:
-        return (w * c - y * s, x * c - z * s, w * s + y * c, z * c + x * s)
-    return (w * c - z * s, x * c + y * s, y * c - x * s, w * s + z * c)
-
-
-def _forward_kinematics_cm(parents, lp: np.ndarray, lq: np.ndarray):
-    """Component-major FK: lp (3, J, T), lq (4, J, T) -> world gp (3, J, T), gq (4, J, T).
-    Parents precede children."""
-    gp = np.empty_like(lp)
-    gq = np.empty_like(lq)
-    for j, p in enumerate(parents):
-        if p < 0:
-            gp[:, j] = lp[:, j]
-            gq[:, j] = lq[:, j]
-            continue
-        w, x, y, z = gq[0, p], gq[1, p], gq[2, p], gq[3, p]
-        vx, vy, vz = lp[0, j], lp[1, j], lp[2, j]
-        tx = 2.0 * (y * vz - z * vy)
-        ty = 2.0 * (z * vx - x * vz)
-        tz = 2.0 * (x * vy - y * vx)
-        gp[0, j] = gp[0, p] + vx + w * tx + (y * tz - z * ty)
-        gp[1, j] = gp[1, p] + vy + w * ty + (z * tx - x * tz)
-        gp[2, j] = gp[2, p] + vz + w * tz + (x * ty - y * tx)
-        bw, bx, by, bz = lq[0, j], lq[1, j], lq[2, j], lq[3, j]
-        gq[0, j] = w * bw - x * bx - y * by - z * bz
-        gq[1, j] = w * bx + x * bw + y * bz - z * by
-        gq[2, j] = w * by - x * bz + y * bw + z * bx
-        gq[3, j] = w * bz + x * by - y * bx + z * bw
-    return gp, gq
 
 
 # ----------------------------------------------------------------------------------------
