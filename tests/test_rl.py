@@ -213,6 +213,51 @@ def test_ppo_learns_a_point_mass_task():
     assert np.mean(last) > np.mean(first) + 0.2, (first, last)
 
 
+def test_adaptive_kl_rate_tracks_the_kl_target():
+    """A rate far too large for the fixed std is cut until the per-minibatch KL nears desired_kl;
+    a fixed rate leaves the KL where it is. Same data, same seed: only the schedule differs."""
+    def kl_after(schedule: str) -> tuple[float, float]:
+        torch.manual_seed(0)
+        cfg = P.PPOConfig(actor_hidden=(32,), critic_hidden=(32,), action_std=0.05, actor_lr=1e-2,
+                          lr_schedule=schedule, desired_kl=0.01, max_lr=0.1)
+        agent = P.PPO(4, 2, cfg)
+        g = torch.Generator().manual_seed(1)
+        obs = torch.randn(512, 4, generator=g)
+        acts, logp, _ = agent.net.act(obs, generator=g)
+        adv = torch.randn(512, generator=g)
+        kls = [agent.update(P.Batch(obs, acts, logp, adv, torch.zeros(512)), 64, g).kl for _ in range(6)]
+        return float(np.mean(kls[1:])), agent.actor_opt.param_groups[0]["lr"]  # after the first cut
+
+    kl_fixed, lr_fixed = kl_after("fixed")
+    kl_adapt, lr_adapt = kl_after("adaptive_kl")
+    assert lr_fixed == 1e-2 and lr_adapt < 1e-3
+    assert kl_adapt < 0.3 * kl_fixed and 0.0025 < kl_adapt < 0.04, (kl_fixed, kl_adapt)
+
+
+def test_ppo_schedule_settings_are_checked():
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        P.PPOConfig(lr_schedule="cosine")
+    with pytest.raises(ConfigError, match="min_lr"):
+        P.PPOConfig(min_lr=1e-2, max_lr=1e-3)
+
+
+def test_run_saved_before_a_new_setting_resumes(tmp_path, tiny_prior):
+    """A checkpoint whose config predates a setting (here ppo.lr_schedule and friends) resumes when
+    the new setting keeps its default, and is refused when the setting is changed."""
+    cfg = _cfg(tmp_path / "run", prior=tiny_prior, iterations=1)
+    train(cfg)
+    run = RunDir(cfg.out)
+    path = run.latest_checkpoint()
+    header, st, rng, tensors = load_checkpoint(path)
+    for k in ("lr_schedule", "desired_kl", "min_lr", "max_lr"):
+        del header["config"]["ppo"][k]
+    from core.rl.checkpoint import save_checkpoint
+    save_checkpoint(path, st, header, rng, tensors)
+    assert train(dataclasses.replace(cfg, iterations=2)).iteration == 2
+    with pytest.raises(MismatchError, match="ppo"):
+        train(dataclasses.replace(cfg, iterations=3, ppo=P.PPOConfig(**{**TINY_PPO, "lr_schedule": "adaptive_kl"})))
+
+
 def test_trainer_learns_a_directly_controllable_task(tmp_path, monkeypatch):
     """A test task rewarding the right hand's height above the root: a few iterations must raise it."""
     from core.tasks import registry

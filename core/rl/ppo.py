@@ -44,7 +44,22 @@ class PPOConfig:
     25-iteration CPU runs (3 seeds, 32 envs) it gained most and varied least; SGD and Adam at 1e-4 tied,
     SGD at 3e-4 varied 4x between seeds."""
     actor_lr: float = 3e-4
-    """Actor learning rate (reference: SGD 1e-4; 5e-5 for AMP tasks)."""
+    """Actor learning rate (reference: SGD 1e-4; 5e-5 for AMP tasks); the starting rate under
+    lr_schedule = "adaptive_kl"."""
+    lr_schedule: str = "fixed"
+    """"fixed" (the reference) or "adaptive_kl": before each actor minibatch step the actor rate is
+    divided by 1.5 when the policy's KL from the rollout policy exceeds 2 x desired_kl and multiplied
+    by 1.5 below desired_kl / 2. Measured on target speed (64 envs, 80 iterations, one seed each):
+    fixed Adam 3e-4 clipped 70 % of ratios, Adam 1e-4 and SGD 1e-4 45 %, adaptive_kl 12-24 %, yet the
+    episode length grew alike in all (15 -> 20-22 steps): at this scale learning is bound by samples,
+    not by the step size, so the reference's fixed rate stays the default. Under adaptive_kl, Adam
+    needs rates near 1e-6: with the fixed std of 0.05 one Adam step moves the mean by ~0.05 std."""
+    desired_kl: float = 0.01
+    """Target KL(old || new) per actor minibatch for lr_schedule = "adaptive_kl"."""
+    min_lr: float = 1e-8
+    """Lower bound of the adaptive actor rate."""
+    max_lr: float = 1e-3
+    """Upper bound of the adaptive actor rate."""
     critic_lr: float = 3e-4
     """Critic learning rate (reference: SGD 1e-4)."""
     momentum: float = 0.9
@@ -84,7 +99,10 @@ class PPOConfig:
         self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
         if self.optimizer not in ("adam", "sgd"):
             raise ConfigError(f"ppo.optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
-        for k in ("action_std", "actor_lr", "critic_lr", "clip", "adv_clip", "obs_clip"):
+        if self.lr_schedule not in ("fixed", "adaptive_kl"):
+            raise ConfigError(f"ppo.lr_schedule must be 'fixed' or 'adaptive_kl', got {self.lr_schedule!r}")
+        for k in ("action_std", "actor_lr", "critic_lr", "clip", "adv_clip", "obs_clip", "desired_kl",
+                  "min_lr", "max_lr"):
             v = getattr(self, k)
             if not (is_finite_number(v) and v > 0):
                 raise ConfigError(f"ppo.{k} must be a positive number, got {v!r}")
@@ -96,6 +114,8 @@ class PPOConfig:
             v = getattr(self, k)
             if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 1):
                 raise ConfigError(f"ppo.{k} must be a positive integer, got {getattr(self, k)!r}")
+        if self.min_lr > self.max_lr:
+            raise ConfigError(f"ppo.min_lr ({self.min_lr}) must not exceed ppo.max_lr ({self.max_lr})")
         if not (0 <= self.gamma <= 1 and 0 <= self.lam <= 1):
             raise ConfigError(f"ppo.gamma and ppo.lam must be in [0, 1], got {self.gamma}, {self.lam}")
 
@@ -216,15 +236,30 @@ def critic_loss(net: ActorCritic, mb_obs: torch.Tensor, mb_targets: torch.Tensor
     return (net.value(mb_obs) - mb_targets).pow(2).mean()
 
 
-def actor_loss(net: ActorCritic, mb_obs, mb_actions, mb_logp_old, mb_adv, cfg: PPOConfig):
-    """Clipped surrogate + action-bound penalty; returns (loss, surrogate, bound, clip_frac)."""
+def actor_loss(net: ActorCritic, mb_obs, mb_actions, mb_logp_old, mb_adv, mb_mean_old, cfg: PPOConfig):
+    """Clipped surrogate + action-bound penalty; returns (loss, surrogate, bound, clip_frac, kl).
+
+    ``kl`` is KL(old || current) of the two Gaussians, exact for a shared fixed std:
+    sum over actions of (mean_old - mean)^2 / (2 std^2), averaged over the minibatch.
+    """
     mean = net.mean_action(mb_obs)
     ratio = (net.log_prob(mean, mb_actions) - mb_logp_old).exp()
     surr = -torch.min(mb_adv * ratio, mb_adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
     violation = (mean - 1.0).clamp_min(0).pow(2) + (-1.0 - mean).clamp_min(0).pow(2)
     bound = violation.sum(-1).mean()
-    clip_frac = ((ratio - 1).abs() > cfg.clip).float().mean()
-    return surr + cfg.bound_weight * bound, surr, bound, clip_frac
+    with torch.no_grad():
+        clip_frac = ((ratio - 1).abs() > cfg.clip).float().mean()
+        kl = ((mb_mean_old - mean).pow(2) / (2 * net.log_std.exp().pow(2))).sum(-1).mean()
+    return surr + cfg.bound_weight * bound, surr, bound, clip_frac, kl
+
+
+def adapt_lr(opt: torch.optim.Optimizer, kl: float, cfg: PPOConfig) -> None:
+    """The adaptive-KL rule: shrink the actor rate when a step went too far, grow it when too timid."""
+    for g in opt.param_groups:
+        if kl > 2.0 * cfg.desired_kl:
+            g["lr"] = max(g["lr"] / 1.5, cfg.min_lr)
+        elif kl < 0.5 * cfg.desired_kl:
+            g["lr"] = min(g["lr"] * 1.5, cfg.max_lr)
 
 
 MAX_WIDTH = 65536  # wider layers are a typo, not a network this machine can hold
@@ -247,6 +282,8 @@ class UpdateStats:
     surrogate: float = 0.0
     bound_loss: float = 0.0
     clip_frac: float = 0.0
+    kl: float = 0.0
+    actor_lr: float = 0.0
     nonfinite: bool = False
     extra: dict = field(default_factory=dict)
 
@@ -286,21 +323,27 @@ class PPO:
 
         # --- then the actor: clipped surrogate + action-bound penalty --------------------
         mb_size = min(b_size, cfg.actor_minibatch_envs * num_envs)
+        with torch.no_grad():
+            b_mean_old = net.mean_action(batch.obs)  # the normalizer is only updated after this update
         rows = []
         for _ in range(cfg.actor_epochs):
             b_perm = torch.randperm(b_size, generator=generator)
             for start in range(0, b_size, mb_size):
                 mb = b_perm[start:start + mb_size]
-                loss, surr, bound, cf = actor_loss(net, batch.obs[mb], batch.actions[mb], batch.logp[mb],
-                                                   b_adv[mb], cfg)
+                loss, surr, bound, cf, kl = actor_loss(net, batch.obs[mb], batch.actions[mb], batch.logp[mb],
+                                                       b_adv[mb], b_mean_old[mb], cfg)
                 if not torch.isfinite(loss):
                     stats.nonfinite = True
                     return stats
+                if cfg.lr_schedule == "adaptive_kl":
+                    adapt_lr(self.actor_opt, kl.item(), cfg)
                 self.actor_opt.zero_grad(set_to_none=True)
                 loss.backward()
                 self.actor_opt.step()
-                rows.append((loss.item(), surr.item(), bound.item(), cf.item()))
-        stats.actor_loss, stats.surrogate, stats.bound_loss, stats.clip_frac = (float(v) for v in np.mean(rows, 0))
+                rows.append((loss.item(), surr.item(), bound.item(), cf.item(), kl.item()))
+        (stats.actor_loss, stats.surrogate, stats.bound_loss, stats.clip_frac,
+         stats.kl) = (float(v) for v in np.mean(rows, 0))
+        stats.actor_lr = float(self.actor_opt.param_groups[0]["lr"])
         if not all(torch.isfinite(p).all() for p in net.parameters()):
             stats.nonfinite = True
         return stats

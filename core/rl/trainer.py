@@ -61,6 +61,15 @@ def reference_init(cfg: TrainerConfig, env):
     return lambda ids, rng: reference_states(lib, rng, len(ids), nq, nv)
 
 
+def _with_defaults(saved: dict, path) -> dict:
+    """A saved run's config with settings added since it was written filled in by their defaults,
+    so that a new setting which keeps the old behaviour by default does not block resuming."""
+    try:
+        return TrainerConfig.from_dict(saved, str(path)).to_dict()
+    except SMPError:
+        return saved
+
+
 class EpisodeTracker:
     """Per-env running sums; collects finished episodes' returns and lengths."""
 
@@ -155,7 +164,7 @@ class Trainer:
         missing = [k for k in ("config", "reward_state", "env_rng", "iteration", "samples") if k not in header]
         if missing:
             raise DataError(path, f"checkpoint header lacks {missing}; not a resumable training checkpoint")
-        old = {k: v for k, v in header["config"].items() if k not in RESUME_SAFE}
+        old = {k: v for k, v in _with_defaults(header["config"], path).items() if k not in RESUME_SAFE}
         new = {k: v for k, v in self.cfg.to_dict().items() if k not in RESUME_SAFE}
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         if diff:
@@ -263,7 +272,8 @@ class Trainer:
                **prior_stats, **post, "falls": roll["falls"],
                "critic_loss": None if bad else stats.critic_loss, "actor_loss": None if bad else stats.actor_loss,
                "surrogate": None if bad else stats.surrogate, "bound_loss": None if bad else stats.bound_loss,
-               "clip_frac": None if bad else stats.clip_frac, "update_skipped": bad,
+               "clip_frac": None if bad else stats.clip_frac, "kl": None if bad else stats.kl,
+               "actor_lr": None if bad else stats.actor_lr, "update_skipped": bad,
                "nonfinite_updates": self.nonfinite_updates, "nonfinite_env_resets": int(self.env.nonfinite_resets),
                "nonfinite_rewards": int((~np.isfinite(total)).sum()), "nonfinite_obs": self.rollout_nonfinite_obs}
         return obs, row
