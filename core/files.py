@@ -1,13 +1,31 @@
-"""Atomic file writes: a crash or a full disk mid-save leaves the previous file intact."""
+"""Atomic file writes: a crash or a full disk mid-save leaves the previous file intact.
+
+A save writes ``.<name>.smp<pid>-<host>.<random>.tmp`` beside the target and renames it over
+the target. A writer killed mid-save (``kill -9``) leaves that temp file; the next save of the
+same target, a queue loading its folder, or the holder of a folder's lock removes it, but only
+when its writer is provably gone (same host, pid not alive) or it has not been touched for
+``STALE_AFTER_S`` (a writer on another host of a shared folder). Files of any other name are
+never touched.
+"""
 from __future__ import annotations
 
+import hashlib
 import os
+import re
+import socket
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Iterator
 
 from core.errors import SMPError
+
+STALE_AFTER_S = 3600.0  # no save of ours runs an hour without writing; an untouched temp that old is dead
+_HOST = hashlib.sha1(socket.gethostname().encode("utf-8", "replace")).hexdigest()[:8]
+_TEMP_RE = re.compile(r"^\.(?P<target>.+)\.smp(?P<pid>\d+)-(?P<host>[0-9a-f]{8})\.[a-z0-9_]+\.tmp$")
+# mkstemp names written before the owner was part of the name: ".<target>.<8 random>.tmp"
+_LEGACY_RE = re.compile(r"^\.(?P<target>.+)\.[a-z0-9_]{8}\.tmp$")
 
 
 class SaveError(SMPError, OSError):
@@ -19,7 +37,11 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     """Open a temporary file beside ``path``; on success fsync it and rename it over ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    sweep_stale_temps(path.parent, target=path.name)
+    try:  # the writer's host and pid in the name tell a later sweep whether it is still mid-save
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.smp{os.getpid()}-{_HOST}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:  # no inode left, a name too long, a read-only folder
+        raise SaveError(f"{path}: could not save ({exc.strerror or exc}); the previous file is kept") from exc
     try:
         with os.fdopen(fd, mode) as f:
             yield f
@@ -87,17 +109,74 @@ def folder_lock(folder: str | Path, what: str = "a job") -> Iterator[None]:
 
 
 def _remove_stale_temps(folder: Path) -> None:
-    """Delete temp files that a killed writer left mid-save (``.<name>.*.tmp``, see atomic_open).
+    """Delete temp files that a killed writer left mid-save in a run folder and its checkpoints/.
 
-    Only called while holding the folder's lock, when no other writer can be mid-save there.
+    Only called while holding the folder's lock, when no other writer can be mid-save there:
+    any ``.<name>.<x>.tmp`` goes, unless it names a writer still alive on this host, or one on
+    another host that touched it within ``STALE_AFTER_S``.
     """
     for sub in (folder, folder / "checkpoints"):
-        if sub.is_dir():
-            for p in sub.glob(".*.tmp"):
-                try:
-                    p.unlink()
-                except OSError:
-                    pass
+        sweep_stale_temps(sub, locked=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's live process
+    try:  # a killed writer whose parent has not reaped it yet is a zombie: gone all the same
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def temp_is_stale(name: str, mtime: float, now: float | None = None, locked: bool = False) -> bool:
+    """Whether a file named ``name`` is one of our save temps whose writer is gone.
+
+    A temp that names its writer (this host, a pid) is stale once that process is gone; any
+    temp of ours is stale once untouched for ``STALE_AFTER_S``. ``locked``: the caller holds the
+    folder's lock, so an older temp of ours that names no writer cannot be mid-save, at any age.
+    """
+    age = (time.time() if now is None else now) - mtime
+    m = _TEMP_RE.match(name)
+    if m is not None:
+        pid = int(m["pid"])
+        if m["host"] == _HOST and pid != os.getpid() and not _pid_alive(pid):
+            return True
+        return age > STALE_AFTER_S  # a live (or recycled) pid, or a writer on another host of a shared folder
+    if _LEGACY_RE.match(name) is not None or (locked and name.startswith(".") and name.count(".") >= 3):
+        return locked or age > STALE_AFTER_S
+    return False  # not a temp of ours
+
+
+def sweep_stale_temps(folder: str | Path, target: str | None = None, locked: bool = False) -> int:
+    """Remove our stale save temps in ``folder`` (only those of ``target`` when given); returns how many.
+
+    Never raises: cleaning up is a courtesy, never a reason for a save to fail.
+    """
+    removed = 0
+    prefix = f".{target}." if target is not None else "."
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return 0
+    now = time.time()
+    for e in entries:
+        if not (e.name.startswith(prefix) and e.name.endswith(".tmp")):
+            continue
+        try:
+            if not e.is_file(follow_symlinks=False):
+                continue
+            if temp_is_stale(e.name, e.stat(follow_symlinks=False).st_mtime, now, locked):
+                os.unlink(e.path)
+                removed += 1
+        except OSError:
+            continue
+    return removed
 
 
 # --- reading files a user (or a stranger) hands us ---------------------------------------

@@ -366,3 +366,171 @@ def test_full_disk_during_saves_keeps_the_last_good_files(tiny_disk, monkeypatch
         STATS["full_disk_saves"] += 1
     STATS["full_disk_mode_tmpfs" if mounted else "full_disk_mode_injected"] += 1
     print(f"\n[crash] {dict(STATS)}")
+
+
+# --- temp files a killed save left in a folder nobody locks ----------------------------------
+HALF_WRITER = textwrap.dedent('''
+    import sys, time
+    from core.files import atomic_open
+    with atomic_open(sys.argv[1]) as f:
+        f.write(b"half a file")
+        f.flush()
+        print("mid-save", flush=True)
+        time.sleep(600)
+''')
+
+
+def _half_save(tmp_path: Path, target: Path) -> subprocess.Popen:
+    """A real process stopped in the middle of an atomic save of ``target``."""
+    script = tmp_path / "half_writer.py"
+    script.write_text(HALF_WRITER)
+    proc = subprocess.Popen([sys.executable, str(script), str(target)], cwd=PROJECT_ROOT, env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "mid-save", proc.stderr.read()
+    return proc
+
+
+def test_temps_of_killed_saves_in_unlocked_folders_are_swept_and_nothing_else(tmp_path):
+    from core.files import STALE_AFTER_S, atomic_write_text, sweep_stale_temps
+    from core.jobs.queue import JobQueue
+
+    out = tmp_path / "exports"  # no folder lock here: the queue's folder, exported motions, copied-back runs
+    out.mkdir()
+    (out / "notes.json").write_text("v1")
+    killed = _half_save(tmp_path, out / "notes.json")
+    live = _half_save(tmp_path, out / "other.json")
+    try:
+        killed.send_signal(signal.SIGKILL)  # not reaped yet: a zombie counts as gone
+        end = time.time() + 10
+        while not _gone(killed.pid) and time.time() < end:
+            time.sleep(0.02)
+        left = sorted(p.name for p in out.glob(".notes.json.*.tmp"))
+        assert len(left) == 1 and f".smp{killed.pid}-" in left[0], left  # the writer's pid is in the name
+        live_temp = next(out.glob(".other.json.*.tmp"))
+        old = time.time() - STALE_AFTER_S - 60
+        planted = {  # name -> (age, should go)
+            "notes.tmp": (old, False), ".hidden.tmp": (old, False), ".notes.json.abc.tmp": (old, False),
+            ".other.json.smp1-00000000.abcdefgh.tmp": (time.time(), False),  # another host, writing now
+            ".other.json.smp1-00000000.zyxwvuts.tmp": (old, True),  # another host, untouched for over an hour
+            ".queue.json.k3j2h1g0.tmp": (time.time(), False),  # an older temp name without a writer: age decides
+            ".queue.json.a1b2c3d4.tmp": (old, True),
+        }
+        for name, (mtime, _) in planted.items():
+            (out / name).write_text("x")
+            os.utime(out / name, (mtime, mtime))
+        atomic_write_text(out / "notes.json", "v2")  # the next save of the same file sweeps its own
+        assert (out / "notes.json").read_text() == "v2" and not list(out.glob(".notes.json.smp*.tmp"))
+        JobQueue(out / "queue.json")  # a queue opening its folder sweeps the whole folder
+        for name, (_, goes) in planted.items():
+            assert (out / name).exists() != goes, name
+        assert live_temp.exists(), "the temp of a save in progress was removed"
+        STATS["stale_temps_swept"] += 1 + sum(goes for _, goes in planted.values())
+        STATS["temps_kept"] += 1 + sum(not goes for _, goes in planted.values())
+        live.send_signal(signal.SIGKILL)
+        live.wait()
+        assert sweep_stale_temps(out) == 1 and not live_temp.exists()  # its writer is gone now
+        STATS["stale_temps_swept"] += 1
+    finally:
+        for p in (killed, live):
+            p.kill()
+            p.wait()
+    print(f"\n[crash] {dict(STATS)}")
+
+
+# --- the queue on a full disk: memory and file never disagree --------------------------------
+def _fill_only(d: Path, mounted: bool, monkeypatch) -> None:
+    """Fill ``d``; in the injected variant only writes under ``d`` fail (others go on as usual)."""
+    if mounted:
+        _fill(d, mounted, monkeypatch)
+        return
+    import core.files
+
+    real = os.fsync
+
+    def fsync(fd):
+        if os.readlink(f"/proc/self/fd/{fd}").startswith(str(d)):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(fd)
+
+    monkeypatch.setattr(core.files.os, "fsync", fsync)
+
+
+def _worker_pids(runs: Path) -> list[int]:
+    pids = []
+    for p in Path("/proc").iterdir():
+        try:
+            cmd = (p / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if p.name.isdigit() and b"core.jobs.worker" in cmd and str(runs).encode() in cmd and not _gone(int(p.name)):
+            pids.append(int(p.name))
+    return pids
+
+
+def test_queue_changes_that_cannot_be_saved_are_undone(tiny_disk, monkeypatch, tmp_path):
+    from core.files import SaveError
+    from core.jobs.local_runner import LocalRunner
+    from core.jobs.queue import JobQueue, JobSpec
+
+    d, mounted = tiny_disk
+    smoke = JobSpec(entry="core.jobs.smoke:train", iterations=3, extra={"seconds_per_iteration": 0.05})
+    q = JobQueue(d / "queue.json")
+    a, b, c = q.add(smoke), q.add(JobSpec(seed=2, runner="ray")), q.add(JobSpec(seed=3, runner="ray"))
+    q.mark_running(b.id, str(tmp_path / "b"), None)
+    q.set_running_allowed(False)
+    heard = []
+    q.subscribe(heard.append)
+    _fill_only(d, mounted, monkeypatch)
+
+    def state(queue):
+        return [j.to_dict() for j in queue.jobs], queue.max_concurrent, queue.running_allowed
+
+    before, text = state(q), (d / "queue.json").read_text()
+    changes = {
+        "add job": lambda: q.add(JobSpec(seed=9)),
+        "add a sweep of 2 jobs": lambda: q.add_sweep(JobSpec(), ["a"], [1, 2]),
+        "remove job": lambda: q.remove(c.id),
+        "move job": lambda: q.move(c.id, -2),
+        "change how many jobs run at once": lambda: q.set_max_concurrent(4),
+        "start": lambda: q.set_running_allowed(True),
+        "mark it running": lambda: q.mark_running(a.id, str(tmp_path / "a"), 123),
+        "note its message": lambda: q.set_message(b.id, "hello"),
+        "mark it paused": lambda: q.mark_paused(b.id, True),
+        "mark it finished": lambda: q.mark_done(b.id, "finished"),
+        "mark it cancelled": lambda: q.mark_done(c.id, "cancelled"),
+    }
+    for what, change in changes.items():
+        with pytest.raises(SaveError) as ei:
+            change()
+        msg = str(ei.value)
+        assert f"could not {what}" in msg and "No space left on device" in msg and str(d / "queue.json") in msg, msg
+        assert "undone" in msg
+        assert state(q) == before, f"{what}: the queue in memory changed although its file did not"
+        assert (d / "queue.json").read_text() == text and state(JobQueue(d / "queue.json")) == before
+        STATS["queue_saves_refused"] += 1
+    assert heard == [], "listeners heard of changes that never happened"
+    assert [j for j in q.jobs] == [a, b, c] and b.status == "running", "the runners' Job objects are the same"
+
+    # A runner on the same full disk: the worker it starts is stopped again, since the queue
+    # cannot say it runs (else the next poll would start it twice); the job stays queued.
+    runs = tmp_path / "runs"  # the run folders are on another disk; only the queue's is full
+    q.running_allowed = True  # in memory only: the file cannot take it
+    r = LocalRunner(q, runs)
+    try:
+        with pytest.raises(SaveError, match="could not mark it running"):
+            r.poll()
+        assert a.status == "queued" and a.pid is None and not _worker_pids(runs)
+        assert not list(runs.iterdir()), "the refused start left a run folder"
+        STATS["queue_saves_refused"] += 1
+        monkeypatch.undo()
+        if mounted:
+            (d / "filler").unlink()
+        end = time.time() + 30
+        while a.status != "finished" and time.time() < end:
+            r.poll()
+            time.sleep(0.05)
+        assert a.status == "finished" and JobQueue(d / "queue.json").get(a.id).status == "finished"
+    finally:
+        r.shutdown(stop_workers=True)
+    assert not _worker_pids(runs)
+    print(f"\n[crash] {dict(STATS)}")

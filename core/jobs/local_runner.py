@@ -14,8 +14,10 @@ folder only, so every runner shares them.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,6 +25,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from core.files import SaveError, atomic_write_text
 from core.jobs.queue import ACTIVE, Job, JobQueue
 from core.jobs.run_dir import RunDir
 from core.jobs.worker import JOB_FILE
@@ -110,6 +113,25 @@ def failure_message(rd: RunDir, rc: int | None, gone: str = "") -> str:
     return why + (f"\nlast output:\n{tail}" if tail and tail not in why else "")
 
 
+def prepare_run_dir(runs_root: Path, job: Job) -> RunDir:
+    """A new run folder for the job's next attempt, holding its ``job.json`` (any runner).
+
+    ``SaveError`` naming the folder when it cannot be made (a full or read-only disk); a
+    half-made folder is removed, and the job stays as it was.
+    """
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    rd = RunDir(Path(runs_root) / f"{stamp}-{job.name}-{job.id}")
+    try:
+        rd.create()
+        atomic_write_text(rd.path / JOB_FILE, json.dumps(asdict(job.spec), indent=2))
+    except OSError as exc:
+        shutil.rmtree(rd.path, ignore_errors=True)
+        why = getattr(exc.__cause__, "strerror", None) or exc.strerror or exc  # a SaveError wraps the OSError
+        raise SaveError(f"{rd.path}: cannot make the run folder of job {job.name} ({why}); "
+                        f"the job stays {job.status}") from exc
+    return rd
+
+
 def job_progress(job: Job) -> Progress:
     """Progress of a job from the last metrics row of its run folder (any runner)."""
     total = job.spec.iterations
@@ -162,7 +184,9 @@ class LocalRunner:
             if rc is None:
                 self._escalate_cancel(job)
                 return
-            self._reap(job.id)
+            self._finish(job, rc)
+            self._reap(job.id)  # only once the queue has saved the end (a full disk: the next poll tries again)
+            return
         elif job.pid is not None and _pid_is_worker(job.pid, job.run_dir):
             self._escalate_cancel(job)
             return  # adopted from an earlier session; still running
@@ -173,14 +197,13 @@ class LocalRunner:
     def _finish(self, job: Job, rc: int | None) -> None:
         rd = RunDir(job.run_dir)
         status = rd.status()
-        cancelled = job.id in self._cancel_at
-        self._cancel_at.pop(job.id, None)
-        if cancelled:
+        if job.id in self._cancel_at:
             self.queue.mark_done(job.id, "cancelled", "cancelled by the user")
         elif status == "finished" and rc in (0, None):
             self.queue.mark_done(job.id, "finished")
         else:
             self.queue.mark_done(job.id, "failed", self._failure_message(job, rd, rc))
+        self._cancel_at.pop(job.id, None)  # after the save: a failed save keeps the cancel for the next try
 
     def _failure_message(self, job: Job, rd: RunDir, rc: int | None) -> str:
         return failure_message(rd, rc)
@@ -193,10 +216,9 @@ class LocalRunner:
 
     # --- control ------------------------------------------------------------------------
     def start(self, job: Job) -> None:
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        rd = RunDir(self.runs_root / f"{stamp}-{job.name}-{job.id}")
-        rd.create()
-        (rd.path / JOB_FILE).write_text(json.dumps(asdict(job.spec), indent=2), encoding="utf-8")
+        """Start the job's worker. ``SaveError`` (the job stays queued, no worker left running)
+        when its run folder cannot be made or the queue cannot save that the job runs."""
+        rd = prepare_run_dir(self.runs_root, job)
         threads = str(job.spec.torch_threads)
         env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS=threads, MKL_NUM_THREADS=threads,
                    **self.extra_env)
@@ -212,9 +234,17 @@ class LocalRunner:
             self.queue.mark_running(job.id, str(rd.path), None)
             self.queue.mark_done(job.id, "failed", f"cannot start the worker: {exc}")
             return
+        try:
+            self.queue.mark_running(job.id, str(rd.path), proc.pid)
+        except BaseException:  # the queue still says "queued": a worker left running would be started twice
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            log.close()
+            shutil.rmtree(rd.path, ignore_errors=True)
+            raise
         self._procs[job.id] = proc
         self._logs[job.id] = log
-        self.queue.mark_running(job.id, str(rd.path), proc.pid)
 
     def _signal(self, job: Job, sig: int) -> bool:
         if not job.pid or job.runner != self.RUNNER:  # never pid 0 (our own group), never a remote pid

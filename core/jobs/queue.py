@@ -3,7 +3,9 @@
 Architecture: ``JobQueue`` is a Qt-free evented model. It holds ``Job`` records (a frozen
 ``JobSpec`` plus mutable status fields), changes them only through its methods, saves itself
 atomically (``core.files``) after every change, and tells listeners (plain callables taking the
-job id, or None for "many changed") so a Qt panel can redraw. It never starts a process: a
+job id, or None for "many changed") so a Qt panel can redraw. A change whose save fails (a
+full disk) is undone in memory before the ``SaveError`` reaches the caller, so the queue in
+memory is always the queue in the file. It never starts a process: a
 runner (``core.jobs.local_runner``) reads ``next_to_start()``, launches workers, and reports
 back through ``mark_*``. So the same queue file serves the studio, a script, or a later
 session: a job that was running when the app quit is found again on load.
@@ -22,12 +24,13 @@ from __future__ import annotations
 import json
 import time
 import uuid
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterable
 
 from core.errors import ConfigError, DataError
-from core.files import atomic_write_text
+from core.files import SaveError, atomic_write_text, sweep_stale_temps
 
 FORMAT = "smp-queue"
 VERSION = 1
@@ -164,8 +167,10 @@ class JobQueue:
         self.max_concurrent = max(1, int(max_concurrent))
         self.running_allowed = True  # the queue's global start/stop switch
         self._listeners: list[Listener] = []
-        if self.path is not None and self.path.exists():
-            self._load()
+        if self.path is not None:
+            sweep_stale_temps(self.path.parent)  # a save killed mid-write (kill -9) left its temp here
+            if self.path.exists():
+                self._load()
 
     # --- events -------------------------------------------------------------------------
     def subscribe(self, fn: Listener) -> None:
@@ -175,8 +180,24 @@ class JobQueue:
         if fn in self._listeners:
             self._listeners.remove(fn)
 
-    def _changed(self, job_id: str | None) -> None:
-        self.save()
+    @contextmanager
+    def _change(self, job_id: str | None, what: str):
+        """Make a change in memory, save it, then tell the listeners. If the save fails, the
+        change is undone first, so memory and file never disagree; the ``SaveError`` says what."""
+        before = (list(self.jobs), [dict(vars(j)) for j in self.jobs], self.max_concurrent, self.running_allowed)
+        try:
+            yield
+            self.save()
+        except BaseException as exc:
+            jobs, fields, self.max_concurrent, self.running_allowed = before
+            self.jobs[:] = jobs
+            for job, d in zip(jobs, fields):  # in place: runners and views hold these objects
+                job.__dict__.clear()
+                job.__dict__.update(d)
+            if isinstance(exc, SaveError):
+                raise SaveError(f"the queue could not {what}: {exc}. The change was undone, so the queue "
+                                f"is as its file says; free some space and do it again") from exc
+            raise
         for fn in list(self._listeners):
             fn(job_id)
 
@@ -211,8 +232,8 @@ class JobQueue:
     # --- edits --------------------------------------------------------------------------
     def add(self, spec: JobSpec, sweep: str = "") -> Job:
         job = Job(id=uuid.uuid4().hex[:10], spec=spec, sweep=sweep)
-        self.jobs.append(job)
-        self._changed(job.id)
+        with self._change(job.id, f"add job {job.name}"):
+            self.jobs.append(job)
         return job
 
     def add_sweep(self, base: JobSpec, styles: Iterable[str], seeds: Iterable[int]) -> list[Job]:
@@ -220,71 +241,70 @@ class JobQueue:
         styles = [s for s in styles if s] or [base.style]
         seeds = list(seeds) or [base.seed]
         tag = uuid.uuid4().hex[:6]
-        jobs = []
-        for st in styles:
-            for sd in seeds:
-                job = Job(id=uuid.uuid4().hex[:10], spec=replace(base, style=st, seed=int(sd)), sweep=tag)
-                self.jobs.append(job)
-                jobs.append(job)
-        self._changed(None)
+        jobs = [Job(id=uuid.uuid4().hex[:10], spec=replace(base, style=st, seed=int(sd)), sweep=tag)
+                for st in styles for sd in seeds]
+        with self._change(None, f"add a sweep of {len(jobs)} jobs"):
+            self.jobs.extend(jobs)
         return jobs
 
     def remove(self, job_id: str) -> None:
         job = self.get(job_id)
         if job.status in ACTIVE:
             raise ConfigError(f"job {job.name} is {job.status}; cancel it before removing it")
-        self.jobs.remove(job)
-        self._changed(None)
+        with self._change(None, f"remove job {job.name}"):
+            self.jobs.remove(job)
 
     def move(self, job_id: str, delta: int) -> None:
         job = self.get(job_id)
-        i = self.jobs.index(job)
-        k = min(max(0, i + delta), len(self.jobs) - 1)
-        self.jobs.insert(k, self.jobs.pop(i))
-        self._changed(None)
+        with self._change(None, f"move job {job.name}"):
+            i = self.jobs.index(job)
+            k = min(max(0, i + delta), len(self.jobs) - 1)
+            self.jobs.insert(k, self.jobs.pop(i))
 
     def set_max_concurrent(self, n: int) -> None:
-        self.max_concurrent = max(1, int(n))
-        self._changed(None)
+        with self._change(None, "change how many jobs run at once"):
+            self.max_concurrent = max(1, int(n))
 
     def set_running_allowed(self, on: bool) -> None:
-        self.running_allowed = bool(on)
-        self._changed(None)
+        with self._change(None, "start" if on else "stop"):
+            self.running_allowed = bool(on)
 
     def retry(self, job_id: str) -> None:
         job = self.get(job_id)
         if job.status not in DONE:
             raise ConfigError(f"job {job.name} is {job.status}; only finished, failed or cancelled jobs are retried")
-        self._update(job, status="queued", pid=None, message="", started=None, ended=None, run_dir="",
-                     runner_id="")
+        self._update(job, "queue it again", status="queued", pid=None, message="", started=None, ended=None,
+                     run_dir="", runner_id="")
 
     # --- runner reports -----------------------------------------------------------------
     def mark_running(self, job_id: str, run_dir: str, pid: int | None, runner_id: str = "",
                      message: str = "") -> None:
         """``pid``: the local worker's process id (None for a job on another machine)."""
         job = self.get(job_id)
-        self._update(job, status="running", run_dir=str(run_dir), pid=None if pid is None else int(pid),
-                     attempts=job.attempts + 1, started=time.time(), ended=None, message=message,
-                     runner_id=str(runner_id))
+        self._update(job, "mark it running", status="running", run_dir=str(run_dir),
+                     pid=None if pid is None else int(pid), attempts=job.attempts + 1, started=time.time(),
+                     ended=None, message=message, runner_id=str(runner_id))
 
     def set_message(self, job_id: str, message: str) -> None:
         """A runner's note on an active job (e.g. "waiting for cluster resources"); saved only when it changes."""
         job = self.get(job_id)
         if job.message != message:
-            self._update(job, message=message)
+            self._update(job, "note its message", message=message)
 
     def mark_paused(self, job_id: str, paused: bool) -> None:
-        self._update(self.get(job_id), status="paused" if paused else "running")
+        self._update(self.get(job_id), "mark it paused" if paused else "mark it resumed",
+                     status="paused" if paused else "running")
 
     def mark_done(self, job_id: str, status: str, message: str = "") -> None:
         if status not in DONE:
             raise ValueError(f"done status must be one of {DONE}, got {status!r}")
-        self._update(self.get(job_id), status=status, message=message, pid=None, ended=time.time())
+        self._update(self.get(job_id), f"mark it {status}", status=status, message=message, pid=None,
+                     ended=time.time())
 
-    def _update(self, job: Job, **fields) -> None:
-        for k, v in fields.items():
-            setattr(job, k, v)
-        self._changed(job.id)
+    def _update(self, job: Job, what: str, **fields) -> None:
+        with self._change(job.id, f"{what} (job {job.name})"):
+            for k, v in fields.items():
+                setattr(job, k, v)
 
     # --- persistence --------------------------------------------------------------------
     def save(self) -> None:
