@@ -67,6 +67,12 @@ def _prior_sample(args: argparse.Namespace) -> int:
     return sample_cmd(args.prior, args.out, args.n, args.style, args.cfg, args.sampler, args.steps, args.seed)
 
 
+def _prior_export(args: argparse.Namespace) -> int:
+    from core.diffusion.cli import export_cmd
+
+    return export_cmd(args.prior, args.out)
+
+
 def _prior_inspect(args: argparse.Namespace) -> int:
     from core.diffusion.cli import inspect_cmd
 
@@ -168,6 +174,10 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--donor", help="another clip whose root motion is pasted in as one perturbation")
     ins.add_argument("--out", help="folder for the JSON and PNG (default: here)")
     ins.set_defaults(func=_prior_inspect)
+    ex = psub.add_parser("export", help="a frozen copy for sharing: EMA weights only, no optimizer state")
+    ex.add_argument("prior", help="prior checkpoint (folder or prior.safetensors)")
+    ex.add_argument("--out", required=True, help="destination file or folder")
+    ex.set_defaults(func=_prior_export)
 
     train = sub.add_parser("train", help="train a policy with PPO (+ SMP, AMP or no prior); resumes a run folder")
     train.add_argument("--config", required=True, help="experiment TOML (resources/experiments/*.toml)")

@@ -61,3 +61,26 @@ def test_unknown_style_and_bad_config_are_clear(tiny_prior, tmp_path):
     r = run("prior", "train", "--dataset", str(ROOT / "resources/datasets/clip_walk.toml"), "--out", str(tmp_path),
             "--set", "wdith=3")
     assert r.returncode == 2 and "wdith" in r.stderr
+
+
+def test_export_is_smaller_scores_the_same_and_cannot_be_resumed(tiny_prior, tmp_path):
+    import torch
+
+    from core.diffusion.checkpoint import checkpoint_file, load_prior
+    from core.diffusion.sds import sds_losses
+
+    out = tmp_path / "demo" / "prior.safetensors"
+    r = run("prior", "export", str(tiny_prior), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert out.stat().st_size < 0.4 * checkpoint_file(tiny_prior).stat().st_size
+    a, b = load_prior(tiny_prior), load_prior(out)
+    x = torch.randn(8, a.layout.window, a.layout.per_frame, generator=torch.Generator().manual_seed(0))
+    noise = torch.randn((3,) + x.shape, generator=torch.Generator().manual_seed(1))
+    la = sds_losses(a, x, [22, 15, 8], noise=noise)
+    lb = sds_losses(b, x, [22, 15, 8], noise=noise)
+    assert torch.equal(torch.as_tensor(la), torch.as_tensor(lb))
+    r = run("prior", "train", "--dataset", str(ROOT / "resources/datasets/clip_walk.toml"), "--out", str(out.parent),
+            "--steps", "40", *TINY)
+    assert r.returncode != 0 and "exported" in r.stderr and "Traceback" not in r.stderr
+    r = run("prior", "export", str(out), "--out", str(out))
+    assert r.returncode != 0 and "overwrite" in r.stderr

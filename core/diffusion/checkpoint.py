@@ -177,6 +177,29 @@ def load_prior(path: str | Path, expect_layout: FeatureLayout | None = None,
     return Prior(net, norm, layout, schedule, list(header["styles"]), meta)
 
 
+def export_prior(src: str | Path, dst: str | Path) -> Path:
+    """A frozen copy of a prior for shipping or sharing: the EMA weights, normalizer and header.
+
+    Training weights, optimizer moments and the RNG are left out (about a quarter of the size of
+    a training checkpoint); the copy loads and rewards like the original, but training cannot
+    resume from it (the header says ``exported``). The source is validated by loading it first.
+    """
+    src_file = checkpoint_file(src)
+    load_prior(src_file)  # refuse to copy something that would not load
+    header, tensors = read_checkpoint(src_file)
+    keep = {k: v.contiguous() for k, v in tensors.items() if k.startswith(("ema.", "normalizer."))}
+    header = {**header, "optimizer_param_groups": None, "exported": True}
+    meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "header": json.dumps(header)}
+    out = checkpoint_file(dst)
+    if out.resolve() == src_file.resolve():
+        raise ConfigError(f"export of {src_file} would overwrite it; choose another destination")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    blob = st_save(keep, metadata=meta)
+    with atomic_open(out, "wb") as f:
+        f.write(blob)
+    return out
+
+
 def optimizer_state(header: dict, tensors: dict[str, torch.Tensor]) -> dict | None:
     """Rebuild ``optimizer.state_dict()`` from a checkpoint, or None when it holds none."""
     groups = header.get("optimizer_param_groups")

@@ -74,6 +74,15 @@ def inspect_cmd(prior_path: str, motion_path: str, out: str | None, donor: str |
     return 0
 
 
+def export_cmd(prior_path: str, out: str) -> int:
+    from core.diffusion.checkpoint import checkpoint_file, export_prior
+
+    src = checkpoint_file(prior_path)
+    dst = export_prior(src, out)
+    print(f"exported {src} ({src.stat().st_size / 1e6:.1f} MB) -> {dst} ({dst.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
 def parse_overrides(pairs: list[str] | None) -> dict:
     out = {}
     for p in pairs or []:

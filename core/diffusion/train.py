@@ -180,6 +180,9 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
     normalizer = FeatureNormalizer.fit(x[train_m])
     if ckpt.exists():
         header, tensors = read_checkpoint(ckpt)
+        if header.get("exported"):
+            raise DataError(ckpt, "an exported prior holds only its EMA weights and cannot be trained "
+                                  "further; train into another output folder")
         if header["denoiser"] != dcfg.to_dict():
             raise ConfigError(f"{ckpt} holds a denoiser {header['denoiser']}, but this config builds "
                               f"{dcfg.to_dict()}; use another output folder to start afresh")
