@@ -8,6 +8,17 @@ PROJECT_ROOT = Path(__file__).resolve().parent.parent
 RESOURCES = PROJECT_ROOT / "resources"
 
 
+def resolve_project_path(raw: str | Path) -> Path:
+    """A user-given path: absolute as is; relative to the working folder when it exists there,
+    else relative to the project (so configs shipped in the repo, like the demo run's
+    ``resources/demo/...`` prior, work from any folder the studio is started in)."""
+    p = Path(raw).expanduser()
+    if p.is_absolute() or p.exists():
+        return p
+    q = PROJECT_ROOT / p
+    return q if q.exists() else p
+
+
 def data_dir() -> Path | None:
     """The shared motion corpus: ``$SMP_DATA_DIR``, else ``../shared/data`` beside the repo.
 

@@ -88,7 +88,9 @@ def load_checked_prior(path: str, env):
 
     if not path:
         raise ConfigError("reward 'smp' needs 'prior' (a prior checkpoint) or a 'recipe' that names one")
-    prior = load_prior(path)
+    from core.paths import resolve_project_path
+
+    prior = load_prior(resolve_project_path(path))
     check_prior_matches(prior, env)
     return prior
 
