@@ -117,3 +117,12 @@ def test_lock_holder_clears_temp_files_left_by_a_killed_save(tmp_path):
     keep.write_bytes(b"good")
     with folder_lock(run):
         assert not any(p.exists() for p in stale) and keep.read_bytes() == b"good"
+
+
+def test_embedded_clips_are_named_without_a_path():
+    """A fresh clone has the pybullet wheel's DeepMimic clips; ``embedded:`` names them."""
+    r = run("motion", "info", "embedded:humanoid3d_walk.txt")
+    assert r.returncode == 0, r.stderr
+    assert "name        walk" in r.stdout and "smp_humanoid_v1" in r.stdout
+    r = run("motion", "info", "embedded:humanoid3d_nope.txt")
+    assert r.returncode != 0 and "humanoid3d_nope.txt" in r.stderr and "Traceback" not in r.stderr
