@@ -89,9 +89,11 @@ def _load_policy_ckpt(p):
 
 
 def _load_amp(p):
+    from core.character.humanoid import humanoid
+    from core.motion.features import feature_layout
     from core.prior.amp import AMPReward
 
-    AMPReward(_demo_windows(), hidden=(8,), replay_size=16).load(p)
+    AMPReward.from_file(p, feature_layout(humanoid()))
 
 
 def _load_recipe(p):
@@ -236,7 +238,9 @@ def valid_checkpoints(tmp_path_factory):
               "reward_state": {}, "best_score": None}
     save_checkpoint(d / "policy.safetensors", ppo.state(), header, torch.Generator().get_state())
     load_policy(d / "policy.safetensors")
-    amp = AMPReward(_demo_windows(), hidden=(8,), replay_size=16)
+    from core.prior.amp import AMPConfig
+
+    amp = AMPReward(feature_layout(humanoid()), AMPConfig(hidden=[8], replay_size=16), demo_windows=_demo_windows())
     amp.save(d / "disc.safetensors")
     _load_amp(d / "disc.safetensors")
     return {k: (d / f"{k}.safetensors").read_bytes() for k in ("prior", "policy", "disc")}
@@ -258,13 +262,15 @@ _VALUE = st.one_of(st.none(), st.booleans(), st.integers(-(2**64), 2**64), st.fl
                    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2))
 _HEADER_KEYS = ["format", "format_version", "header", "iteration", "config", "obs_size", "act_size", "ppo",
                 "actor_opt_groups", "critic_opt_groups", "denoiser", "schedule", "layout", "styles", "step",
-                "frames", "channels", "window", "actor_hidden", "width", "layers", "heads", "N", "character_id"]
+                "frames", "channels", "window", "actor_hidden", "width", "layers", "heads", "N", "character_id",
+                "hidden", "reward_scale", "describe", "blocks", "fps"]
 
 
 def _mutate_meta(meta: dict, ops) -> dict:
     """Mutate the string metadata and, inside it, the JSON ``header`` (if any)."""
     meta = dict(meta)
-    header = json.loads(meta["header"]) if "header" in meta else None
+    hkey = "header" if "header" in meta else "describe"  # the AMP discriminator's JSON entry is "describe"
+    header = json.loads(meta[hkey]) if hkey in meta else None
     for kind, key, value in ops:
         if kind == "meta":
             if value is None:
@@ -285,8 +291,8 @@ def _mutate_meta(meta: dict, ops) -> dict:
                         break
                 else:
                     header[key] = value
-    if header is not None and "header" in meta:
-        meta["header"] = json.dumps(header)
+    if header is not None and hkey in meta:
+        meta[hkey] = json.dumps(header)
     return meta
 
 

@@ -1,10 +1,10 @@
 """The trainer's config: one dataclass with a docstring per field, loaded from TOML.
 
-Unknown keys are refused with a ConfigError naming the key (top level and ``[ppo]``), so a
+Unknown keys are refused with a ConfigError naming the key (top level, ``[ppo]`` and ``[amp]``), so a
 typo never silently trains with a default. Path rules: ``recipe`` and ``motion_dataset``
 are relative to the TOML file (they point into resources/); ``prior`` and ``out`` are
 relative to the working directory (they point at run products, as the prior configs'
-``out`` does).
+``out`` does), and so is ``discriminator``.
 """
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from pathlib import Path
 
 from core.errors import ConfigError
 from core.files import read_toml
+from core.prior.amp import AMPConfig
 from core.rl.ppo import PPOConfig
 from core.values import is_finite_number
 
@@ -39,6 +40,9 @@ class TrainerConfig:
     """Prior reward: "smp", "none" (task reward only), or a registered model ("amp", "amp_frozen")."""
     prior: str = ""
     """Prior checkpoint (file or folder holding prior.safetensors) for reward "smp"."""
+    discriminator: str = ""
+    """For reward "amp_frozen": the discriminator to reuse without updates: an AMP run folder (its newest
+    checkpoint), one of its checkpoints, or a discriminator .safetensors file."""
     recipe: str = ""
     """Recipe JSON (composition of styles/masks); its prior is used when ``prior`` is empty."""
     style: str = ""
@@ -94,14 +98,17 @@ class TrainerConfig:
     """Consecutive non-finite updates tolerated (each rolled back) before the run fails."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO hyperparameters ([ppo] table)."""
+    amp: AMPConfig = field(default_factory=AMPConfig)
+    """Discriminator settings for reward "amp" ([amp] table); "amp_frozen" takes its network from the file."""
 
     def __post_init__(self) -> None:
         if isinstance(self.ppo, dict):
             self.ppo = ppo_from_dict(self.ppo)
         if not isinstance(self.ppo, PPOConfig):
             raise ConfigError(f"ppo must be a table of PPO settings, got {self.ppo!r}")
+        self.amp = amp_from_dict(self.amp)
         for k in ("out", "name", "description", "task", "reward", "prior", "recipe", "style", "state_init",
-                  "motion_dataset"):
+                  "motion_dataset", "discriminator"):
             if not isinstance(getattr(self, k), str):
                 raise ConfigError(f"{k} must be a string, got {getattr(self, k)!r}")
         for k in ("random_single_timestep", "reward_bf16"):
@@ -151,6 +158,7 @@ class TrainerConfig:
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["ppo"] = self.ppo.to_dict()
+        d["amp"] = self.amp.to_dict()
         d["task_config"] = dict(self.task_config)
         return d
 
@@ -165,19 +173,30 @@ class TrainerConfig:
         d = dict(d)
         if "ppo" in d:
             d["ppo"] = ppo_from_dict(d["ppo"], source)
+        if "amp" in d:
+            d["amp"] = amp_from_dict(d["amp"], source)
         return cls(**d)
 
 
-def ppo_from_dict(d: dict, source: str = "<config>") -> PPOConfig:
-    if isinstance(d, PPOConfig):
+def table_from_dict(cls, d, source: str, table: str, what: str):
+    """A settings dataclass (``[ppo]``, ``[amp]``) from its TOML table, refusing unknown keys by name."""
+    if isinstance(d, cls):
         return d
     if not isinstance(d, dict):
-        raise ConfigError(f"{source}: ppo must be a table of PPO settings, got {d!r}")
-    known = {f.name for f in dataclasses.fields(PPOConfig)}
+        raise ConfigError(f"{source}: {table} must be a table of {what}, got {d!r}")
+    known = {f.name for f in dataclasses.fields(cls)}
     for k in d:
         if k not in known:
-            raise ConfigError(f"{source}: unknown key 'ppo.{k}'; known [ppo] keys: {', '.join(sorted(known))}")
-    return PPOConfig(**d)
+            raise ConfigError(f"{source}: unknown key '{table}.{k}'; known [{table}] keys: {', '.join(sorted(known))}")
+    return cls(**d)
+
+
+def ppo_from_dict(d: dict, source: str = "<config>") -> PPOConfig:
+    return table_from_dict(PPOConfig, d, source, "ppo", "PPO settings")
+
+
+def amp_from_dict(d: dict, source: str = "<config>") -> AMPConfig:
+    return table_from_dict(AMPConfig, d, source, "amp", "discriminator settings")
 
 
 def _set_dotted(doc: dict, key: str, value) -> None:

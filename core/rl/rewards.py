@@ -5,7 +5,8 @@ keyed by ``TrainerConfig.reward``. A builder gets the config and the env and ret
 the model scores a whole rollout's prior windows in one call after collection (as the
 reference does), may learn from them after the PPO update (AMP's discriminator does), and
 saves its state as JSON plus tensors inside the policy checkpoint. AMP and AMP-frozen plug in
-with ``register_reward("amp", builder)`` without touching the trainer.
+with ``register_reward("amp", builder)`` without touching the trainer (``core.rl.amp_reward``,
+imported at the end of this module so that every built-in reward is known to ``build_reward``).
 """
 from __future__ import annotations
 
@@ -210,3 +211,7 @@ def _build_smp(cfg, env) -> RewardModel:
     return SMPRewardModel(prior, smp_eps_fn(cfg, prior, env), ts, cfg.sds_loss_scale,
                           cfg.reward_normalizer_samples, cfg.reward_bf16, cfg.random_single_timestep,
                           seed=cfg.seed + 7919, chunk=cfg.reward_chunk)
+
+
+# The AMP baselines live in their own module; importing it registers "amp" and "amp_frozen".
+from core.rl import amp_reward as _amp_reward  # noqa: E402,F401
