@@ -4,6 +4,10 @@ Architecture: ``StudioWindow`` composes; it owns the view, one playback clock an
 and wires panel signals to each other. The viewer shows one *source* at a time: a clip
 (``ClipPlayer`` from the Motions panel) or a policy (``PolicyPlayer`` from the Checkpoints
 panel), driven by one timer; a policy's per-step losses and rewards go to the Plots panel.
+Over the source the view draws a ghost (``app.ghost_control``: a pinned clip, a clip of the
+run's motion dataset or prior samples, on the same playback time) and, while a policy plays,
+the task's markers; ``app.recording_control`` records the view to MP4. Two checkpoints chosen
+together in the browser play side by side in an ``app.compare_window.CompareWindow``.
 The training queue's model and runner are handed in (so tests can point them at a temp folder),
 and window geometry, dock layout and panel settings live in the ``QSettings`` handed in.
 """
@@ -15,15 +19,18 @@ from PySide6.QtCore import QElapsedTimer, QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QFileDialog, QLabel, QMainWindow, QMessageBox, QSlider, QWidget)
 
+from app.ghost_control import GhostControl
 from app.motion_window import ClipPlayer
 from app.panels.checkpoints import CheckpointsPanel
 from app.panels.motions import MotionsPanel
 from app.panels.plots import PlotsPanel
 from app.panels.queue import QueuePanel
+from app.recording_control import RecordingControl
 from core.character.humanoid import humanoid
 from core.jobs.local_runner import LocalRunner
 from core.jobs.queue import JobQueue
 from core.motion.motion import Motion
+from viewers.markers import add_markers
 from viewers.mujoco_view import MujocoView
 from viewers.offscreen import scene_model
 
@@ -33,6 +40,7 @@ ABOUT = ("<b>SMP Studio</b><br>Score-matching motion priors for physics-based ch
          "browse and retarget motion, compose priors, queue PPO training in worker processes, "
          "and play back checkpoints with their rewards.<br><br>"
          "Keys: Space play/pause, →/← step, S slow motion, R reset, T tracking camera, "
+         "G ghost, M task markers, H heat, Ctrl+R record MP4 (again to stop), Ctrl+Shift+S screenshot, "
          "Ctrl+O open motion, Ctrl+Shift+O open run folder, Ctrl+Q quit.")
 
 
@@ -47,10 +55,13 @@ class StudioWindow(QMainWindow):
         self.policy = None  # app.policy_player.PolicyPlayer while a checkpoint plays
         self.last_error = ""
         self.policy_paused = False
+        self.markers: tuple = ()  # the playing policy's task markers after its last step
+        self.compare_window = None  # app.compare_window.CompareWindow while open
 
         self.view = MujocoView()
         self.view.set_model(self.model, track_body=self.spec.body_names[0])
         self.view.set_state(self.player.qpos())
+        self.view.add_overlay(self._draw_markers)
         self.setCentralWidget(self.view)
 
         self.motions = MotionsPanel(settings)
@@ -83,6 +94,7 @@ class StudioWindow(QMainWindow):
         self.queue_panel.run_opened.connect(self.open_run)
         self.checkpoints.play_requested.connect(self.play_checkpoint)
         self.checkpoints.run_opened.connect(self.open_run)
+        self.checkpoints.compare_requested.connect(self.compare_checkpoints)
 
         self.resize(1400, 900)
         self._default_state = self.saveState(LAYOUT_VERSION)
@@ -140,13 +152,20 @@ class StudioWindow(QMainWindow):
         self.heat_action.setToolTip("Colour each body by how unnatural the prior finds its motion "
                                     "(SDS residual / running mean: blue as expected, red far off)")
         self.stop_policy_action = self._action("Stop policy", self.stop_policy, "Ctrl+.")
+        self.ghost = GhostControl(self)
+        self.markers_action = self._action("Task markers", lambda _on: self.view.update(), Qt.Key.Key_M,
+                                           checkable=True)
+        self.markers_action.setChecked(True)
+        self.markers_action.setToolTip("Draw the task's targets, ball and box while a policy plays")
+        self.rec = RecordingControl(self)
         self.reset_layout_action = self._action("Reset layout", self.reset_layout)
         self.about_action = self._action("About SMP Studio", self.show_about)
 
         bar = self.addToolBar("Playback")
         bar.setObjectName("playback_toolbar")
         for a in (self.play_action, self.back_action, self.step_action, self.slow_action, self.reset_action,
-                  self.track_action, self.heat_action, self.stop_policy_action):
+                  self.track_action, self.heat_action, self.ghost.toggle_action, self.markers_action,
+                  self.rec.record_action, self.stop_policy_action):
             bar.addAction(a)
         self.slider = QSlider(Qt.Orientation.Horizontal)
         self.slider.setRange(0, 1000)
@@ -160,6 +179,9 @@ class StudioWindow(QMainWindow):
         f.addAction(self.open_motion_action)
         f.addAction(self.open_run_action)
         f.addSeparator()
+        f.addAction(self.rec.screenshot_action)
+        f.addAction(self.rec.record_action)
+        f.addSeparator()
         f.addAction(self.quit_action)
         p = mb.addMenu("&Playback")
         for a in (self.play_action, self.step_action, self.back_action, self.slow_action, self.reset_action,
@@ -168,6 +190,10 @@ class StudioWindow(QMainWindow):
         v = mb.addMenu("&View")
         for d in self.docks.values():
             v.addAction(d.toggleViewAction())
+        v.addSeparator()
+        v.addAction(self.ghost.toggle_action)
+        v.addMenu(self.ghost.menu)
+        v.addAction(self.markers_action)
         v.addSeparator()
         v.addAction(self.reset_layout_action)
         h = mb.addMenu("&Help")
@@ -198,6 +224,9 @@ class StudioWindow(QMainWindow):
     def closeEvent(self, event) -> None:
         self.save_layout()
         self.timer.stop()
+        self.rec.stop()
+        if self.compare_window is not None:
+            self.compare_window.close()
         self.queue_panel.shutdown()
         self.queue_panel.runner.shutdown(stop_workers=False)
         self.stop_policy()
@@ -222,6 +251,7 @@ class StudioWindow(QMainWindow):
         self.player.time = 0.0
         self.player.playing = True
         self._clock.restart()
+        self.ghost.restart()
         self.statusBar().showMessage(f"{motion.name or Path(path).stem}: {motion.num_frames} frames at "
                                      f"{motion.fps:.4g} Hz, {motion.duration:.2f} s, {motion.loop}", 8000)
         self._refresh_controls()
@@ -244,6 +274,8 @@ class StudioWindow(QMainWindow):
         self.player.playing = False
         self._policy_time = 0.0
         self.plots.set_noise_levels(player.timesteps)
+        self.markers = player.markers()
+        self.ghost.policy_started(player)
         self.docks["Plots"].raise_()
         self.plots.tabs.setCurrentIndex(0)
         note = f" ({player.note})" if player.note else ""
@@ -257,8 +289,43 @@ class StudioWindow(QMainWindow):
             self.policy.close()
             self.policy = None
             self.policy_paused = False
+            self.markers = ()
             self.view.set_geom_rgba(None)
+            self.ghost.policy_started(None)
             self._refresh_controls()
+
+    def compare_checkpoints(self, path_a: str, path_b: str) -> bool:
+        """Play two checkpoints side by side from the same initial state; False (and a message) on failure."""
+        from app.compare_window import CompareWindow
+        from app.policy_player import PolicyPlayer
+
+        players = []
+        self.setCursor(Qt.CursorShape.WaitCursor)
+        try:
+            for p in (path_a, path_b):
+                players.append(PolicyPlayer(p))
+        except Exception as exc:  # a bad or foreign checkpoint must not take the studio down
+            for pl in players:
+                pl.close()
+            self.show_error(f"Cannot compare {Path(p).name}: {type(exc).__name__}: {exc}")
+            return False
+        finally:
+            self.unsetCursor()
+        if self.compare_window is not None:
+            self.compare_window.close()
+        if self.policy is not None:  # one thing plays at a time: the CPU goes to the comparison
+            self.policy_paused = True
+        self.player.playing = False
+        self._refresh_controls()
+        w = CompareWindow(players[0], players[1], self.model, self.spec, self)
+        w.closed.connect(self._compare_closed)
+        w.resize(1200, 560)
+        w.show()
+        self.compare_window = w
+        return True
+
+    def _compare_closed(self) -> None:
+        self.compare_window = None
 
     def open_run(self, path: str) -> None:
         self.plots.add_run(path)
@@ -288,6 +355,8 @@ class StudioWindow(QMainWindow):
                 self._policy_step()
         elif self.player.motion is not None:
             self.player.step(frames)
+            if frames > 0:
+                self.rec.advance(frames * self.player.frame_dt)
         self._refresh_controls()
 
     def reset(self) -> None:
@@ -314,14 +383,30 @@ class StudioWindow(QMainWindow):
         if not on:
             self.view.set_geom_rgba(None)
 
+    def refresh_ghost(self) -> None:
+        """Redraw the ghost at the current playback time (after its track or visibility changed)."""
+        if self.policy is not None:
+            self.ghost.update(self.policy.episode_steps / CONTROL_HZ, self.policy.qpos())
+        else:
+            self.ghost.update(self.player.time, self.player.qpos())
+
+    def _draw_markers(self, scn) -> None:
+        if self.policy is not None and self.markers and self.markers_action.isChecked():
+            add_markers(scn, self.markers)
+
     def _policy_step(self) -> None:
         from viewers.heat import heat_rgba
 
         s = self.policy.step()
         self.view.set_state(s.qpos[:self.model.nq])
+        self.markers = s.markers
+        if s.done:
+            self.ghost.restart()  # a new episode: the ghost starts over beside the character
+        self.ghost.update(s.episode_step / CONTROL_HZ, s.qpos)
         if s.body_heat is not None and self.heat_action.isChecked():
             self.view.set_geom_rgba(heat_rgba(self.model.geom_bodyid, s.body_heat))
         self.plots.append_live(s.losses, s.r_smp, s.r_task, s.total, step=s.step)
+        self.rec.advance(1.0 / CONTROL_HZ)
 
     def _tick(self) -> None:
         dt = min(self._clock.restart() / 1000.0, 0.25)
@@ -341,11 +426,14 @@ class StudioWindow(QMainWindow):
         elif self.player.playing:
             self.player.advance(dt)
             self._refresh_controls()
+            self.rec.advance(dt * self.player.speed)
 
     def _refresh_controls(self, move_slider: bool = True) -> None:
         p = self.player
         if self.policy is None:
-            self.view.set_state(p.qpos())
+            q = p.qpos()
+            self.view.set_state(q)
+            self.ghost.update(p.time, q)
         playing = (not self.policy_paused) if self.policy is not None else p.playing
         self.play_action.setText("Pause" if playing else "Play")
         self.stop_policy_action.setEnabled(self.policy is not None)

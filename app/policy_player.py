@@ -5,7 +5,9 @@ rebuilds the run's env with one character (``core.rl.trainer.build_env`` from th
 in the checkpoint) and, when the run used the SMP reward, the reward model with the running
 loss means saved in the checkpoint, so r_smp here is the reward the policy was trained on.
 Each ``step()`` applies the deterministic action and returns a ``PlaybackSample`` (a
-snapshot: qpos for the viewer, numbers for the plots). The caller owns the clock.
+snapshot: qpos and the task's markers for the viewer, numbers for the plots). The caller owns
+the clock. ``restart()`` and ``start_like()`` put the episode back at a known initial state, so
+two players (the checkpoint browser's side-by-side view) can start from the same one.
 """
 from __future__ import annotations
 
@@ -25,6 +27,8 @@ class PlaybackSample:
     total: float
     done: bool
     body_heat: np.ndarray | None = None  # per-body SDS residual / running mean (about 1 = as the prior expects)
+    markers: tuple = ()  # core.tasks.markers.Marker records of the task (targets, ball, box) after the step
+    episode_step: int = 0  # steps since the episode (re)started; 0 right after a reset
 
 
 class PolicyPlayer:
@@ -58,9 +62,11 @@ class PolicyPlayer:
             except Exception as exc:  # the prior may have moved; play without r_smp, say why
                 self.note = f"r_smp not shown: {exc}"
         self._torch = torch
-        self.obs, _ = self.env.reset(seed=seed)
+        self.seed = seed
         self.steps = 0
+        self.episode_steps = 0
         self.heat = True  # compute per-body SDS heat each step (the viewer's heat colouring)
+        self.restart()
 
     @property
     def timesteps(self) -> tuple[int, ...]:
@@ -70,14 +76,55 @@ class PolicyPlayer:
     def task(self) -> str:
         return self.cfg.task
 
+    @property
+    def motion_dataset(self) -> str:
+        """The run's motion dataset (TOML) or ""; the studio's ghost can show its clips."""
+        return self.cfg.motion_dataset or ""
+
     def qpos(self) -> np.ndarray:
         return self.env.qpos(0)
+
+    def markers(self) -> tuple:
+        return tuple(self.env.markers(0))
+
+    def restart(self, seed: int | None = None) -> None:
+        """A new episode from the env's initial state for ``seed`` (default: this player's seed)."""
+        self.obs, _ = self.env.reset(seed=self.seed if seed is None else seed)
+        self.episode_steps = 0
+
+    def character_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The character's (qpos, qvel) now, without the task's objects."""
+        sc = self.env.scene
+        row = self.env.states[0]
+        q0, v0 = sc.qpos_index().start, sc.qvel_index().start  # the character comes first in qpos and qvel
+        return row[q0:q0 + sc.char_nq].copy(), row[v0:v0 + sc.char_nv].copy()
+
+    def start_like(self, other: "PolicyPlayer") -> bool:
+        """Restart this episode from ``other``'s current character state; False if the characters differ.
+
+        A plain restart already gives the same state when both runs share seed and initial-state
+        rule, and then the task's goals match too; otherwise the character is put into
+        ``other``'s state and the goals are this env's own.
+        """
+        from core.sim.state_init import InitStates
+
+        q, v = other.character_state()
+        self.restart()
+        mine_q, mine_v = self.character_state()
+        if q.shape != mine_q.shape or v.shape != mine_v.shape:
+            return False
+        if np.allclose(q, mine_q) and np.allclose(v, mine_v):
+            return True
+        self.obs = self.env.reset_to([0], InitStates(q[None], v[None]))
+        return True
 
     def step(self) -> PlaybackSample:
         with self._torch.no_grad():
             a = self.net.mean_action(self._torch.as_tensor(self.obs)).numpy()
         self.obs, r, te, tr, info = self.env.step(a)
         self.steps += 1
+        done = bool(te[0] or tr[0])
+        self.episode_steps = 0 if done else self.episode_steps + 1
         losses, r_smp, heat = None, None, None
         if self.reward is not None:
             out = self.reward(info["windows"], update=False)
@@ -87,8 +134,8 @@ class PolicyPlayer:
                 heat = self.reward.body_heat(info["windows"], self.env.spec)[0]
         r_task = float(r[0])
         total = self.cfg.prior_weight * (r_smp or 0.0) + self.cfg.task_weight * r_task
-        return PlaybackSample(self.steps, self.env.qpos(0), losses, r_smp, r_task, float(total),
-                              bool(te[0] or tr[0]), heat)
+        return PlaybackSample(self.steps, self.env.qpos(0), losses, r_smp, r_task, float(total), done, heat,
+                              self.markers(), self.episode_steps)
 
     def close(self) -> None:
         self.env.close()

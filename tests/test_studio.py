@@ -36,26 +36,11 @@ def make(qtbot, tmp_path, settings_path):
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """A real (tiny) SMP training run: random-weight prior with two styles, 2 envs, 2 iterations."""
-    from core.character.humanoid import humanoid
-    from core.diffusion.checkpoint import save_prior
-    from core.diffusion.denoiser import Denoiser, DenoiserConfig
-    from core.diffusion.schedule import NoiseSchedule
-    from core.motion.features import FeatureNormalizer, feature_layout
-    from core.rl.config import TrainerConfig
-    from core.rl.trainer import train
+    from studio_helpers import tiny_prior, tiny_run
 
     root = tmp_path_factory.mktemp("studio_run")
-    torch.manual_seed(0)
-    cfg = DenoiserConfig(width=32, layers=1, heads=2, mlp_ratio=2, num_styles=2, time_channels=32)
-    net = Denoiser(cfg).eval()
-    norm = FeatureNormalizer(mean=np.zeros(114), std=np.ones(114))
-    prior = save_prior(root / "prior", model=net, ema=net, normalizer=norm, layout=feature_layout(humanoid()),
-                       schedule=NoiseSchedule(50), styles=["happy", "sad"], data_summary={}, step=0)
-    run = root / "runs" / "tiny"
-    train(TrainerConfig(out=str(run), task="target_speed", reward="smp", prior=str(prior), style="happy",
-                        num_envs=2, rollout_steps=8, iterations=2, checkpoint_every=1, threads=1,
-                        ppo={"actor_hidden": [32], "critic_hidden": [32]}))
-    return run, prior
+    prior = tiny_prior(root)
+    return tiny_run(root, prior), prior
 
 
 def test_window_plays_walk_with_docks_menus_and_keys(qtbot, make):

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import in_ci
+from studio_helpers import rest_motion
 
 WALK = "motions/deepmimic/motions/humanoid3d_walk.txt"
 RUN = "motions/deepmimic/motions/humanoid3d_run.txt"
@@ -66,18 +67,6 @@ def walk(shared_data):
     from core.motion.loaders import load_any
 
     return load_any(shared_data / WALK)
-
-
-def rest_motion(frames: int = 2):
-    """The character standing in its rest pose, needing no data files."""
-    from core.character.humanoid import humanoid
-    from core.motion.motion import Motion
-
-    spec = humanoid()
-    root_pos = np.tile([0.0, 0.0, 0.8814], (frames, 1))
-    root_rot = np.tile([1.0, 0.0, 0.0, 0.0], (frames, 1))
-    joint_rot = np.tile([1.0, 0.0, 0.0, 0.0], (frames, spec.num_joints, 1))
-    return Motion(fps=30.0, root_pos=root_pos, root_rot=root_rot, joint_rot=joint_rot, name="rest")
 
 
 # --- offscreen ----------------------------------------------------------------------------------

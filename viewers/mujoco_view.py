@@ -4,8 +4,9 @@ Architecture: ``MujocoView`` is handed a model once (``set_model``) and a state 
 (``set_state(qpos)``); it never steps physics and never owns the simulation. It keeps only
 what drawing needs: a scratch ``MjData`` for forward kinematics of the pose it was handed,
 the ``MjvScene``, the camera and MuJoCo's GL context. Callers decorate a frame through
-``set_ghost`` (a translucent second pose), ``set_geom_rgba`` (per-geom colours, e.g. heat)
-and ``add_overlay`` (a callback that appends geoms to the scene: task markers, targets).
+``set_ghost`` (a translucent second pose, drawn with moderngl by ``viewers.ghost``),
+``set_geom_rgba`` (per-geom colours, e.g. heat) and ``add_overlay`` (a callback that appends
+geoms to the scene: task markers, targets).
 
 GL path (see DESIGN.md, "Rendering pitfalls seen here"): MuJoCo's renderer needs a
 compatibility-profile context, so the widget asks for GL 2.1 NoProfile (Mesa answers with
@@ -14,7 +15,11 @@ exists. MuJoCo draws to framebuffer 0 when told to draw to "the window", but a
 QOpenGLWidget draws into its own FBO, so each frame is rendered into MuJoCo's offscreen
 buffer, the MSAA buffer is resolved (``offFBO`` -> ``offFBO_r``) and the result is blitted
 into ``defaultFramebufferObject()``. GL calls go through Qt's function resolvers, not
-PyOpenGL, which ``MUJOCO_GL=egl`` would have switched to EGL in this process.
+PyOpenGL, which ``MUJOCO_GL=egl`` would have switched to EGL in this process. The ghost is
+drawn into MuJoCo's offscreen buffer after ``mjr_render`` (so it meets the scene's depth), then
+moderngl's bindings are undone before MuJoCo's fixed-function renderer draws again. Where
+moderngl cannot attach to the context (no GL 3.3), the ghost falls back to translucent MuJoCo
+geoms and ``ghost_backend`` says so.
 """
 from __future__ import annotations
 
@@ -23,11 +28,12 @@ from collections import deque
 from typing import Callable
 
 from viewers.offscreen import TRACK  # first: it picks MuJoCo's GL platform before mujoco is imported
+from viewers.ghost import GHOST_RGBA, GhostPainter, ghost_instances  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from PySide6.QtCore import QPointF, Qt, Signal  # noqa: E402
-from PySide6.QtGui import QMouseEvent, QSurfaceFormat, QWheelEvent  # noqa: E402
+from PySide6.QtGui import QImage, QMouseEvent, QSurfaceFormat, QWheelEvent  # noqa: E402
 from PySide6.QtOpenGLWidgets import QOpenGLWidget  # noqa: E402
 
 # GL enums used here (Qt's function objects take plain ints).
@@ -39,6 +45,8 @@ _GL_DEPTH_BUFFER_BIT = 0x0100
 _GL_NEAREST = 0x2600
 _GL_RENDERER = 0x1F01
 _GL_VERSION = 0x1F02
+_GL_ARRAY_BUFFER = 0x8892
+_GL_ELEMENT_ARRAY_BUFFER = 0x8893
 
 SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software", "lavapipe")
 
@@ -86,7 +94,9 @@ class MujocoView(QOpenGLWidget):
         self._model: mujoco.MjModel | None = None
         self._data: mujoco.MjData | None = None
         self._ghost_data: mujoco.MjData | None = None
-        self._ghost_rgba = np.array([0.9, 0.9, 0.95, 0.35], dtype=np.float32)
+        self._ghost_rgba = np.array(GHOST_RGBA, dtype=np.float32)
+        self._painter: GhostPainter | None = None
+        self._painter_error = ""  # why moderngl could not draw here ("" while it can or was not tried)
         self._geom_rgba: np.ndarray | None = None
         self._overlays: list[Overlay] = []
         self._scene: mujoco.MjvScene | None = None
@@ -130,7 +140,7 @@ class MujocoView(QOpenGLWidget):
         self._forward(self._data)
         self.update()
 
-    def set_ghost(self, qpos: np.ndarray | None, rgba=(0.9, 0.9, 0.95, 0.35)) -> None:
+    def set_ghost(self, qpos: np.ndarray | None, rgba=GHOST_RGBA) -> None:
         """Also draw the model translucently in pose ``qpos`` (e.g. the reference clip); None hides it."""
         if qpos is None:
             self._ghost_data = None
@@ -143,6 +153,15 @@ class MujocoView(QOpenGLWidget):
             self._forward(self._ghost_data)
             self._ghost_rgba = np.asarray(rgba, dtype=np.float32)
         self.update()
+
+    def ghost_qpos(self) -> np.ndarray | None:
+        """The ghost's pose, or None when no ghost is shown."""
+        return None if self._ghost_data is None else self._ghost_data.qpos.copy()
+
+    @property
+    def ghost_backend(self) -> str:
+        """How the ghost is drawn: "moderngl", or "mujoco (<why moderngl failed>)" after a fallback."""
+        return f"mujoco ({self._painter_error})" if self._painter_error else "moderngl"
 
     def set_geom_rgba(self, rgba: np.ndarray | None) -> None:
         """Per-geom colours ``(ngeom, 4)`` of the main pose (NaN rows keep the model's colour); None clears."""
@@ -245,12 +264,26 @@ class MujocoView(QOpenGLWidget):
         """Mean time spent in paintGL over the last frames."""
         return float(np.mean(self._paint_ms)) if self._paint_ms else 0.0
 
+    def grab_rgb(self, size: tuple[int, int] | None = None) -> np.ndarray:
+        """The frame as an ``(H, W, 3)`` uint8 array (renders it now; for recordings and tests).
+
+        ``size`` (width, height) scales it to that size, so a recording keeps its size when the
+        window is resized.
+        """
+        q = self.grabFramebuffer().convertToFormat(QImage.Format.Format_RGB888)
+        if size is not None and (q.width(), q.height()) != tuple(size):
+            q = q.scaled(int(size[0]), int(size[1]), Qt.AspectRatioMode.IgnoreAspectRatio,
+                         Qt.TransformationMode.SmoothTransformation)
+        h, w, bpl = q.height(), q.width(), q.bytesPerLine()
+        return np.frombuffer(q.constBits(), np.uint8).reshape(h, bpl)[:, :w * 3].reshape(h, w, 3).copy()
+
     # --- QOpenGLWidget --------------------------------------------------------------------------
     def initializeGL(self) -> None:
         f = self.context().functions()
         self._gl_renderer = f.glGetString(_GL_RENDERER) or ""
         self._gl_version = f.glGetString(_GL_VERSION) or ""
         self.context().aboutToBeDestroyed.connect(self._free_context)
+        self._painter_error = ""  # a new context may manage what the last could not
         if self._model is not None:
             self._make_context()
 
@@ -269,7 +302,8 @@ class MujocoView(QOpenGLWidget):
         m, scn = self._model, self._scene
         mujoco.mjv_updateScene(m, self._data, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, scn)
         self._apply_geom_rgba(scn)
-        if self._ghost_data is not None:
+        painter = self._ghost_painter() if self._ghost_data is not None else None
+        if self._ghost_data is not None and painter is None:
             n0 = scn.ngeom
             mujoco.mjv_addGeoms(m, self._ghost_data, self._opt, None, mujoco.mjtCatBit.mjCAT_DYNAMIC, scn)
             for i in range(n0, scn.ngeom):
@@ -283,6 +317,8 @@ class MujocoView(QOpenGLWidget):
         ctx = self._ctx
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, ctx)
         mujoco.mjr_render(mujoco.MjrRect(0, 0, w, h), scn, ctx)
+        if painter is not None:
+            self._draw_ghost(painter, w, h)
         # Resolve MuJoCo's multisampled buffer, then copy into the widget's FBO.
         ef = self.context().extraFunctions()
         src = ctx.offFBO
@@ -376,12 +412,41 @@ class MujocoView(QOpenGLWidget):
             mujoco.mjr_resizeOffscreen(max(w, ctx.offWidth), max(h, ctx.offHeight), ctx)
 
     def _free_context(self) -> None:
-        """Free MuJoCo's GL resources while Qt's context still exists (aboutToBeDestroyed)."""
-        if self._ctx is not None:
+        """Free MuJoCo's and moderngl's GL resources while Qt's context still exists (aboutToBeDestroyed)."""
+        if self._ctx is not None or self._painter is not None:
             ctx, self._ctx = self._ctx, None
+            painter, self._painter = self._painter, None
             self.makeCurrent()
-            ctx.free()
+            if painter is not None:
+                painter.release()
+            if ctx is not None:
+                ctx.free()
             self.doneCurrent()
+
+    def _ghost_painter(self) -> GhostPainter | None:
+        """The moderngl painter of this widget's context (made on first use); None after it failed."""
+        if self._painter is None and not self._painter_error:
+            try:
+                self._painter = GhostPainter()
+            except Exception as exc:  # e.g. a context older than GL 3.3: MuJoCo's geoms stand in
+                self._painter_error = f"{type(exc).__name__}: {exc}"
+        return self._painter
+
+    def _draw_ghost(self, painter: GhostPainter, w: int, h: int) -> None:
+        scn = self._scene
+        cam = mujoco.mjv_averageCamera(scn.camera[0], scn.camera[1])  # what mjr_render drew with
+        try:
+            painter.draw(self._ctx.offFBO, w, h, cam, ghost_instances(self._model, self._ghost_data, self._ghost_rgba))
+        except Exception as exc:  # from the next frame on, MuJoCo's translucent geoms stand in
+            self._painter_error = f"{type(exc).__name__}: {exc}"
+            self._painter = None
+            painter.release()
+        # Leave no shader program, vertex array or buffer bound for MuJoCo's fixed-function renderer.
+        f, ef = self.context().functions(), self.context().extraFunctions()
+        f.glUseProgram(0)
+        ef.glBindVertexArray(0)
+        f.glBindBuffer(_GL_ARRAY_BUFFER, 0)
+        f.glBindBuffer(_GL_ELEMENT_ARRAY_BUFFER, 0)
 
     def _apply_geom_rgba(self, scn: mujoco.MjvScene) -> None:
         rgba = self._geom_rgba

@@ -297,14 +297,12 @@ def render_motion(motion: Motion, out: Path, width: int = 640, height: int = 480
     if suffix == ".png":
         return contact_sheet([(motion.name or out.stem, motion)], out, frames_per_row=8, seconds=seconds)
     if suffix == ".mp4":
-        import imageio.v2 as imageio
+        from viewers.video import VideoWriter
 
         out.parent.mkdir(parents=True, exist_ok=True)
-        # libx264 + yuv420p wants even sizes; macro_block_size 2 avoids silent rescaling.
-        with imageio.get_writer(out, fps=fps, codec="libx264", quality=8, macro_block_size=2,
-                                pixelformat="yuv420p") as writer:
+        with VideoWriter(out, fps=fps) as writer:  # atomic: an interrupted render leaves no half file
             for img in render_frames(motion, times, width, height, camera):
-                writer.append_data(img)
+                writer.write(img)
         return out
     if suffix:
         raise SMPError(f"--out {out}: unknown output type {suffix!r}; give a folder, a .mp4 or a .png")

@@ -3,6 +3,8 @@
 Architecture: reads run folders only through ``core.jobs.run_dir.RunDir``. Activating a
 checkpoint emits ``play_requested(path)``; the main window plays it (``app.policy_player``)
 and feeds the live plots. Activating a run emits ``run_opened(path)`` (its training curves).
+Selecting two checkpoints (Ctrl/Shift-click) and pressing Compare emits
+``compare_requested(path_a, path_b)``: the main window plays both side by side.
 The runs folder persists in the QSettings the panel is given.
 """
 from __future__ import annotations
@@ -10,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from PySide6.QtCore import QSettings, Qt, Signal
-from PySide6.QtWidgets import (QFileDialog, QHBoxLayout, QLineEdit, QPushButton, QTreeWidget, QTreeWidgetItem,
-                               QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QAbstractItemView, QFileDialog, QHBoxLayout, QLineEdit, QPushButton, QTreeWidget,
+                               QTreeWidgetItem, QVBoxLayout, QWidget)
 
 from core.jobs.run_dir import RunDir
 from core.paths import PROJECT_ROOT
@@ -52,6 +54,7 @@ def _fmt(v) -> str:
 class CheckpointsPanel(QWidget):
     play_requested = Signal(str)
     run_opened = Signal(str)
+    compare_requested = Signal(str, str)
 
     def __init__(self, settings: QSettings, parent=None):
         super().__init__(parent)
@@ -62,14 +65,19 @@ class CheckpointsPanel(QWidget):
         refresh = QPushButton("Refresh")
         self.play_button = QPushButton("Play ▶")
         self.curves_button = QPushButton("Curves")
+        self.compare_button = QPushButton("Compare ▶▶")
+        self.compare_button.setToolTip("Select two checkpoints (Ctrl+click) to play them side by side "
+                                       "from the same initial state")
+        self.compare_button.setEnabled(False)
         top = QHBoxLayout()
         top.addWidget(self.root_edit, 1)
         top.addWidget(browse)
         self.tree = QTreeWidget()
         self.tree.setHeaderLabels(["Run / checkpoint", "Status", "Iter", "Total", "Task", "Prior"])
         self.tree.setColumnWidth(0, 220)
+        self.tree.setSelectionMode(QAbstractItemView.SelectionMode.ExtendedSelection)
         buttons = QHBoxLayout()
-        for b in (refresh, self.curves_button, self.play_button):
+        for b in (refresh, self.curves_button, self.compare_button, self.play_button):
             buttons.addWidget(b)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(2, 2, 2, 2)
@@ -82,6 +90,8 @@ class CheckpointsPanel(QWidget):
         self.root_edit.editingFinished.connect(lambda: self.set_root(self.root_edit.text()))
         self.play_button.clicked.connect(self._play_selected)
         self.curves_button.clicked.connect(self._curves_selected)
+        self.compare_button.clicked.connect(self._compare_selected)
+        self.tree.itemSelectionChanged.connect(self._on_selection)
         self.tree.itemActivated.connect(self._on_activated)
         self.tree.itemDoubleClicked.connect(self._on_activated)
         self.refresh()
@@ -163,6 +173,19 @@ class CheckpointsPanel(QWidget):
             else:
                 return
         self.play_requested.emit(item.data(0, PATH_ROLE))
+
+    def selected_checkpoints(self) -> list[str]:
+        """Paths of the selected checkpoint rows, in tree order."""
+        chosen = set(id(i) for i in self.tree.selectedItems())
+        return [it.data(0, PATH_ROLE) for it in self.checkpoint_items() if id(it) in chosen]
+
+    def _on_selection(self) -> None:
+        self.compare_button.setEnabled(len(self.selected_checkpoints()) == 2)
+
+    def _compare_selected(self) -> None:
+        paths = self.selected_checkpoints()
+        if len(paths) == 2:
+            self.compare_requested.emit(*paths)
 
     def _curves_selected(self) -> None:
         item = self.tree.currentItem()

@@ -1,0 +1,170 @@
+"""The studio's ghost: its actions (toggle, what it shows) and the track it plays.
+
+Architecture: ``GhostControl`` belongs to the ``StudioWindow`` and reads what it needs from it
+(the loaded clip, the playing policy, the prior editor's recipe); the window calls
+``update(t, qpos)`` whenever the character moves, with the playback time (the clip's time, or
+the policy's time in its episode) and the character's pose, and ``restart()`` when an episode
+or a clip starts over. The ghost's pose goes to ``MujocoView.set_ghost``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from PySide6.QtCore import QObject, Qt
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import QMenu
+
+from app.ghost import GhostTrack, clip_track, dataset_clips, sample_track
+from core.errors import SMPError
+from core.motion.motion import Motion
+
+MAX_MENU_CLIPS = 40
+
+
+class GhostControl(QObject):
+    def __init__(self, window) -> None:
+        super().__init__(window)
+        self.window = window
+        self.track: GhostTrack | None = None
+        self.reference_clips: list[Motion] = []
+        self._draws = 0
+        self.toggle_action = QAction("Ghost", window)
+        self.toggle_action.setCheckable(True)
+        self.toggle_action.setShortcut(QKeySequence(Qt.Key.Key_G))
+        self.toggle_action.setToolTip("A translucent second character on the same playback time: a pinned clip, "
+                                      "a clip of the run's motion dataset, or samples of the prior "
+                                      "(View ▸ Ghost shows)")
+        self.toggle_action.toggled.connect(self._set_shown)
+        self.pin_action = QAction("This clip", window)
+        self.pin_action.setToolTip("Keep the clip now loaded as the ghost; load another clip or play a policy "
+                                   "to compare against it")
+        self.pin_action.triggered.connect(self.pin_clip)
+        self.sample_action = QAction("Prior samples (new draw)", window)
+        self.sample_action.setToolTip("Sample windows of the playing policy's prior and recipe (or of the prior "
+                                      "editor's recipe) and play them in turn beside the character")
+        self.sample_action.triggered.connect(self.sample)
+        for a in (self.toggle_action, self.pin_action, self.sample_action):
+            window.addAction(a)  # shortcuts work with the menu bar hidden, too
+        self.menu = QMenu("Ghost shows", window)
+        self.menu.addAction(self.pin_action)
+        self.reference_menu = self.menu.addMenu("Reference clip of the run")
+        self.menu.addAction(self.sample_action)
+        self._fill_reference_menu()
+
+    # --- what the ghost shows --------------------------------------------------------------------
+    def set_track(self, track: GhostTrack | None) -> None:
+        """Show ``track`` (None: no ghost) from the current playback time."""
+        self.track = track
+        if track is not None:
+            track.restart()
+            self.window.statusBar().showMessage(f"Ghost: {track.label}", 8000)
+        self.toggle_action.blockSignals(True)
+        self.toggle_action.setChecked(track is not None)
+        self.toggle_action.blockSignals(False)
+        self.window.refresh_ghost()
+
+    def shown(self) -> bool:
+        return self.track is not None and self.toggle_action.isChecked()
+
+    def _set_shown(self, on: bool) -> None:
+        if on and self.track is None:
+            track = self._default_track()
+            if track is None:
+                self.toggle_action.blockSignals(True)
+                self.toggle_action.setChecked(False)
+                self.toggle_action.blockSignals(False)
+                self.window.show_error("No ghost to show: load a clip in the Motions panel, play a run with a motion "
+                                       "dataset, or choose a prior in the Prior editor (View ▸ Ghost shows).")
+                return
+            self.track = track
+            track.restart()
+            self.window.statusBar().showMessage(f"Ghost: {track.label}", 8000)
+        self.window.refresh_ghost()
+
+    def _default_track(self) -> GhostTrack | None:
+        """The run's first reference clip, else samples of the run's prior, else the loaded clip."""
+        w = self.window
+        if w.policy is not None and self.reference_clips:
+            return self._clip(self.reference_clips[0])
+        if w.policy is not None and w.policy.reward is not None:
+            return self._samples()
+        if w.player.motion is not None:
+            return self._clip(w.player.motion)
+        return None
+
+    def _clip(self, m: Motion) -> GhostTrack:
+        return clip_track(m, self.window.spec, self.window.model.nq)
+
+    def pin_clip(self) -> bool:
+        if self.window.player.motion is None:
+            self.window.show_error("No clip to pin as the ghost: load one in the Motions panel first.")
+            return False
+        self.set_track(self._clip(self.window.player.motion))
+        return True
+
+    def sample(self) -> bool:
+        """A new draw of prior samples as the ghost; False (and a message) when there is no prior to sample."""
+        track = self._samples()
+        if track is not None:
+            self.set_track(track)
+        return track is not None
+
+    def _samples(self) -> GhostTrack | None:
+        w = self.window
+        self._draws += 1  # each draw shows new samples
+        w.setCursor(Qt.CursorShape.WaitCursor)
+        try:
+            if w.policy is not None and w.policy.reward is not None:
+                r = w.policy.reward  # the ε the policy is rewarded with: its run's recipe
+                return sample_track(r.prior, r.eps_fn, w.spec, w.model.nq, seed=self._draws,
+                                    label=f"samples of {Path(w.policy.path).parent.parent.name}'s prior")
+            recipe_of = getattr(w.prior_editor, "recipe", None)
+            if recipe_of is None:
+                raise SMPError("the prior editor is not available in this build")
+            from core.diffusion.checkpoint import load_prior
+            from core.prior.recipe import compile_recipe
+
+            recipe = recipe_of()
+            prior = load_prior(recipe.prior)
+            return sample_track(prior, compile_recipe(recipe.root, prior, w.spec), w.spec, w.model.nq,
+                                seed=self._draws, label=f"samples of {Path(recipe.prior).name}")
+        except Exception as exc:  # a missing or foreign prior is a message, not a crash
+            w.show_error(f"Cannot sample a prior for the ghost: {exc}. Choose a prior checkpoint in the Prior editor, "
+                         "or play a policy trained with the SMP reward.")
+            return None
+        finally:
+            w.unsetCursor()
+
+    # --- the run's reference clips ----------------------------------------------------------------
+    def policy_started(self, player) -> None:
+        """Offer the clips of ``player``'s motion dataset; start the ghost over."""
+        self.reference_clips = []
+        if player is not None and player.motion_dataset:
+            try:
+                self.reference_clips = dataset_clips(player.motion_dataset, self.window.spec)
+            except Exception as exc:  # the run still plays; only its reference ghost is unavailable
+                self.window.statusBar().showMessage(f"Reference clips not available: {exc}", 10000)
+        self._fill_reference_menu()
+        self.restart()
+
+    def _fill_reference_menu(self) -> None:
+        menu = self.reference_menu
+        menu.clear()
+        for m in self.reference_clips[:MAX_MENU_CLIPS]:
+            a = menu.addAction(m.name or "clip")
+            a.triggered.connect(lambda _=False, m=m: self.set_track(self._clip(m)))
+        menu.setEnabled(bool(self.reference_clips))
+        menu.setToolTip("" if self.reference_clips else "Play a checkpoint of a run trained with a motion dataset")
+
+    # --- each frame ---------------------------------------------------------------------------------
+    def restart(self) -> None:
+        if self.track is not None:
+            self.track.restart()
+
+    def update(self, t: float, qpos) -> None:
+        """Put the ghost at playback time ``t``, anchored at the character's pose ``qpos``."""
+        view = self.window.view
+        if self.shown():
+            view.set_ghost(self.track.qpos(t, qpos[:2]))
+        elif view.ghost_qpos() is not None:
+            view.set_ghost(None)
