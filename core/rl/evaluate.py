@@ -102,7 +102,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     finally:
         env.close()
     out = {"checkpoint": str(path), "iteration": header["iteration"], "samples": header["samples"],
-           "task": cfg.task, "episodes": len(ep_len),
+           "task": cfg.task, "reward": cfg.reward, "episodes": len(ep_len),
            "normalized_task_return": float(np.mean(ep_return)) if ep_return else None,
            "normalized_task_return_std": float(np.std(ep_return)) if ep_return else None,
            "episode_length": float(np.mean(ep_len)) if ep_len else None,

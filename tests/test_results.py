@@ -1,0 +1,56 @@
+"""docs/results.md is generated from run folders: evaluated runs show their numbers, absent ones say so."""
+import importlib.util
+from pathlib import Path
+
+from core.rl.config import TrainerConfig, load_trainer_config
+from core.rl.evaluate import evaluate
+from core.rl.trainer import train
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _make_results():
+    spec = importlib.util.spec_from_file_location("make_results", ROOT / "scripts/make_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
+    mr = _make_results()
+    runs = tmp_path / "runs"
+    # A real (tiny) no-prior run, evaluated, and an AMP run folder that was trained but not evaluated.
+    cfg = TrainerConfig(out=str(runs / "target_speed_no_prior_cpu"), task="target_speed", reward="none", num_envs=4,
+                        rollout_steps=8, iterations=1, threads=1, seed=5,
+                        ppo=dict(actor_hidden=[16], critic_hidden=[16]))
+    train(cfg)
+    ev = evaluate(cfg.out, episodes=4, max_steps=20)
+    assert ev["reward"] == "none"
+    train(TrainerConfig(**{**cfg.to_dict(), "out": str(runs / "target_speed_amp_cpu")}))
+    text = mr.build_text(runs)
+    table = text.split("## SMP beside AMP")[1]
+    speed = next(line for line in table.splitlines() if line.startswith("| Target speed"))
+    smp, amp, frozen, none = [c.strip() for c in speed.strip("|").split("|")[1:]]
+    assert smp == "not run / 0.918" and frozen == "not run / 0.158"
+    assert amp == "not evaluated (1 it) / 0.904"
+    assert none == f"{ev['normalized_task_return']:.3f} (1 it) / 0.905"
+    walk = next(line for line in table.splitlines() if line.startswith("| Walk imitation"))
+    assert walk.count("not run") == 3 and walk.rstrip(" |").endswith("n/a")
+    # The detailed table gives the seed and iterations of the evaluated run.
+    row = next(line for line in text.splitlines() if "`target_speed_no_prior_cpu`" in line and "| 1 |" in line)
+    assert row.rstrip(" |").endswith("5")
+
+
+def test_baseline_runs_share_the_smp_runs_settings():
+    """Each comparison is only fair if the baseline trains like the SMP run beside it."""
+    mr = _make_results()
+    root = ROOT / "resources" / "experiments"
+    for _, _, methods in mr.BASELINES:
+        smp = load_trainer_config(root / f"{methods[0][1]}.toml")
+        for label, name, _ in methods[1:]:
+            if name is None:
+                continue
+            c = load_trainer_config(root / f"{name}.toml")
+            assert c.out == f"runs/train/{name}"
+            for k in ("task", "task_config", "num_envs", "rollout_steps", "iterations", "ppo", "state_init"):
+                assert getattr(c, k) == getattr(smp, k), (name, k)
