@@ -3,7 +3,10 @@
 Settings go to the platform's QSettings store under ORGANIZATION/APPLICATION, or to the INI
 file named by ``$SMP_STUDIO_SETTINGS`` (tests, portable installs). The training queue lives in
 ``<runs root>/queue.json`` (runs root: ``$SMP_RUNS_DIR`` or ``runs/studio`` in the project),
-so jobs queued or running when the studio closed are there when it opens again.
+so jobs queued or running when the studio closed are there when it opens again. Its runner
+runs local jobs here and "ray" jobs on the Ray cluster whose address was last set in the queue
+panel (settings key ``queue/ray_address``), unless ``$SMP_RAY_ADDRESS`` or ``make_window``'s
+``ray_address`` names another for this session.
 """
 from __future__ import annotations
 
@@ -30,15 +33,51 @@ def runs_root() -> Path:
     return Path(os.environ.get("SMP_RUNS_DIR", PROJECT_ROOT / "runs" / "studio"))
 
 
-def make_window(settings: QSettings | None = None, root: str | Path | None = None, max_concurrent: int = 1):
+RAY_ADDRESS_KEY = "queue/ray_address"
+
+
+def studio_runner(queue, root: str | Path, settings: QSettings, ray_address: str | None = None, **ray_options):
+    """Local workers plus, when an address is known, a Ray cluster: ``ray_address``, else
+    ``$SMP_RAY_ADDRESS``, else the address saved in ``settings``. Connecting starts in the
+    background; a malformed address is a warning, and the studio opens without Ray."""
+    import warnings
+
+    from core.errors import ConfigError
+    from core.jobs.local_runner import LocalRunner
+    from core.jobs.runners import Runners
+
+    runners = Runners(queue, LocalRunner(queue, root), ray_options=ray_options)
+    if ray_address is None:
+        ray_address = os.environ.get("SMP_RAY_ADDRESS") or str(settings.value(RAY_ADDRESS_KEY, "") or "")
+    if ray_address:
+        try:
+            runners.set_ray(ray_address)
+        except ConfigError as exc:
+            warnings.warn(f"not using Ray: {exc}")
+    return runners
+
+
+def remember_ray_address(panel, settings: QSettings) -> None:
+    """Save each Ray address the queue panel takes, for the next session."""
+    def save(address: str) -> None:
+        settings.setValue(RAY_ADDRESS_KEY, address)
+        settings.sync()
+
+    panel.ray_address_changed.connect(save)
+
+
+def make_window(settings: QSettings | None = None, root: str | Path | None = None, max_concurrent: int = 1,
+                ray_address: str | None = None):
     """A ``StudioWindow`` with its queue at ``<root>/queue.json`` and run folders under ``root``."""
     from app.main_window import StudioWindow
-    from core.jobs.local_runner import LocalRunner
     from core.jobs.queue import JobQueue
 
+    settings = settings or studio_settings()
     root = Path(root) if root is not None else runs_root()
     queue = JobQueue(root / "queue.json", max_concurrent=max_concurrent)
-    return StudioWindow(settings or studio_settings(), queue, LocalRunner(queue, root))
+    window = StudioWindow(settings, queue, studio_runner(queue, root, settings, ray_address))
+    remember_ray_address(window.queue_panel, settings)
+    return window
 
 
 def load_default_clip(window) -> bool:
@@ -61,7 +100,7 @@ def run_studio(args=None) -> int:
     app, _ = _application()
     app.setOrganizationName(ORGANIZATION)
     app.setApplicationName(APPLICATION)
-    window = make_window()
+    window = make_window(ray_address=getattr(args, "ray", None))
     load_default_clip(window)
     window.show()
     return app.exec()

@@ -15,7 +15,10 @@ import pytest
 from core.errors import ConfigError
 from core.jobs.local_runner import LocalRunner
 from core.jobs.queue import JobQueue, JobSpec
-from core.jobs.ray_runner import JobProcess, RayRunner, Runners, make_runner, split_address
+from core.jobs.ray_actor import JobProcess
+from core.jobs.ray_connect import split_address
+from core.jobs.ray_runner import RayRunner
+from core.jobs.runners import Runners, make_runner
 from core.jobs.run_dir import RunDir
 from core.paths import PROJECT_ROOT
 
@@ -123,7 +126,7 @@ def test_the_worker_stops_when_its_actor_process_dies(tmp_path):
     """The actor process is killed without a word: its worker gets SIGTERM and stops cleanly."""
     run = tmp_path / "run"
     code = ("import json, sys, time\n"
-            "from core.jobs.ray_runner import JobProcess\n"
+            "from core.jobs.ray_actor import JobProcess\n"
             f"p = JobProcess(json.loads(sys.argv[1]), {str(run)!r})\n"
             "print(p.proc.pid, flush=True)\n"
             "time.sleep(600)\n")
@@ -154,7 +157,19 @@ def test_queue_panel_shows_each_jobs_runner(qtbot, tmp_path):
     qtbot.addWidget(p)
     assert COLUMNS[RUNNER_COLUMN] == "Runner"
     assert [p.model.data(p.model.index(r, RUNNER_COLUMN)) for r in (0, 1)] == ["local", "ray"]
+    p.tick()
+    assert p.ray_bar.isVisibleTo(p) and p.ray_state.text() == "1 Ray job(s) wait for a cluster address"
+    errors, taken = [], []
+    p.error.connect(errors.append)
+    p.ray_address_changed.connect(taken.append)
+    p.ray_address.setText("head:sixty")
+    p.ray_connect.click()
+    assert "port must be a number" in errors[0] and taken == [] and runners.ray is None  # nothing changed
     p.shutdown()
+    bare = QueuePanel(q, LocalRunner(q, tmp_path / "runs"), poll_ms=50)
+    qtbot.addWidget(bare)
+    assert not bare.ray_bar.isVisibleTo(bare)  # a bare local runner has no cluster to choose
+    bare.shutdown()
     dlg = JobDialog(runners=("local", "ray"))
     qtbot.addWidget(dlg)
     assert not dlg.gpus.isEnabled()

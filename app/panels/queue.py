@@ -2,20 +2,22 @@
 
 Architecture: a thin Qt view over ``core.jobs.queue.JobQueue`` (the model, which persists
 itself) and a runner (``core.jobs.local_runner.LocalRunner``, which owns the worker processes,
-or ``core.jobs.ray_runner.Runners``: local and Ray jobs in one queue; the Runner column says
-which runs each job). The
-panel subscribes to the queue's change events and redraws; every button goes through a queue
-or runner method. A timer calls ``runner.poll()`` (reap finished or dead workers, start queued
-jobs) and refreshes progress and the selected job's log from its run folder. Training never
-runs in this process.
+or ``core.jobs.runners.Runners``: local and Ray jobs in one queue; the Runner column says
+which runs each job). The panel subscribes to the queue's change events and redraws; every
+button goes through a queue or runner method. A timer calls ``runner.poll()`` (reap finished or
+dead workers, start queued jobs) and refreshes progress and the selected job's log from its
+run folder. Training never runs in this process, and neither does Ray: with ``Runners``, the
+Ray row sets the cluster address (``ray_address_changed`` tells whoever keeps settings), and
+connecting happens in a helper process, so the panel only ever shows how it goes.
 """
 from __future__ import annotations
 
 import shiboken6
 from PySide6.QtCore import QAbstractTableModel, QModelIndex, Qt, QTimer, Signal
 from PySide6.QtGui import QFont
-from PySide6.QtWidgets import (QAbstractItemView, QCheckBox, QHBoxLayout, QHeaderView, QLabel, QPlainTextEdit,
-                               QPushButton, QSpinBox, QSplitter, QTableView, QVBoxLayout, QWidget, QDialog)
+from PySide6.QtWidgets import (QAbstractItemView, QCheckBox, QHBoxLayout, QHeaderView, QLabel, QLineEdit,
+                               QPlainTextEdit, QPushButton, QSpinBox, QSplitter, QTableView, QVBoxLayout, QWidget,
+                               QDialog)
 
 from core.errors import SMPError
 from core.jobs.local_runner import LocalRunner
@@ -94,6 +96,7 @@ class JobTableModel(QAbstractTableModel):
 class QueuePanel(QWidget):
     run_opened = Signal(str)  # a job's run folder, double-clicked
     error = Signal(str)
+    ray_address_changed = Signal(str)  # a Ray address the runner took ("" for none), to be remembered
 
     def __init__(self, queue: JobQueue, runner: LocalRunner, parent=None, poll_ms: int = POLL_MS):
         super().__init__(parent)
@@ -136,6 +139,22 @@ class QueuePanel(QWidget):
         self.summary = QLabel()
         bar.addWidget(self.summary)
 
+        self.ray_address = QLineEdit(getattr(getattr(runner, "ray", None), "address", ""))
+        self.ray_address.setPlaceholderText("Ray cluster: host:port or ray://host:10001 (empty: this machine only)")
+        self.ray_connect = QPushButton("Connect")
+        self.ray_connect.setToolTip("Send the queue's \"ray\" jobs to this cluster (connects in the background)")
+        self.ray_state = QLabel()
+        ray_row = QHBoxLayout()
+        ray_row.addWidget(QLabel("Ray:"))
+        ray_row.addWidget(self.ray_address, 2)
+        ray_row.addWidget(self.ray_connect)
+        ray_row.addWidget(self.ray_state, 3)
+        self.ray_bar = QWidget()
+        self.ray_bar.setLayout(ray_row)
+        ray_row.setContentsMargins(0, 0, 0, 0)
+        self._ray_choice = hasattr(runner, "set_ray")  # a bare LocalRunner has no cluster to choose
+        self.ray_bar.setVisible(self._ray_choice)
+
         split = QSplitter()
         split.addWidget(self.table)
         split.addWidget(self.log)
@@ -144,12 +163,15 @@ class QueuePanel(QWidget):
         lay = QVBoxLayout(self)
         lay.setContentsMargins(2, 2, 2, 2)
         lay.addLayout(bar)
+        lay.addWidget(self.ray_bar)
         lay.addWidget(split, 1)
 
         self.add_button.clicked.connect(self.open_dialog)
         self.run_box.toggled.connect(self.queue.set_running_allowed)
         self.concurrency.valueChanged.connect(self.queue.set_max_concurrent)
         self.pause_button.clicked.connect(self.toggle_pause_selected)
+        self.ray_connect.clicked.connect(self.apply_ray_address)
+        self.ray_address.returnPressed.connect(self.apply_ray_address)
         self.cancel_button.clicked.connect(lambda: self._act(self.runner.cancel))
         self.retry_button.clicked.connect(lambda: self._act(self.queue.retry))
         self.remove_button.clicked.connect(lambda: self._act(self.queue.remove))
@@ -196,6 +218,32 @@ class QueuePanel(QWidget):
         self._update_log()
         counts = {s: len(self.queue.with_status(s)) for s in ("running", "queued", "failed")}
         self.summary.setText(f"{counts['running']} running, {counts['queued']} queued, {counts['failed']} failed")
+        self._update_ray_state()
+
+    # --- the Ray cluster ----------------------------------------------------------------
+    def apply_ray_address(self) -> None:
+        """Send "ray" jobs to the typed address (empty: none); connecting goes on in the background."""
+        text = self.ray_address.text().strip()
+        try:
+            self.runner.set_ray(text)
+        except SMPError as exc:  # a malformed address: nothing changes
+            self.error.emit(str(exc))
+            return
+        self.ray_address_changed.emit(text)
+        self._update_ray_state()
+
+    def _update_ray_state(self) -> None:
+        if not self._ray_choice:
+            return
+        ray = getattr(self.runner, "ray", None)
+        if ray is not None:
+            text = ray.state()
+        else:
+            waiting = sum(j.runner == "ray" for j in self.queue.with_status("queued"))
+            text = f"{waiting} Ray job(s) wait for a cluster address" if waiting else "this machine only"
+        if text != self.ray_state.text():
+            self.ray_state.setText(text)
+            self.ray_state.setToolTip(text)
 
     def _update_log(self) -> None:
         job = self.selected_job()
@@ -232,9 +280,9 @@ class QueuePanel(QWidget):
         if job is None:
             return
         if job.status == "paused":
-            self.runner.resume(job.id)
+            self._act(self.runner.resume)
         elif job.status == "running":
-            self.runner.pause(job.id)
+            self._act(self.runner.pause)
 
     def _update_controls(self) -> None:
         job = self.selected_job()

@@ -53,7 +53,7 @@ def list_cmd(a) -> int:
 
 
 def run_cmd(a) -> int:
-    from core.jobs.ray_runner import make_runner
+    from core.jobs.runners import make_runner
 
     q = open_queue(a.runs, a.max_concurrent)
     runner = make_runner(q, a.runs, ray_address=a.ray)
