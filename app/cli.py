@@ -189,6 +189,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, default=32)
     ev.set_defaults(func=_eval)
 
+    studio = sub.add_parser("studio", help="open the studio window (the same as no command)")
+    studio.add_argument("--ray", metavar="ADDRESS", help="Ray cluster for the queue's ray jobs in this session "
+                        "(default: the address last set in the queue panel; e.g. 127.0.0.1:6379)")
+    studio.set_defaults(func=_studio)
+
     queue = sub.add_parser("queue", help="the training queue without a window (shared with the studio)")
     queue.add_argument("--runs", default="runs/studio", help="runs folder holding queue.json (the studio's default)")
     qsub = queue.add_subparsers(dest="queue_command", required=True)
