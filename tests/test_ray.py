@@ -268,6 +268,15 @@ def test_a_killed_driver_process_is_one_error_then_a_reconnect(cluster, tmp_path
     wait_for(r, lambda: r.connected and len(RunDir(job.run_dir).metrics()) > n, timeout=40,
              what="the reconnect and the job's progress")
     assert r._driver.proc.pid != helper
+    wait_for(r, lambda: job.id in r._answered, what="the adopted job's first answer")  # pause needs a placed job
+    r.pause(job.id)  # a request: "paused" once the node has stopped the worker
+    wait_for(r, lambda: job.status == "paused", timeout=10, what="the pause")
+    n = len(RunDir(job.run_dir).metrics())
+    time.sleep(0.5)
+    assert len(RunDir(job.run_dir).metrics()) == n, "a paused worker kept training"
+    r.resume(job.id)
+    wait_for(r, lambda: job.status == "running" and len(RunDir(job.run_dir).metrics()) > n, timeout=15,
+             what="the resume")
     r.cancel(job.id)
     wait_for(r, lambda: job.status == "cancelled", timeout=30, what="the cancel after the reconnect")
     r.shutdown()
