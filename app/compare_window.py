@@ -47,6 +47,7 @@ class PolicySide(QWidget):
         self.title = QLabel(f"<b>{checkpoint_title(player.path)}</b> &nbsp; task {player.task}")
         self.title.setToolTip(str(player.path))
         self.readout = QLabel()
+        self.readout.setTextFormat(Qt.TextFormat.PlainText)
         self.readout.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(2, 2, 2, 2)
@@ -81,9 +82,9 @@ class PolicySide(QWidget):
             self.readout.setText("step 0 — press Play")
             return
         smp = "–" if s.r_smp is None else f"{s.r_smp:.3f}"
-        self.readout.setText(f"step {s.step} &nbsp; r_task {s.r_task:.3f} &nbsp; r_smp {smp} &nbsp; "
-                             f"total {s.total:.3f} &nbsp; | &nbsp; return {self.episode_return:.2f} "
-                             f"(episode {self.episodes}){' &nbsp; <i>episode ended</i>' if s.done else ''}")
+        self.readout.setText(f"step {s.step}    r_task {s.r_task:.3f}    r_smp {smp}    total {s.total:.3f}    |    "
+                             f"return {self.episode_return:.2f} (episode {self.episodes})"
+                             + ("    episode ended" if s.done else ""))
 
 
 class CompareWindow(QWidget):

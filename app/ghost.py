@@ -7,9 +7,10 @@ track from a clip (``clip_track``), from a run's motion dataset (``dataset_track
 sampling a prior (``sample_track``).
 
 Placement: clips live in their own coordinates, which rarely match where the simulated
-character is. At the start of each segment (a clip's play-through, or one generated sample)
-the ghost is shifted horizontally so that its root starts above the character's root at that
-moment; heading is left as the clip has it, so the comparison shows the clip's own direction.
+character is. When a segment (a clip's play-through, or one generated sample) begins, or the
+ghost is first shown, it is shifted horizontally so that its root is above the character's
+root at that moment; from there both move on their own. Heading is left as the clip has it,
+so the comparison shows the clip's own direction.
 """
 from __future__ import annotations
 
@@ -72,11 +73,10 @@ class GhostTrack:
     def qpos(self, t: float, anchor_xy) -> np.ndarray:
         """The ghost's pose at playback time ``t``; ``anchor_xy`` is the character's root now."""
         seg, k, local = self.locate(t)
-        m = self.motions[k]
+        pos, rot, jrot = self.motions[k].sample(np.array([local]))
         if seg != self._segment:
             self._segment = seg
-            self._offset = np.asarray(anchor_xy, dtype=float)[:2] - m.root_pos[0, :2]
-        pos, rot, jrot = m.sample(np.array([local]))
+            self._offset = np.asarray(anchor_xy, dtype=float)[:2] - pos[0, :2]
         pos = pos.copy()
         pos[:, :2] += self._offset
         return pose_to_qpos(self.spec, pos, rot, jrot, self.nq)[0]

@@ -2,8 +2,10 @@
 ``xvfb-run -a -s "-screen 0 1920x1080x24" .venv/bin/python scripts/screenshots.py``).
 
 Shots: the main window playing DeepMimic's walk; the training queue with finished, running and
-failed jobs (smoke workers, real processes); a tiny trained policy played with live reward plots.
-Everything is written to a temporary runs folder and settings file, never the user's.
+failed jobs (smoke workers, real processes); a tiny trained policy played with live reward plots,
+heat colouring and its task marker; the same policy with the ghost of its run's reference clip
+(the walk); that policy and one trained for steering side by side. Everything is written to a temporary runs
+folder and settings file, never the user's.
 """
 from __future__ import annotations
 
@@ -27,8 +29,9 @@ def wait(app, seconds: float) -> None:
         time.sleep(0.01)
 
 
-def tiny_run(root: Path) -> Path:
-    """A real two-iteration SMP run on a random-weight prior (for the playback shot)."""
+def tiny_runs(root: Path, dataset: Path) -> tuple[Path, Path]:
+    """Two real six-iteration SMP runs (target speed, steering) on a random-weight prior; the first
+    names ``dataset`` as its motion dataset."""
     import numpy as np
     import torch
 
@@ -45,11 +48,14 @@ def tiny_run(root: Path) -> Path:
     prior = save_prior(root / "prior", model=net, ema=net, normalizer=FeatureNormalizer(np.zeros(114), np.ones(114)),
                        layout=feature_layout(humanoid()), schedule=NoiseSchedule(50), styles=["happy", "sad"],
                        data_summary={}, step=0)
-    run = root / "runs" / "demo-target_speed"
-    train(TrainerConfig(out=str(run), task="target_speed", reward="smp", prior=str(prior), style="happy",
-                        num_envs=4, rollout_steps=16, iterations=6, checkpoint_every=2, threads=2,
-                        ppo={"actor_hidden": [64], "critic_hidden": [64]}))
-    return run
+    runs = []
+    for task, seed, extra in (("target_speed", 0, {"motion_dataset": str(dataset)}), ("steering", 1, {})):
+        run = root / "runs" / f"demo-{task}"
+        train(TrainerConfig(out=str(run), task=task, reward="smp", prior=str(prior), style="happy", seed=seed,
+                            num_envs=4, rollout_steps=16, iterations=6, checkpoint_every=2, threads=2,
+                            ppo={"actor_hidden": [64], "critic_hidden": [64]}, **extra))
+        runs.append(run)
+    return runs[0], runs[1]
 
 
 def main() -> int:
@@ -65,6 +71,7 @@ def main() -> int:
     app = QApplication(sys.argv[:1])
     from app.studio import load_default_clip, make_window, studio_settings
     from core.jobs.queue import JobSpec
+    from core.motion.embedded import DEFAULT_CLIP, deepmimic_clip_path
 
     OUT.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="smp-shots-"))
@@ -100,16 +107,42 @@ def main() -> int:
     qp.runner.shutdown(stop_workers=True)
 
     # --- a policy with live rewards -------------------------------------------------------------
-    run = tiny_run(tmp)
+    dataset = tmp / "walk.toml"
+    dataset.write_text(f'name = "walk"\n[[clips]]\nfile = "{deepmimic_clip_path(DEFAULT_CLIP).as_posix()}"\n')
+    run, steering = tiny_runs(tmp, dataset)
+    ckpt = run / "checkpoints"
     w.checkpoints.set_root(run.parent)
     w.docks["Checkpoints"].raise_()
     w.checkpoints.tree.expandAll()
-    w.play_checkpoint(str(run / "checkpoints" / "iter_000006.safetensors"))
+    w.play_checkpoint(str(ckpt / "iter_000006.safetensors"))
     wait(app, 4.0)
     w.plots.loss_plot.redraw()
     w.plots.reward_plot.redraw()
     wait(app, 0.3)
     w.grab().save(str(OUT / "studio_policy.png"))
+
+    # --- the ghost of the run's reference clip, from the episode's start --------------------------
+    w.ghost.toggle_action.trigger()  # with a policy playing: the run's first reference clip
+    w.play_checkpoint(str(ckpt / "iter_000006.safetensors"))
+    wait(app, 1.2)
+    w.toggle_play()
+    w.plots.loss_plot.redraw()
+    w.plots.reward_plot.redraw()
+    wait(app, 0.3)
+    w.grab().save(str(OUT / "studio_ghost.png"))
+    w.stop_policy()
+
+    # --- two checkpoints side by side ---------------------------------------------------------------
+    w.checkpoints.refresh()
+    w.checkpoints.tree.expandAll()
+    w.compare_checkpoints(str(ckpt / "iter_000006.safetensors"), str(steering / "checkpoints" / "iter_000006.safetensors"))
+    cw = w.compare_window
+    cw.resize(1400, 620)
+    wait(app, 0.8)
+    cw.toggle_play()
+    wait(app, 0.3)
+    cw.grab().save(str(OUT / "studio_compare.png"))
+    cw.close()
     w.close()
     print(f"wrote {', '.join(p.name for p in sorted(OUT.glob('studio_*.png')))} to {OUT}")
     return 0

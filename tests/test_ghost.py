@@ -31,10 +31,12 @@ def test_clip_track_anchors_each_play_through_at_the_character(spec_model):
     np.testing.assert_allclose(q_half[:2], [5.0 + 0.3, -2.0], atol=1e-9)
     q_held = track.qpos(1.0 + 0.5 * HOLD_SECONDS, anchor_xy=(100.0, 100.0))
     np.testing.assert_allclose(q_held[:2], [5.6, -2.0], atol=1e-9)  # holds the last frame
-    q_again = track.qpos(1.0 + HOLD_SECONDS + 0.01, anchor_xy=(1.0, 1.0))  # second play-through: re-anchored
-    np.testing.assert_allclose(q_again[:2], [1.0 + 0.02 * 0.3, 1.0], atol=1e-6)
-    track.restart()
-    np.testing.assert_allclose(track.qpos(0.0, anchor_xy=(7.0, 7.0))[:2], [7.0, 7.0])
+    q_again = track.qpos(1.0 + HOLD_SECONDS + 0.1, anchor_xy=(1.0, 1.0))  # second play-through: re-anchored
+    np.testing.assert_allclose(q_again[:2], [1.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(track.qpos(1.0 + HOLD_SECONDS + 0.2, (9.0, 9.0))[:2], [1.06, 1.0], atol=1e-9)
+    track.restart()  # shown again mid-clip: the ghost appears at the character, then moves on
+    np.testing.assert_allclose(track.qpos(0.5, anchor_xy=(7.0, 7.0))[:2], [7.0, 7.0])
+    np.testing.assert_allclose(track.qpos(0.6, anchor_xy=(0.0, 0.0))[:2], [7.06, 7.0], atol=1e-9)
     assert track.locate(0.25) == (0, 0, pytest.approx(0.25))
 
 

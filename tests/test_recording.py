@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from conftest import in_ci
-from studio_helpers import dismiss_messages, rest_motion, studio  # noqa: F401
+from studio_helpers import dismiss_messages, rest_motion, studio, tiny_prior, tiny_run  # noqa: F401
+from test_viewer import assert_shows_character, offscreen_gl  # noqa: F401
 
 
 def require_ffmpeg() -> None:
@@ -141,3 +142,24 @@ def test_studio_records_playback_to_mp4(qtbot, studio, tmp_path, monkeypatch):
     assert "SMP_FFMPEG" in w.last_error and w.rec.recording is None
     assert not (tmp_path / "second.mp4").exists()
     dismiss_messages(w)
+
+
+def test_a_policy_renders_headless_to_mp4(offscreen_gl, tmp_path):
+    """The studio's recording without a window: a checkpoint played offscreen, markers and all."""
+    require_ffmpeg()
+    import imageio_ffmpeg
+
+    from app.policy_video import render_policy
+
+    run = tiny_run(tmp_path, tiny_prior(tmp_path), name="headless", iterations=1)
+    out = render_policy(run / "checkpoints" / "iter_000001.safetensors", tmp_path / "policy.mp4",
+                        seconds=1.0, width=160, height=120)
+    info = probe(out)
+    assert info["frames"] == 30 and info["size"] == (160, 120)
+    reader = imageio_ffmpeg.read_frames(str(out))
+    next(reader)
+    frames = [np.frombuffer(f, np.uint8).reshape(120, 160, 3) for f in reader]
+    assert_shows_character(frames[0])
+    green = [((f[..., 1].astype(int) - f[..., 0] > 80) & (f[..., 1].astype(int) - f[..., 2] > 80)).sum() for f in frames]
+    assert max(green) > 10, "the target-speed arrow (green) is not drawn"
+    assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).mean() > 0.5, "the policy did not move"

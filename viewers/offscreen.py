@@ -26,7 +26,7 @@ if "mujoco" not in sys.modules and not os.environ.get("MUJOCO_GL") and not os.en
 
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
-from typing import Iterable, Iterator, Sequence  # noqa: E402
+from typing import Callable, Iterable, Iterator, Sequence  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
@@ -227,13 +227,17 @@ class ClipRenderer:
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
 
-    def render_qpos(self, qpos: np.ndarray, camera: mujoco.MjvCamera) -> np.ndarray:
-        """An (H, W, 3) uint8 image of the character in pose ``qpos``."""
+    def render_qpos(self, qpos: np.ndarray, camera: mujoco.MjvCamera,
+                    overlay: Callable[[mujoco.MjvScene], object] | None = None) -> np.ndarray:
+        """An (H, W, 3) uint8 image of the character in pose ``qpos``; ``overlay(scene)`` may add
+        geoms (task markers) after the model's own, as in the Qt viewer."""
         self.data.qpos[:] = qpos
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_comPos(self.model, self.data)  # subtree_com, which the key light follows
         mujoco.mj_camlight(self.model, self.data)  # light positions/directions; without it lights are dark
         self.renderer.update_scene(self.data, camera=camera)
+        if overlay is not None:
+            overlay(self.renderer.scene)
         return self.renderer.render().copy()
 
     def clip_qpos(self, motion: Motion, times: np.ndarray) -> np.ndarray:
