@@ -133,8 +133,8 @@ def test_kill_9_mid_save_never_breaks_a_file(tmp_path):
         assert got["queue"] >= last_done  # jobs added before the kill are all still there
         last_done = got["queue"]
         STATS["files_checked"] += 5
-        for t in tmp_left:  # litter of a killed writer: harmless, never read; removed here for the next round
-            t.unlink()
+        for t in tmp_left:  # litter of a killed writer: harmless, never read (opening the queue swept its own)
+            t.unlink(missing_ok=True)
     print(f"\n[crash] {dict(STATS)}")
 
 
