@@ -5,7 +5,9 @@ Architecture: the panel lists files; it does not play them. Selecting one loads 
 that fits) and emits ``motion_loaded(motion, path)``; the main window hands the motion to its
 ``ClipPlayer``. A file that fails to load (a BVH no map fits, a broken file) leaves the current
 clip playing and reports the reason through ``error`` and the panel's message line. User
-folders persist in the QSettings the panel is given.
+folders persist in the QSettings the panel is given. Clips made in memory (the prior editor's
+samples, ``show_samples``) sit under "Prior samples"; each item holds its ``Motion``, the newest
+draw replaces the last, and the first sample plays at once.
 """
 from __future__ import annotations
 
@@ -24,6 +26,8 @@ MAP_KEY = "motions/retarget_map"
 AUTO_MAP = "auto (guess from the skeleton)"
 MAX_FILES_PER_FOLDER = 500
 PATH_ROLE = Qt.ItemDataRole.UserRole
+SAMPLE_ROLE = Qt.ItemDataRole.UserRole + 2  # index into ``samples`` of an in-memory clip; +1 marks folders
+SAMPLES_GROUP = "Prior samples"
 
 
 def motion_files(folder: Path) -> list[Path]:
@@ -77,6 +81,8 @@ class MotionsPanel(QWidget):
 
         self.imported_paths: list[str] = []
         self.current_path: str | None = None
+        self.samples: list = []  # the latest prior samples (Motion), shown under SAMPLES_GROUP
+        self.samples_description = ""
         self.rebuild()
         add_folder.clicked.connect(self._choose_folder)
         self.remove_folder_button.clicked.connect(self._remove_selected_folder)
@@ -115,6 +121,9 @@ class MotionsPanel(QWidget):
             self.imported.addChild(self._file_item(Path(p).name, Path(p)))
         self.tree.addTopLevelItem(self.imported)
         self.imported.setExpanded(True)
+        self.samples_group: QTreeWidgetItem | None = None
+        if self.samples:
+            self._fill_samples()
 
     def _file_item(self, label: str, path: Path) -> QTreeWidgetItem:
         item = QTreeWidgetItem([label, SUPPORTED.get(Path(path).suffix.lower(), "?")])
@@ -195,6 +204,49 @@ class MotionsPanel(QWidget):
             stack += [item.child(i) for i in range(item.childCount())]
 
     def _on_item(self, item: QTreeWidgetItem, _column: int = 0) -> None:
+        index = item.data(0, SAMPLE_ROLE)
+        if index is not None:
+            self.play_sample(int(index))
+            return
         path = item.data(0, PATH_ROLE)
         if path and path != self.current_path:
             self.load(path)
+
+    # --- prior samples (in memory) -----------------------------------------------------------
+    def show_samples(self, motions: list, description: str = "") -> None:
+        """List ``motions`` under "Prior samples" (replacing the last draw) and play the first."""
+        self.samples = list(motions)
+        self.samples_description = description
+        self._fill_samples()
+        if self.samples:
+            self.play_sample(0)
+
+    def _fill_samples(self) -> None:
+        if self.samples_group is None:
+            self.samples_group = QTreeWidgetItem([SAMPLES_GROUP])
+            self.tree.addTopLevelItem(self.samples_group)
+        g = self.samples_group
+        g.takeChildren()
+        g.setText(1, f"{len(self.samples)} drawn")
+        g.setToolTip(0, self.samples_description)
+        for i, m in enumerate(self.samples):
+            item = QTreeWidgetItem([m.name or f"sample {i + 1}", "sample"])
+            item.setData(0, SAMPLE_ROLE, i)
+            item.setToolTip(0, f"{self.samples_description}\n{m.num_frames} frames at {m.fps:.4g} Hz")
+            g.addChild(item)
+        g.setExpanded(True)
+
+    def sample_items(self) -> list[QTreeWidgetItem]:
+        g = self.samples_group
+        return [g.child(i) for i in range(g.childCount())] if g is not None else []
+
+    def play_sample(self, index: int) -> None:
+        m = self.samples[index]
+        self.current_path = f"{SAMPLES_GROUP}/{index}"  # not a file: samples live only in memory
+        items = self.sample_items()
+        self.tree.blockSignals(True)
+        self.tree.setCurrentItem(items[index])
+        self.tree.blockSignals(False)
+        self.message.setText(f"{m.name}: {m.num_frames} frames at {m.fps:.4g} Hz, {m.duration:.2f} s "
+                             f"({self.samples_description})")
+        self.motion_loaded.emit(m, "")

@@ -4,6 +4,8 @@ Architecture: the panel owns two tabs. "Live" is fed by whoever drives the viewe
 player) through ``append_live`` with plain numbers. "Training" reads ``metrics.jsonl`` of the
 run folders it is given (``add_run``) through ``core.jobs.run_dir.RunDir``, re-reading a file
 only when it changed, so it follows a running job and shows a finished one the same way.
+"Inspection" (``app.panels.inspection.InspectionTab``) shows the prior editor's SDS-vs-noise
+curves, handed in whole through ``add_inspection``.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from PySide6.QtCore import Qt, QTimer
 from PySide6.QtWidgets import (QComboBox, QHBoxLayout, QLabel, QListWidget, QListWidgetItem, QPushButton,
                                QSlider, QSplitter, QTabWidget, QVBoxLayout, QWidget, QFileDialog)
 
+from app.panels.inspection import InspectionTab
 from core.jobs.run_dir import RunDir
 from viewers.plots import CurvesPlot, StreamPlot
 
@@ -76,6 +79,10 @@ class PlotsPanel(QWidget):
         tl.addWidget(split)
         self.tabs.addTab(train, "Training")
 
+        # --- prior inspection ---------------------------------------------------------
+        self.inspection = InspectionTab()
+        self.tabs.addTab(self.inspection, "Inspection")
+
         self._cache: dict[str, tuple[float, list[dict]]] = {}
         add.clicked.connect(self._choose_run)
         remove.clicked.connect(self._remove_selected)
@@ -105,6 +112,12 @@ class PlotsPanel(QWidget):
             names = self._levels if len(self._levels) == len(losses) else [f"L{k}" for k in range(len(losses))]
             self.loss_plot.append(step, **{n: float(v) for n, v in zip(names, losses)})
         self.reward_plot.append(step, r_smp=r_smp, r_task=r_task, total=total)
+
+    # --- prior inspection -----------------------------------------------------------------
+    def add_inspection(self, label: str, result: dict) -> None:
+        """Draw an inspection result (``core.eval.inspect_prior.inspect``) beside earlier ones and show the tab."""
+        self.inspection.add_result(label, result)
+        self.tabs.setCurrentWidget(self.inspection)
 
     # --- training curves ------------------------------------------------------------------
     def add_run(self, path: str | Path, checked: bool = True) -> None:

@@ -4,7 +4,9 @@ Architecture: the panel edits a ``core.prior.recipe.Recipe`` through widgets and
 second copy of the truth: ``recipe()`` builds one from the widgets (validated by
 ``Recipe.from_dict``), ``set_recipe()`` pushes one into the widgets with signals blocked. The
 prior's style vocabulary is read from the checkpoint header (``read_checkpoint``), without
-building the network. A saved recipe is what the training queue's jobs take.
+building the network. A saved recipe is what the training queue's jobs take. Preview and
+Inspect (``app.panels.prior_preview.RecipePreview``) run the recipe the widgets describe in the
+background; their results leave through ``samples_ready`` and ``inspection_ready``.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from PySide6.QtWidgets import (QButtonGroup, QComboBox, QDoubleSpinBox, QFileDia
                                QLabel, QLineEdit, QPlainTextEdit, QPushButton, QRadioButton, QSlider,
                                QTableWidget, QVBoxLayout, QWidget)
 
+from app.panels.prior_preview import RecipePreview
 from core.character.humanoid import BODY_GROUPS
 from core.errors import SMPError
 from core.prior.recipe import CFG_RANGE, Recipe, masked, style, uncond
@@ -42,6 +45,8 @@ def _part(style_name: str, cfg: float) -> dict:
 class PriorEditorPanel(QWidget):
     error = Signal(str)
     recipe_saved = Signal(str)
+    samples_ready = Signal(object, str)  # (list of Motion, description): Preview's samples
+    inspection_ready = Signal(str, object)  # (label, inspection result): Inspect's curves
 
     def __init__(self, settings: QSettings | None = None, parent=None):
         super().__init__(parent)
@@ -112,6 +117,10 @@ class PriorEditorPanel(QWidget):
         lay.addWidget(self.preview, 1)
         lay.addLayout(brow)
         lay.addWidget(self.status)
+        self.previewer = RecipePreview(self.recipe)
+        self.previewer.samples_ready.connect(self.samples_ready)
+        self.previewer.inspection_ready.connect(self.inspection_ready)
+        lay.addWidget(self.previewer)
 
         browse.clicked.connect(self._choose_prior)
         self.prior_edit.editingFinished.connect(lambda: self.set_prior(self.prior_edit.text()))

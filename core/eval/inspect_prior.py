@@ -54,8 +54,10 @@ def perturbed_sets(motion, prior, donor_motion=None, seed: int = 0) -> dict[str,
 
 
 def inspect(prior, motion, out_json: Path | None = None, out_png: Path | None = None,
-            donor_motion=None, eps_fn=None) -> dict:
-    curves = loss_curves(prior, perturbed_sets(motion, prior, donor_motion), eps_fn=eps_fn)
+            donor_motion=None, eps_fn=None, seed: int = 0) -> dict:
+    """Loss curves of ``motion`` and its perturbations; ``eps_fn`` (a recipe's ε) defaults to the
+    prior's unconditional one, and ``seed`` fixes both the perturbations and the noise draws."""
+    curves = loss_curves(prior, perturbed_sets(motion, prior, donor_motion, seed=seed), eps_fn=eps_fn, seed=seed)
     ens = {k: float(np.mean([v[t] for t in ENSEMBLE])) for k, v in curves.items()}
     result = {"motion": motion.name, "timesteps": list(range(prior.schedule.num_steps)),
               "curves": curves, "ensemble_loss": ens, "ensemble_timesteps": list(ENSEMBLE)}
