@@ -116,6 +116,11 @@ class StudioWindow(QMainWindow):
             return QLabel("Prior editor: not available in this build")
         panel = PriorEditorPanel(self.settings)
         panel.error.connect(lambda text: self.show_error(text))
+        # Preview's samples play from the Motions dock; Inspect judges the clip last loaded there.
+        panel.samples_ready.connect(self.motions.show_samples)
+        self.motions.motion_loaded.connect(panel.previewer.set_clip)
+        panel.inspection_ready.connect(lambda label, res: (self.plots.add_inspection(label, res),
+                                                           self.docks["Plots"].raise_()))
         return panel
 
     def _dock(self, title: str, widget: QWidget, area) -> QDockWidget:
