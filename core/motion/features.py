@@ -44,7 +44,7 @@ class FeatureLayout:
 
     @property
     def per_frame(self) -> int:
-        return max(s + k for _, s, k in self.blocks)
+        return max((s + k for _, s, k in self.blocks), default=0)  # 0: an empty layout fits no denoiser
 
     @property
     def size(self) -> int:
