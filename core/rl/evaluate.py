@@ -27,8 +27,8 @@ from core.rl.dtw import tracking_error
 
 
 def resolve_checkpoint(run: RunDir, which: str = "best") -> Path:
-    """"best", "last" or a path; "best" falls back to the newest checkpoint."""
-    if which not in ("best", "last"):
+    """"best", "latest" (or "last") or a path; "best" falls back to the newest checkpoint."""
+    if which not in ("best", "latest", "last"):
         return Path(which)
     if which == "best" and run.best_path.exists():
         return run.best_path
