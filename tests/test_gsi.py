@@ -1,6 +1,10 @@
-"""GSI: feature windows back to valid simulator states."""
+"""GSI: feature windows back to valid simulator states; states from a trained prior are sane; the
+buffer refreshes during training."""
+from pathlib import Path
+
 import mujoco
 import numpy as np
+import pytest
 
 from core.character.humanoid import humanoid
 from core.character.mujoco_pose import qpos_to_pose
@@ -61,3 +65,169 @@ def test_states_are_valid_and_physics_stays_finite(shared_data):
         for _ in range(int(2.0 / model.opt.timestep)):
             mujoco.mj_step(model, data)
         assert np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()
+
+
+# --- GSI from a really trained prior, as the trainer uses it -------------------------------
+ROOT = Path(__file__).resolve().parent.parent
+FOOT_BODIES = ("right_foot", "left_foot")
+# Speeds no start state should have (the fastest DeepMimic clip peaks at 4.6 m/s, 12 rad/s, 30.5 rad/s).
+ROOT_SPEED, ROOT_SPIN, JOINT_SPEED = 10.0, 20.0, 30.0
+
+
+@pytest.fixture(scope="module")
+def walk_prior(tmp_path_factory, shared_data):
+    """A small prior really trained on the DeepMimic walk (~30 s on one thread). Good enough that
+    correct GSI gives standing, grounded, calm states (an untrained net gives none of these)."""
+    from core.diffusion.train import TrainConfig, train_prior
+
+    cfg = TrainConfig(dataset=str(ROOT / "resources/datasets/clip_walk.toml"),
+                      out=str(tmp_path_factory.mktemp("walk_prior")), steps=2000, batch=32, width=128, layers=1,
+                      heads=2, lr=2e-3, ema_start=1000, ema_every=1, holdout=0.0, eval_every=2000,
+                      checkpoint_every=2000, log_every=2000, progress_bar=False, threads=1, seed=0)
+    res = train_prior(cfg)
+    return res.prior, str(Path(cfg.out) / "prior.safetensors")
+
+
+def _env(n):
+    from core.sim.vec_env import VecEnv
+
+    return VecEnv(n, task="target_speed", seed=0, num_threads=1)
+
+
+def sanity_problems(env, st, steps: int = 10) -> list[str]:
+    """What a user would call broken about these start states (empty = physically sane)."""
+    import mujoco
+
+    problems = []
+    arrays = dict(qpos=st.qpos, qvel=st.qvel, hist_pos=st.hist_pos, hist_rot=st.hist_rot,
+                  hist_vel=st.hist_vel, hist_ang=st.hist_ang)
+    problems += [f"{k} not finite" for k, v in arrays.items() if not np.isfinite(v).all()]
+    if problems:
+        return problems
+    n, model = len(st), env.model
+    h = st.qpos[:, 2]
+    if not ((h > 0.5) & (h < 1.2)).all():
+        problems.append(f"root height outside 0.5..1.2 m ({h.min():.2f}..{h.max():.2f})")
+    up = quat.rotate(st.qpos[:, 3:7], np.broadcast_to([0, 0, 1.0], (n, 3)))[:, 2]
+    if np.mean(up > 0.9) < 0.9:
+        problems.append(f"not upright: pelvis up-axis z > 0.9 in only {np.mean(up > 0.9):.0%}")
+    data = mujoco.MjData(model)
+    full = np.tile(model.qpos0, (n, 1))
+    full[:, :st.qpos.shape[1]] = st.qpos
+    low = _lowest_point(model, data, full)
+    if (low < -0.02).any():
+        problems.append(f"{int((low < -0.02).sum())} states more than 2 cm into the floor")
+    feet = [model.body(b).id for b in FOOT_BODIES]
+    foot_z = np.empty(n)
+    for i in range(n):
+        data.qpos[:] = full[i]
+        mujoco.mj_kinematics(model, data)
+        foot_z[i] = data.xpos[feet, 2].min()
+    # A walking character always has a foot down: its ankle frame is ~5-10 cm up at stance.
+    if np.mean(foot_z < 0.15) < 0.9:
+        problems.append(f"feet off the floor: a foot within 15 cm in only {np.mean(foot_z < 0.15):.0%}")
+    v, w = np.linalg.norm(st.qvel[:, :3], axis=1), np.linalg.norm(st.qvel[:, 3:6], axis=1)
+    joint = max((np.linalg.norm(st.qvel[:, j.dof_slice], axis=1).max() for j in env.spec.joints if j.num_dofs),
+                default=0.0)
+    if v.max() > ROOT_SPEED + 1e-6 or w.max() > ROOT_SPIN + 1e-6 or joint > JOINT_SPEED + 1e-6:
+        problems.append(f"unbounded velocities (root {v.max():.1f} m/s, spin {w.max():.1f} rad/s, joint {joint:.1f})")
+    if np.mean(v < 3.0) < 0.9:
+        problems.append(f"not walking pace: root speed < 3 m/s in only {np.mean(v < 3.0):.0%}")
+
+    obs = env.reset_to(np.arange(n), st)
+    if not np.isfinite(obs).all():
+        problems.append("non-finite observations after reset_to")
+    if np.abs(env.frame.body_pos[:, 0] - st.qpos[:, :3]).max() > 1e-6:
+        problems.append("reset_to did not place the characters at the given states")
+    # Zero actions (PD targets mid-range) for a third of a second. The PD pull alone gives joints up
+    # to ~70 rad/s and the root what it started with; a blown-up simulation goes non-finite or far beyond.
+    blown, done = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    root_fastest = joint_fastest = 0.0
+    for _ in range(steps):
+        obs, _, term, trunc, info = env.step(np.zeros((n, env.num_actions)))
+        blown |= info["nonfinite"]
+        done |= term | trunc  # reset envs start over from elsewhere: judge only the first episode
+        live = ~done
+        if live.any():
+            f = env.frame
+            root_fastest = max(root_fastest, float(np.linalg.norm(f.root_vel[live], axis=1).max()))
+            joint_fastest = max(joint_fastest, float(np.abs(f.dof_vel[live]).max()))
+    if blown.any() or env.nonfinite_resets:
+        problems.append(f"{int(blown.sum())} of {n} characters blew up (non-finite) within {steps} steps")
+    elif root_fastest > 1.5 * ROOT_SPEED or joint_fastest > 200.0:
+        problems.append(f"exploding: root {root_fastest:.0f} m/s, a joint {joint_fastest:.0f} rad/s within {steps} steps")
+    return problems
+
+
+def test_gsi_states_from_a_trained_prior_are_physically_sane(walk_prior):
+    from core.prior.gsi import GSIBuffer
+
+    prior, _ = walk_prior
+    env = _env(64)
+    try:
+        buf = GSIBuffer(prior, env.spec, env.model, size=64, refresh_count=16, batch=64, seed=0)  # DDPM, as training
+        assert sanity_problems(env, buf.states) == []
+    finally:
+        env.close()
+
+
+def test_the_sanity_checks_catch_an_untrained_prior():
+    """The same checks on a net that learned nothing: they must complain (so the test above can fail)."""
+    import torch
+
+    from core.diffusion.denoiser import Denoiser, DenoiserConfig
+    from core.diffusion.prior import Prior
+    from core.diffusion.schedule import NoiseSchedule
+    from core.motion.features import FeatureNormalizer
+    from core.prior.gsi import GSIBuffer
+
+    torch.manual_seed(0)
+    spec = humanoid()
+    net = Denoiser(DenoiserConfig(width=32, layers=1, heads=2, mlp_ratio=2, time_channels=32)).eval()
+    prior = Prior(denoiser=net, normalizer=FeatureNormalizer(np.zeros(114), np.ones(114)), layout=feature_layout(spec),
+                  schedule=NoiseSchedule(50), styles=[])
+    env = _env(16)
+    try:
+        buf = GSIBuffer(prior, env.spec, env.model, size=16, refresh_count=4, batch=16, seed=0)
+        problems = sanity_problems(env, buf.states)
+    finally:
+        env.close()
+    assert problems and not any("unbounded" in p or "not finite" in p for p in problems), problems
+
+
+def test_gsi_buffer_refreshes_during_training(walk_prior, tmp_path):
+    """Reference: 4096 states, 1024 (a quarter) regenerated every 50 iterations; ours: gsi_size and gsi_every."""
+    from core.rl.config import TrainerConfig
+    from core.rl.trainer import Trainer
+
+    _, path = walk_prior
+    cfg = TrainerConfig(out=str(tmp_path / "run"), task="target_speed", prior=path, state_init="gsi", gsi_size=8,
+                        gsi_every=2, iterations=4, num_envs=4, rollout_steps=8, checkpoint_every=10, threads=1,
+                        ppo=dict(actor_hidden=[16], critic_hidden=[16]))
+    t = Trainer(cfg)
+    assert t.env.state_init is t.gsi and t.gsi.refresh_count == 2 and t.gsi.generated == 8
+    first = t.gsi.states.qpos.copy()
+    # The envs start from the buffer: every character's root pose is one of the generated states.
+    t.env.reset()
+    for q in t.env.frame.body_pos[:, 0]:
+        assert np.isclose(first[:, :3], q, atol=1e-6).all(axis=1).any()
+    seen = {}
+
+    def record(row):
+        seen[row["iteration"]] = (t.gsi.generated, t.gsi.states.qpos.copy())
+        return True
+
+    t.run_loop(record)
+    assert {i: g for i, (g, _) in seen.items()} == {1: 8, 2: 10, 3: 10, 4: 12}
+
+    def changed(q):
+        return set(np.flatnonzero(~np.isclose(q, first).all(axis=1)))
+
+    assert changed(seen[1][1]) == set()
+    assert changed(seen[2][1]) == {0, 1}  # the oldest quarter, in ring-buffer order
+    assert changed(seen[4][1]) == {0, 1, 2, 3}
+    env = _env(8)
+    try:  # the refreshed states are as sane as the first ones
+        assert sanity_problems(env, t.gsi.states) == []
+    finally:
+        env.close()

@@ -4,7 +4,8 @@ Architecture: ``windows_to_states`` inverts the feature map for a batch of gener
 windows (root pose from the root channels, joints from their 6D rotations; velocities by
 finite differences over the window, ignoring the generated velocity channels, as the
 reference does) and makes each state valid for the simulator: hinge angles and ball-joint
-cones clipped to the MJCF's limits, and the body lifted so no geom is below the floor.
+cones clipped to the MJCF's limits, velocities capped at speeds no real clip reaches, and the
+body lifted so no geom is below the floor.
 ``GSIBuffer`` keeps a ring buffer of such states, sampled by the recipe's ε-function (the
 same one the reward uses), and refreshes part of it every few iterations. No dataset is
 read at any point.
@@ -21,6 +22,16 @@ from core.motion.feature_inverse import windows_to_poses
 from core.sim.state_init import InitStates
 
 FPS = 30.0
+
+# Velocity bounds for generated states. Finite differences of a jittery sample (an undertrained
+# prior, a joint flipping between frames) give speeds no body reaches, and MuJoCo blows up within
+# a few steps from such starts: of 64 DDPM states from a 1000-step test prior, 27 went non-finite
+# within 10 control steps unbounded, 10 with a 35 rad/s joint cap, none with the caps below.
+# Measured through this same conversion, the DeepMimic clips reach root 4.6 m/s, root spin
+# 12.1 rad/s and a joint 30.5 rad/s (backflip), so the caps leave real motion (nearly) untouched.
+MAX_ROOT_SPEED = 10.0  # m/s, above sprinting
+MAX_ROOT_SPIN = 20.0  # rad/s
+MAX_JOINT_SPEED = 30.0  # rad/s, the norm of a joint's angular velocity
 
 
 def _limit_balls(spec: CharacterSpec, model, joint_rot: np.ndarray) -> np.ndarray:
@@ -82,6 +93,9 @@ def windows_to_states(spec: CharacterSpec, layout, windows: np.ndarray, model, f
     jw = quat.to_expmap(dj) * fps
     joint_ang = np.concatenate([jw, jw[:, -1:]], axis=1)
 
+    root_vel, root_ang = _cap_norm(root_vel, MAX_ROOT_SPEED), _cap_norm(root_ang, MAX_ROOT_SPIN)
+    joint_ang = _cap_norm(joint_ang, MAX_JOINT_SPEED)  # a hinge's dof speed is at most its joint's norm
+
     nq, nv = spec_sizes(spec)
     qpos = pose_to_qpos(spec, root_pos[:, -1], root_rot[:, -1], joint_rot[:, -1], nq)
     qvel = velocities_to_qvel(spec, root_rot[:, -1], root_vel[:, -1], root_ang[:, -1], joint_ang[:, -1], nv)
@@ -95,6 +109,12 @@ def windows_to_states(spec: CharacterSpec, layout, windows: np.ndarray, model, f
     hist_pos, hist_rot = forward_kinematics(spec, root_pos, root_rot, joint_rot)
     return InitStates(qpos=qpos, qvel=qvel, hist_pos=hist_pos, hist_rot=hist_rot,
                       hist_vel=root_vel, hist_ang=root_ang)
+
+
+def _cap_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """Scale vectors (last axis) longer than ``limit`` down to it, keeping their direction."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.minimum(1.0, limit / np.maximum(n, 1e-12))
 
 
 def spec_sizes(spec: CharacterSpec) -> tuple[int, int]:
