@@ -75,6 +75,21 @@ def test_replay_keeps_a_few_new_windows_once_full(windows):
     assert 1 <= int(changed) <= 5
 
 
+def test_blown_up_windows_get_no_reward_and_never_reach_the_discriminator(windows):
+    walk, crawl = windows
+    amp = _amp(walk, hidden=[16], minibatch=32, replay_size=64)
+    w = crawl[:20].astype(np.float32).copy()
+    w[0, -1, 5] = np.nan
+    w[1] = np.inf
+    w[2, :, 0] = -np.inf
+    out = amp(w)
+    assert (out.rewards[:3] == 0).all() and np.isfinite(out.rewards).all() and np.isfinite(out.logits[3:]).all()
+    stats = amp.update(w)
+    assert np.isfinite(stats["amp_loss"]) and stats["amp_replay"] == 17
+    assert all(torch.isfinite(v).all() for v in amp.disc.state_dict().values())
+    assert np.isfinite(amp(w[3:]).rewards).all()
+
+
 def test_bad_amp_input(windows, tmp_path):
     walk, _ = windows
     with pytest.raises(ConfigError, match="frames"):

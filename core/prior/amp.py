@@ -197,10 +197,14 @@ class AMPReward:
 
     @torch.no_grad()
     def __call__(self, windows) -> AMPOutput:
+        """Rewards and logits; a window with NaN/inf (a blown-up state) gets reward 0 and logit NaN."""
         x = torch.as_tensor(self._slice(windows))
-        logits = self.disc(self.disc.norm(x))
-        prob = torch.sigmoid(logits)
-        r = -torch.log(torch.clamp(1.0 - prob, min=1e-4)) * self.cfg.reward_scale
+        ok = torch.isfinite(x).all(dim=1)
+        logits = torch.full((len(x),), float("nan"))
+        logits[ok] = self.disc(self.disc.norm(x[ok]))
+        prob = torch.sigmoid(logits[ok])
+        r = torch.zeros(len(x))
+        r[ok] = -torch.log(torch.clamp(1.0 - prob, min=1e-4)) * self.cfg.reward_scale
         return AMPOutput(rewards=r.numpy().astype(np.float64), logits=logits.numpy())
 
     # --- training ----------------------------------------------------------------------------
@@ -232,6 +236,7 @@ class AMPReward:
         if self.frozen:
             return {}
         x_new = torch.as_tensor(self._slice(agent_windows))
+        x_new = x_new[torch.isfinite(x_new).all(dim=1)]  # blown-up states must not reach the normalizer or replay
         n = len(x_new)
         if n == 0:
             return {}

@@ -30,11 +30,12 @@ class AMPRewardModel:
 
     def rewards(self, windows):
         out = self.amp(windows)
+        ok = np.isfinite(out.logits)  # NaN logit: a blown-up window, rewarded 0
         stats = {"amp_reward_mean": float(out.rewards.mean()), "amp_reward_std": float(out.rewards.std()),
-                 "amp_logit_agent": float(out.logits.mean()),
+                 "amp_logit_agent": float(out.logits[ok].mean()) if ok.any() else None,
                  # How often D calls the policy's motion fake: with a frozen D the paper sees this drop
                  # as the policy learns to exploit it.
-                 "amp_agent_detected": float((out.logits < 0).mean())}
+                 "amp_agent_detected": float((out.logits[ok] < 0).mean()) if ok.any() else None}
         return out.rewards, stats
 
     def after_update(self, windows):
