@@ -11,12 +11,15 @@ from dataclasses import replace
 import numpy as np
 
 from core.character.humanoid import CharacterSpec
-from core.motion.features import FEATURE_FPS, WINDOW, FeatureLayout, motion_frame_states, window_features
+from core.motion.features import (FEATURE_FPS, WINDOW, FeatureLayout, feature_layout, motion_frame_states,
+                                  window_features)
 
 ROOT_BLOCKS = ("root_pos", "root_rot", "root_vel", "root_ang")
 
 
 def _windows_from_index(states, idx: np.ndarray, spec: CharacterSpec) -> np.ndarray:
+    if len(idx) == 0:  # a clip shorter than one window (a prior sample played twice as fast): no windows
+        return np.zeros((0, idx.shape[1], feature_layout(spec).per_frame))
     bp, br, rv, ra = states
     return window_features(spec, bp[idx], br[idx], rv[idx], ra[idx])
 
