@@ -264,11 +264,14 @@ def test_inspect_draws_the_curves_core_computes(qtbot, editor, prior):
     assert [tab.list.item(i).text() for i in range(tab.list.count())] == [label, "slide · sad ×1.5"]
     assert list(sig2.args[1]["curves"]) == [k for k in want if k != "time warp x2"]
     assert len(tab.curve_names()) == 2 * len(want) - 1
-    legend = [lbl.text for _, lbl in tab.legend.items]
-    assert tab.curve_name("slide · sad ×1.5", "real") in legend and tab.curve_name(label, "frozen frames") in legend
+    pen_a = tab._items[tab.curve_name(label, "real")].opts["pen"]
+    pen_b = tab._items[tab.curve_name("slide · sad ×1.5", "real")].opts["pen"]
+    assert pen_a.color() == pen_b.color() and pen_a.style() != pen_b.style()
+    # The legend names each perturbation's colour and each clip's dash once.
+    assert tab.legend_labels() == list(want) + [label, "slide · sad ×1.5"]
 
     _click(qtbot, tab.clear_button)
-    assert tab.curve_names() == [] and tab.list.count() == 0 and tab.legend.items == []
+    assert tab.curve_names() == [] and tab.list.count() == 0 and tab.legend_labels() == []
 
 
 # --- in the studio window (GL viewer) -----------------------------------------------------------

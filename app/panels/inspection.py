@@ -5,7 +5,9 @@ numbers: a loss per diffusion timestep for the clip and each perturbation) with 
 keeps them in ``results`` in the order added; it draws all of them, one curve per
 (clip, perturbation), so several clips, or one clip under several recipes, can be compared.
 A perturbation keeps its colour across clips and each clip has its own dash pattern, so the
-eye can compare either way; the clip's own windows ("real") are drawn thicker. The y axis is
+eye can compare either way; the clip's own windows ("real") are drawn thicker. The legend
+names each colour once and each clip's dash once (a legend row per curve would cover the plot
+with three clips). The y axis is
 logarithmic as in the paper's Fig. 4 (the data stay the raw losses); thin vertical lines mark
 the reward's ensemble timesteps. Adding a label again replaces its curves.
 """
@@ -36,8 +38,10 @@ class InspectionTab(QWidget):
         item.setLabel("bottom", "diffusion timestep (noise level)")
         item.setLabel("left", "SDS loss (log scale)")
         item.setLogMode(x=False, y=True)
-        self.legend = item.addLegend(offset=(-10, 10), labelTextColor="#333")
+        self.legend = item.addLegend(offset=(-10, 10), labelTextColor="#333", brush=(255, 255, 255, 200))
+        self.legend.setColumnCount(2)  # perturbations and clips in a dock a few hundred pixels tall
         self._items: dict[str, pg.PlotDataItem] = {}
+        self._keys: list[pg.PlotDataItem] = []  # legend samples, not drawn on the plot
 
         self.list = QListWidget()
         self.list.setToolTip("Inspected clips, drawn together; the same perturbation has the same colour")
@@ -81,6 +85,13 @@ class InspectionTab(QWidget):
         c = self._items[name]
         return np.asarray(c.xData), np.asarray(c.yData)
 
+    def _pen(self, kind: str, clip_index: int):
+        return pg.mkPen(colour(self._kinds.index(kind)), width=3 if kind == REAL else 1.5,
+                        style=DASHES[clip_index % len(DASHES)])
+
+    def legend_labels(self) -> list[str]:
+        return [label.text for _, label in self.legend.items]
+
     def _draw(self) -> None:
         for c in self._items.values():
             self.plot.removeItem(c)
@@ -93,11 +104,15 @@ class InspectionTab(QWidget):
         for k, (label, res) in enumerate(self.results.items()):
             marks |= set(res.get("ensemble_timesteps", ()))
             for kind, ys in res["curves"].items():
-                pen = pg.mkPen(colour(self._kinds.index(kind)), width=3 if kind == REAL else 1.5,
-                               style=DASHES[k % len(DASHES)])
                 # Losses are positive; a zero would break the log axis, so floor it for drawing only.
                 y = np.maximum(np.asarray(ys, dtype=float), 1e-12)
-                name = self.curve_name(label, kind)
-                self._items[name] = self.plot.plot(np.asarray(res["timesteps"], dtype=float), y, pen=pen, name=name)
+                self._items[self.curve_name(label, kind)] = self.plot.plot(
+                    np.asarray(res["timesteps"], dtype=float), y, pen=self._pen(kind, k))
+        self._keys = [pg.PlotDataItem(pen=pg.mkPen(colour(i), width=3 if kind == REAL else 2))
+                      for i, kind in enumerate(self._kinds)]
+        self._keys += [pg.PlotDataItem(pen=pg.mkPen((90, 90, 90), width=1.5, style=DASHES[k % len(DASHES)]))
+                       for k in range(len(self.results))]
+        for key, text in zip(self._keys, self._kinds + list(self.results)):
+            self.legend.addItem(key, text)
         for t in sorted(marks):
             item.addItem(pg.InfiniteLine(pos=t, angle=90, pen=pg.mkPen((170, 170, 170), width=1)))
