@@ -1,11 +1,14 @@
 """End-to-end training throughput: PPO (+ SMP reward) samples/s against env-only stepping.
 
-    .venv/bin/python bench/bench_train.py [--envs 64] [--iters 3] [--threads 2] [--prior PATH]
+    python -m bench.bench_train [--envs 64] [--iters 3] [--threads 2] [--prior PATH] [--quick] [--record]
 
 Measured in one process, one after the other: (1) the env stepped with random actions, (2)
 training with reward "none" (rollout + PPO update), (3) training with the SMP reward for
 priors of the paper's size (width 256, 2 layers) and the CPU size (width 128, 1 layer), fp32
-and bf16. Random-weight priors cost exactly what trained ones do; ``--prior`` adds a real one.
+and bf16, with the reward overlapped with the simulation (the default: each slice of the
+rollout is scored on a worker thread while MuJoCo steps on) and, for the CPU size in bf16, also
+scored once after the rollout (overlap_reward = false). Random-weight priors cost exactly what
+trained ones do; ``--prior`` adds a real one.
 The first iteration of each run is a warm-up and is not counted. Goal: SMP training >= 0.5x
 env-only samples/s.
 """
@@ -79,6 +82,7 @@ def main(argv=None) -> int:
     ap.add_argument("--prior", default="", help="a trained prior checkpoint to include")
     ap.add_argument("--quick", action="store_true", help="only the CPU-size prior")
     ap.add_argument("--hidden", default="1024,512", help="actor and critic hidden sizes (reference 1024,512)")
+    ap.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.torch_threads)
     tmp = Path(tempfile.mkdtemp(prefix="bench_train_"))
@@ -95,15 +99,34 @@ def main(argv=None) -> int:
             p = random_prior(tmp, w, l)
             for bf in (False, True):
                 cases.append((f"ppo+smp w{w} l{l} {'bf16' if bf else 'fp32'}", dict(reward="smp", prior=p, reward_bf16=bf)))
+            if (w, l) == (128, 1):
+                cases.append(("ppo+smp w128 l1 bf16, reward after rollout",
+                              dict(reward="smp", prior=p, reward_bf16=True, overlap_reward=False)))
         if a.prior:
             cases.append(("ppo+smp --prior bf16", dict(reward="smp", prior=a.prior, reward_bf16=True)))
+        rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", ""]]
         for name, kw in cases:
             r = train_sps(tmp / "run", a.iters, **common, **kw)
             print(f"{name:24s} {r['sps']:8.0f} samples/s  ratio {r['sps'] / base:5.2f}   per iteration: "
                   f"rollout {r['rollout']:.2f} s, reward {r['reward']:.2f} s, update {r['update']:.2f} s", flush=True)
+            rows.append([name, f"{r['sps']:,.0f}", f"{r['sps'] / base:.2f}", f"{r['rollout']:.2f}",
+                         f"{r['reward']:.2f}", f"{r['update']:.2f}"])
         again = env_only(a.envs, 32 * a.iters, a.threads)
         print(f"env only, again          {again:8.0f} samples/s  (ratios above use the first; "
               f"the box is shared, so compare the two)")
+        rows.append(["env only, again", f"{again:,.0f}", f"{again / base:.2f}", "", "", ""])
+        if a.record:
+            from bench.report import record, table
+
+            body = table(rows, ["case", "samples/s", "ratio to env only", "rollout s/it", "reward s/it",
+                                "update s/it"])
+            body += (f"\n\n{a.envs} envs x 32 steps per iteration, MuJoCo on {a.threads} threads, torch "
+                     f"{a.torch_threads}, policy {hidden}, {a.iters} timed iterations after a warm-up. The overlapped "
+                     "reward's denoiser time is inside 'rollout'; 'reward' is what is left after the rollout. "
+                     "Goal: PPO+SMP >= 0.5x env only.")
+            record("train", "End-to-end training: PPO+SMP samples/s against env-only stepping", body,
+                   "python -m bench.bench_train --record" + (" --quick" if a.quick else "")
+                   + (f" --hidden {a.hidden}" if a.hidden != "1024,512" else ""))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0

@@ -82,6 +82,52 @@ def test_smp_training_end_to_end_and_resume(tmp_path, tiny_prior):
         train(dataclasses.replace(cfg, iterations=5, num_envs=4))
 
 
+def test_overlapped_reward_scores_every_window_in_rollout_order(tmp_path, tiny_prior):
+    """With overlap_reward the denoiser runs on slices of the rollout during the simulation; the
+    concatenated losses must line up with the flattened windows. A stand-in loss that encodes
+    each window's content (its mean) shows any misalignment."""
+    from core.rl.trainer import Trainer
+
+    cfg = _cfg(tmp_path / "run", prior=tiny_prior, rollout_steps=10, reward_chunk=24)  # slices of 3 steps
+    tr = Trainer(cfg)
+    seen_slices, got = [], {}
+    model = tr.reward_model
+
+    def fake_losses(w):
+        seen_slices.append(len(w))
+        return np.repeat(w.reshape(len(w), -1).mean(axis=1, dtype=np.float64)[:, None], 3, axis=1)
+
+    real_rewards = model.rewards
+
+    def spy_rewards(windows, losses=None):
+        got["windows"], got["losses"] = windows, losses
+        return real_rewards(windows, losses=losses)
+
+    model.losses, model.rewards = fake_losses, spy_rewards
+    obs, _ = tr.env.reset()
+    try:
+        tr.iterate(obs)
+    finally:
+        tr.env.close()
+        tr.scorer.shutdown()
+    assert seen_slices == [24, 24, 24, 8]  # ceil(24 / 8 envs) = 3 steps per slice; the rest at the end
+    want = got["windows"].reshape(len(got["windows"]), -1).mean(axis=1, dtype=np.float64)
+    np.testing.assert_allclose(got["losses"][:, 0], want, rtol=1e-12)
+
+
+def test_reward_overlap_off_scores_once_after_the_rollout(tmp_path, tiny_prior):
+    from core.rl.trainer import Trainer
+
+    tr = Trainer(_cfg(tmp_path / "run", prior=tiny_prior, overlap_reward=False))
+    try:
+        assert tr.scorer is None
+        obs, _ = tr.env.reset()
+        _, row = tr.iterate(obs)
+    finally:
+        tr.env.close()
+    assert np.isfinite(row["reward_prior_mean"]) and row["sds_loss_t22"] > 0
+
+
 def test_stop_from_callback_writes_checkpoint(tmp_path):
     cfg = _cfg(tmp_path / "run", reward="none", iterations=10, checkpoint_every=100)
     res = train(cfg, callback=lambda row: False)
@@ -126,11 +172,11 @@ def test_nan_loss_is_skipped_and_rolled_back(tmp_path, monkeypatch):
     states = {}
 
     def poisoned(net, *a, **k):
-        loss, surr, bound, cf = real(net, *a, **k)
+        loss, *rest = real(net, *a, **k)
         calls["n"] += 1
         if calls["n"] == 3:  # inside iteration 1's actor epochs, after some real steps
-            return loss * float("nan"), surr, bound, cf
-        return loss, surr, bound, cf
+            return (loss * float("nan"), *rest)
+        return (loss, *rest)
 
     monkeypatch.setattr(P, "actor_loss", poisoned)
 
@@ -148,7 +194,7 @@ def test_nan_loss_is_skipped_and_rolled_back(tmp_path, monkeypatch):
     net, _ = load_policy(run.latest_checkpoint())
     assert all(torch.isfinite(v).all() for v in net.state_dict().values())
 
-    monkeypatch.setattr(P, "actor_loss", lambda *a, **k: (torch.tensor(float("nan")),) * 4)
+    monkeypatch.setattr(P, "actor_loss", lambda *a, **k: (torch.tensor(float("nan")),) * 5)
     with pytest.raises(TrainingError, match="non-finite"):
         train(dataclasses.replace(cfg, out=str(tmp_path / "run2"), max_rollbacks=1))
     assert RunDir(tmp_path / "run2").status() == "failed"

@@ -70,8 +70,14 @@ class SMPReward:
         return sds_losses(self.prior, x, self.timesteps, eps_fn=self.eps_fn, generator=self.generator,
                           chunk=self.chunk, bf16=self.bf16).numpy().astype(np.float64)
 
-    def __call__(self, windows, update: bool = True) -> RewardOutput:
-        L = self.losses(windows)
+    def __call__(self, windows, update: bool = True, losses: np.ndarray | None = None) -> RewardOutput:
+        """Rewards for ``windows``; ``losses`` (from :meth:`losses`, computed earlier, e.g. while
+        the simulation ran on) skips the denoiser calls. Normalizing and recording happen here,
+        in call order, so precomputed losses give the same running means."""
+        L = self.losses(windows) if losses is None else np.asarray(losses, dtype=np.float64)
+        if L.shape != (len(windows), len(self.timesteps)):
+            raise ConfigError(f"precomputed losses must have shape ({len(windows)}, {len(self.timesteps)}), "
+                              f"got {L.shape}")
         finite = np.isfinite(L).all(axis=1)
         norm = L / np.maximum(self.mu, 1e-4)
         r = self.reward_scale * np.exp(-self.loss_scale * norm.mean(axis=1))

@@ -65,6 +65,10 @@ class TrainerConfig:
     """The SMP running means stop updating after this many windows."""
     reward_chunk: int = 256
     """Windows per denoiser call when scoring a rollout (256: 1.5-1.8x faster than 4096 on CPU, cache-bound)."""
+    overlap_reward: bool = True
+    """Score each slice of the rollout's prior windows on a worker thread as soon as its steps are
+    simulated, so the denoiser runs while MuJoCo steps on (SMP only; the normalization and rewards
+    still happen once per rollout, in order). False: one call after the rollout, as the reference."""
     num_envs: int = 64
     """Parallel simulated characters."""
     rollout_steps: int = 32
@@ -111,7 +115,7 @@ class TrainerConfig:
                   "motion_dataset", "discriminator"):
             if not isinstance(getattr(self, k), str):
                 raise ConfigError(f"{k} must be a string, got {getattr(self, k)!r}")
-        for k in ("random_single_timestep", "reward_bf16"):
+        for k in ("random_single_timestep", "reward_bf16", "overlap_reward"):
             if not isinstance(getattr(self, k), bool):
                 raise ConfigError(f"{k} must be true or false, got {getattr(self, k)!r}")
         for k in ("seed", "max_rollbacks"):

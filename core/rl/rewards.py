@@ -27,6 +27,10 @@ class RewardModel(Protocol):
     def after_update(self, windows: np.ndarray) -> dict[str, float]:
         """Called once per iteration after the PPO update (e.g. train a discriminator)."""
 
+    # Optional: a model with ``overlappable`` True also has ``losses(windows)`` (the expensive,
+    # state-free part, run on slices of the rollout while the simulation steps on) and accepts
+    # ``rewards(windows, losses=...)`` with their concatenation.
+
     def state(self) -> tuple[dict, dict[str, torch.Tensor]]:
         """(JSON-able state, tensors) to store in the checkpoint."""
 
@@ -136,10 +140,20 @@ class SMPRewardModel:
     def timesteps(self) -> tuple[int, ...]:
         return self.inner.timesteps
 
-    def rewards(self, windows):
+    @property
+    def overlappable(self) -> bool:
+        """Whether :meth:`losses` may run ahead on finished rollout steps (not for the ablation,
+        whose per-window timestep draw happens in :meth:`rewards`)."""
+        return not self.random_single
+
+    def losses(self, windows) -> np.ndarray:
+        """The denoiser work for a slice of the rollout's windows; pass the concatenation to ``rewards``."""
+        return self.inner.losses(windows)
+
+    def rewards(self, windows, losses: np.ndarray | None = None):
         if self.random_single:
             return self._single(windows)
-        out = self.inner(windows, update=True)
+        out = self.inner(windows, update=True, losses=losses)
         stats = {"smp_reward_mean": float(out.rewards.mean()), "smp_reward_std": float(out.rewards.std())}
         for k, t in enumerate(self.timesteps):
             stats[f"sds_loss_t{t}"] = float(np.nanmean(out.losses[:, k]))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -126,6 +127,11 @@ class Trainer:
         self.rollout_nonfinite_obs = 0
         self.tracker = EpisodeTracker(self.env.num_envs)
         self.recipe, self.recipe_hash = self._recipe()
+        self.scorer = None
+        if cfg.overlap_reward and getattr(self.reward_model, "overlappable", False):
+            self.scorer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="smp-reward")
+        # Slices of at least reward_chunk windows: smaller denoiser calls cost more per window.
+        self.slice_steps = max(1, -(-cfg.reward_chunk // self.env.num_envs))
 
     def _recipe(self):
         if not self.cfg.recipe:
@@ -193,6 +199,7 @@ class Trainer:
         final_obs = {}
         falls = 0
         self.rollout_nonfinite_obs = 0
+        pending, sliced = [], 0  # futures of per-slice prior losses; steps handed out so far
         for t in range(T):
             obs = self._finite_obs(obs)
             o = torch.as_tensor(obs)
@@ -205,6 +212,10 @@ class Trainer:
             falls += int(info["fall"].sum())
             if trunc[t].any():
                 final_obs[t] = (np.flatnonzero(trunc[t]), self._finite_obs(info["final_obs"][trunc[t]]))
+            if self.scorer is not None and (t + 1 - sliced >= self.slice_steps or t == T - 1):
+                chunk = windows[sliced:t + 1].reshape((-1,) + windows.shape[2:])  # time-major, as flattened later
+                pending.append(self.scorer.submit(self.reward_model.losses, chunk))
+                sliced = t + 1
         obs = self._finite_obs(obs)
         with torch.no_grad():
             last_v = net.value(torch.as_tensor(obs))
@@ -213,7 +224,7 @@ class Trainer:
                 next_v[t, torch.as_tensor(ids)] = net.value(torch.as_tensor(fo))
         next_v[torch.as_tensor(term)] = 0.0
         roll = dict(obs=b_obs, act=b_act, logp=b_logp, val=b_val, next_v=next_v, r_task=r_task,
-                    term=term, trunc=trunc, windows=windows, falls=falls)
+                    term=term, trunc=trunc, windows=windows, falls=falls, pending_losses=pending)
         return obs, roll
 
     def _finite_obs(self, obs: np.ndarray) -> np.ndarray:
@@ -231,7 +242,11 @@ class Trainer:
         obs, roll = self.rollout(obs)
         t1 = time.perf_counter()
         flat_w = roll["windows"].reshape((T * N,) + roll["windows"].shape[2:])
-        r_prior, prior_stats = self.reward_model.rewards(flat_w)
+        if roll["pending_losses"]:
+            losses = np.concatenate([f.result() for f in roll["pending_losses"]], axis=0)
+            r_prior, prior_stats = self.reward_model.rewards(flat_w, losses=losses)
+        else:
+            r_prior, prior_stats = self.reward_model.rewards(flat_w)
         r_prior = np.asarray(r_prior, dtype=np.float64).reshape(T, N)
         t2 = time.perf_counter()
         total = cfg.prior_weight * r_prior + cfg.task_weight * roll["r_task"]
@@ -316,6 +331,8 @@ class Trainer:
             raise
         finally:
             self.env.close()
+            if self.scorer is not None:
+                self.scorer.shutdown(wait=True, cancel_futures=True)
         self.run.event("finished", iteration=self.iteration, reason="stopped" if stopped else "completed")
         return TrainResult(self.run, self.iteration, stopped, row)
 
