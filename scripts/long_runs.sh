@@ -3,6 +3,8 @@
 # every step resumes from its last checkpoint, so rerunning after an interruption continues
 # where it stopped. Logs go to each run folder.
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
+#          scripts/long_runs.sh eval    # evaluate the newest checkpoint of each policy run so far,
+#                                       # then regenerate docs/results.md (safe while they train)
 set -u
 cd "$(dirname "$0")/.."
 py=.venv/bin/python
@@ -16,8 +18,16 @@ policy() {  # $1 = experiment name
     $py main.py train --config resources/experiments/$1.toml >>runs/train/$1/log.txt 2>&1 &&
         $py main.py eval runs/train/$1 >>runs/train/$1/log.txt 2>&1
 }
+evaluate() {  # the newest checkpoint of every policy run that has one
+    for run in runs/train/*/; do
+        [ -d "$run/checkpoints" ] || continue
+        $py main.py eval "$run" --checkpoint latest >>"$run/log.txt" 2>&1 && echo "evaluated $run"
+    done
+    $py scripts/make_results.py
+}
 case "${1:-}" in
     speed) prior walk_jog_run_cpu && policy target_speed_cpu ;;
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
-    *) echo "usage: $0 speed|walk" >&2; exit 2 ;;
+    eval) evaluate ;;
+    *) echo "usage: $0 speed|walk|eval" >&2; exit 2 ;;
 esac
