@@ -3,8 +3,8 @@
 Architecture: no Qt. A ``GhostTrack`` holds one or more clips and turns a playback time (the
 clip player's time, or the policy's time in its episode) into a ``qpos`` on the studio's
 model; the window hands the result to ``MujocoView.set_ghost`` each frame. Builders make a
-track from a clip (``clip_track``), from a run's motion dataset (``dataset_tracks``) or by
-sampling a prior (``sample_track``).
+track from a clip (``clip_track``), from a clip of a run's motion dataset (``dataset_entries``
+lists them without loading, ``dataset_clip`` loads one) or by sampling a prior (``sample_track``).
 
 Placement: clips live in their own coordinates, which rarely match where the simulated
 character is. When a segment (a clip's play-through, or one generated sample) begins, or the
@@ -86,16 +86,42 @@ def clip_track(motion: Motion, spec: CharacterSpec, nq: int, label: str | None =
     return GhostTrack(label or (motion.name or "clip"), [motion], spec, nq)
 
 
-def dataset_clips(dataset: str | Path, spec: CharacterSpec) -> list[Motion]:
-    """The clips of a motion dataset (TOML), named, at the feature rate; errors name the file."""
-    from core.motion.library import load_library
+@dataclass(frozen=True)
+class DatasetEntry:
+    """One clip of a motion dataset, listed without loading it."""
+
+    label: str
+    index: int  # the clip's place in the library load_library builds (mirrored copies follow their clip)
+
+
+def dataset_entries(dataset: str | Path) -> list[DatasetEntry]:
+    """The clips a motion dataset (TOML) lists, cheaply (the file is parsed, no clip is loaded)."""
+    from core.motion.library import load_dataset_file
 
     path = Path(dataset)
     if not path.is_file():
         raise SMPError(f"the run's motion dataset {path} does not exist (moved or deleted?)")
-    lib = load_library(path, spec)
-    return [c.motion if c.motion.name else replace(c.motion, name=Path(c.source).stem or f"clip {i + 1}")
-            for i, c in enumerate(lib.clips)]
+    out, index = [], 0
+    for c in load_dataset_file(path)["clips"]:
+        out.append(DatasetEntry(c.get("name") or Path(c["file"]).stem, index))
+        index += 2 if c.get("mirror", False) else 1
+    return out
+
+
+_library_cache: dict[tuple[str, float], object] = {}
+
+
+def dataset_clip(dataset: str | Path, entry: DatasetEntry, spec: CharacterSpec) -> Motion:
+    """One listed clip, loaded (and retargeted) as training saw it; the library is kept for the next pick."""
+    from core.motion.library import load_library
+
+    path = Path(dataset)
+    key = (str(path.resolve()), path.stat().st_mtime)
+    if key not in _library_cache:
+        _library_cache.clear()  # one dataset at a time: a library holds every clip in memory
+        _library_cache[key] = load_library(path, spec)
+    m = _library_cache[key].clips[entry.index].motion
+    return m if m.name == entry.label else replace(m, name=entry.label)
 
 
 def sample_track(prior, eps_fn, spec: CharacterSpec, nq: int, n: int = SAMPLES, seed: int = 0,

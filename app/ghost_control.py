@@ -14,7 +14,7 @@ from PySide6.QtCore import QObject, Qt
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import QMenu
 
-from app.ghost import GhostTrack, clip_track, dataset_clips, sample_track
+from app.ghost import DatasetEntry, GhostTrack, clip_track, dataset_clip, dataset_entries, sample_track
 from core.errors import SMPError
 from core.motion.motion import Motion
 
@@ -26,7 +26,8 @@ class GhostControl(QObject):
         super().__init__(window)
         self.window = window
         self.track: GhostTrack | None = None
-        self.reference_clips: list[Motion] = []
+        self.dataset = ""  # the playing run's motion dataset, if it has one
+        self.reference_entries: list[DatasetEntry] = []
         self._draws = 0
         self.toggle_action = QAction("Ghost", window)
         self.toggle_action.setCheckable(True)
@@ -84,8 +85,8 @@ class GhostControl(QObject):
     def _default_track(self) -> GhostTrack | None:
         """The run's first reference clip, else samples of the run's prior, else the loaded clip."""
         w = self.window
-        if w.policy is not None and self.reference_clips:
-            return self._clip(self.reference_clips[0])
+        if w.policy is not None and self.reference_entries:
+            return self._reference(self.reference_entries[0])
         if w.policy is not None and w.policy.reward is not None:
             return self._samples()
         if w.player.motion is not None:
@@ -137,24 +138,42 @@ class GhostControl(QObject):
 
     # --- the run's reference clips ----------------------------------------------------------------
     def policy_started(self, player) -> None:
-        """Offer the clips of ``player``'s motion dataset; start the ghost over."""
-        self.reference_clips = []
+        """Offer the clips of ``player``'s motion dataset (listed now, loaded when chosen); start over."""
+        self.dataset, self.reference_entries = "", []
         if player is not None and player.motion_dataset:
             try:
-                self.reference_clips = dataset_clips(player.motion_dataset, self.window.spec)
+                self.reference_entries = dataset_entries(player.motion_dataset)
+                self.dataset = player.motion_dataset
             except Exception as exc:  # the run still plays; only its reference ghost is unavailable
                 self.window.statusBar().showMessage(f"Reference clips not available: {exc}", 10000)
         self._fill_reference_menu()
         self.restart()
 
+    def _reference(self, entry: DatasetEntry) -> GhostTrack | None:
+        w = self.window
+        w.setCursor(Qt.CursorShape.WaitCursor)
+        try:
+            return self._clip(dataset_clip(self.dataset, entry, w.spec))
+        except Exception as exc:  # a clip that moved or fails to retarget: a message, the run plays on
+            w.show_error(f"Cannot load the reference clip {entry.label!r} of {Path(self.dataset).name}: {exc}")
+            return None
+        finally:
+            w.unsetCursor()
+
+    def show_reference(self, entry: DatasetEntry) -> bool:
+        track = self._reference(entry)
+        if track is not None:
+            self.set_track(track)
+        return track is not None
+
     def _fill_reference_menu(self) -> None:
         menu = self.reference_menu
         menu.clear()
-        for m in self.reference_clips[:MAX_MENU_CLIPS]:
-            a = menu.addAction(m.name or "clip")
-            a.triggered.connect(lambda _=False, m=m: self.set_track(self._clip(m)))
-        menu.setEnabled(bool(self.reference_clips))
-        menu.setToolTip("" if self.reference_clips else "Play a checkpoint of a run trained with a motion dataset")
+        for e in self.reference_entries[:MAX_MENU_CLIPS]:
+            a = menu.addAction(e.label)
+            a.triggered.connect(lambda _=False, e=e: self.show_reference(e))
+        menu.setEnabled(bool(self.reference_entries))
+        menu.setToolTip("" if self.reference_entries else "Play a checkpoint of a run trained with a motion dataset")
 
     # --- each frame ---------------------------------------------------------------------------------
     def restart(self) -> None:

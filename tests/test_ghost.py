@@ -84,6 +84,25 @@ def test_a_prior_for_another_character_is_refused(tmp_path, spec_model):
         sample_track(prior, prior.eps_fn(None), spec, model.nq)
 
 
+def test_dataset_clips_are_listed_without_loading_and_loaded_when_picked(tmp_path, spec_model):
+    from app.ghost import dataset_clip, dataset_entries
+    from core.errors import SMPError
+    from core.motion.storage import save_motion
+
+    spec, _ = spec_model
+    save_motion(rest_motion(frames=31, step=0.03, name="slide"), tmp_path / "slide.npz")
+    save_motion(rest_motion(frames=16, name="stand"), tmp_path / "stand.npz")
+    ds = tmp_path / "set.toml"
+    ds.write_text('[[clips]]\nfile = "slide.npz"\nmirror = true\n[[clips]]\nfile = "stand.npz"\nname = "still"\n')
+    entries = dataset_entries(ds)
+    assert [(e.label, e.index) for e in entries] == [("slide", 0), ("still", 2)]  # the mirror comes between
+    m = dataset_clip(ds, entries[1], spec)
+    assert m.name == "still" and m.num_frames == 16
+    assert dataset_clip(ds, entries[0], spec).root_pos[-1, 0] == pytest.approx(0.9)
+    with pytest.raises(SMPError, match="gone.toml does not exist"):
+        dataset_entries(tmp_path / "gone.toml")
+
+
 # --- drawing (GL) --------------------------------------------------------------------------------
 
 def _mask(img: np.ndarray, background: np.ndarray) -> np.ndarray:
