@@ -280,6 +280,24 @@ def test_adaptive_kl_rate_tracks_the_kl_target():
     assert kl_adapt < 0.3 * kl_fixed and 0.0025 < kl_adapt < 0.04, (kl_fixed, kl_adapt)
 
 
+def test_untrained_policy_holds_the_rest_pose_or_mid_range():
+    from core.character.humanoid import humanoid
+
+    spec = humanoid()
+    obs = torch.randn(32, 140)
+    for init, want in (("rest_pose", spec.rest_action), ("zero", np.zeros(spec.num_actions))):
+        torch.manual_seed(0)
+        agent = P.PPO(140, spec.num_actions, P.PPOConfig(actor_hidden=(64,), critic_hidden=(64,), actor_init=init),
+                      rest_action=spec.rest_action)
+        with torch.no_grad():
+            mean = agent.net.mean_action(obs).numpy()
+        np.testing.assert_allclose(mean, np.broadcast_to(want, mean.shape), atol=0.15)
+    knees = [spec.joints[j].action_slice.start for j, jt in enumerate(spec.joints) if jt.name.endswith("knee")]
+    assert np.allclose(spec.rest_action[knees], -0.714, atol=0.01)  # straight knees, not half bent (0)
+    with pytest.raises(ConfigError, match="actor_init"):
+        P.PPOConfig(actor_init="random")
+
+
 def test_ppo_schedule_settings_are_checked():
     with pytest.raises(ConfigError, match="lr_schedule"):
         P.PPOConfig(lr_schedule="cosine")
@@ -320,7 +338,8 @@ def test_trainer_learns_a_directly_controllable_task(tmp_path, monkeypatch):
     monkeypatch.setitem(registry._TASKS, "test_hand_up", HandUp)
     rows = []
     cfg = _cfg(tmp_path / "run", task="test_hand_up", reward="none", num_envs=16, iterations=20,
-               checkpoint_every=100, ppo=dict(TINY_PPO, action_std=0.2, actor_lr=3e-3, critic_lr=3e-3))
+               checkpoint_every=100, ppo=dict(TINY_PPO, action_std=0.2, actor_lr=3e-3, critic_lr=3e-3,
+                                              actor_init="zero"))  # as measured below
     train(cfg, callback=lambda r: rows.append(r["reward_task_mean"]) or True)
     # Measured over 3 seeds: 0.68 -> 0.82..0.85; a learner that does nothing stays near 0.70.
     assert np.mean(rows[-3:]) > np.mean(rows[:2]) + 0.08, rows

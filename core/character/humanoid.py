@@ -115,6 +115,15 @@ class CharacterSpec:
     def num_actions(self) -> int:
         return int(self.action_low.shape[0])
 
+    @property
+    def rest_action(self) -> np.ndarray:
+        """The normalized action (in [-1, 1]) whose PD targets are the rest pose (every joint at
+        angle 0, the MJCF's reference configuration). Not 0: the action maps to mid-range targets,
+        and a hinge's mid-range is half bent (knees at 80 degrees)."""
+        mid = 0.5 * (self.action_low + self.action_high)
+        half = 0.5 * (self.action_high - self.action_low)
+        return -mid / half
+
     def body_index(self, name: str) -> int:
         try:
             return self.body_names.index(name)

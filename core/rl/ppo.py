@@ -39,6 +39,11 @@ class PPOConfig:
     """Critic MLP hidden sizes (reference [1024, 512])."""
     action_std: float = 0.05
     """Fixed Gaussian std in normalized action space (reference 0.05)."""
+    actor_init: str = "rest_pose"
+    """Initial mean action: "zero" (the reference: zero output biases, so the untrained policy
+    holds mid-range targets, knees half bent, and squats to the floor in about 0.6 s) or
+    "rest_pose" (the output biases hold the character's rest pose: it stands about 1.4 s under
+    the action noise, longer than 1,200 iterations of training from "zero" reached on target speed)."""
     optimizer: str = "adam"
     """"adam" or "sgd" (the reference: SGD, momentum 0.9, lr 1e-4). Adam at 3e-4 is the default: in
     25-iteration CPU runs (3 seeds, 32 envs) it gained most and varied least; SGD and Adam at 1e-4 tied,
@@ -99,6 +104,8 @@ class PPOConfig:
         self.critic_hidden = tuple(int(h) for h in self.critic_hidden)
         if self.optimizer not in ("adam", "sgd"):
             raise ConfigError(f"ppo.optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
+        if self.actor_init not in ("zero", "rest_pose"):
+            raise ConfigError(f"ppo.actor_init must be 'zero' or 'rest_pose', got {self.actor_init!r}")
         if self.lr_schedule not in ("fixed", "adaptive_kl"):
             raise ConfigError(f"ppo.lr_schedule must be 'fixed' or 'adaptive_kl', got {self.lr_schedule!r}")
         for k in ("action_std", "actor_lr", "critic_lr", "clip", "adv_clip", "obs_clip", "desired_kl",
@@ -291,9 +298,12 @@ class UpdateStats:
 class PPO:
     """Owns the networks and the two optimizers; ``update`` runs one iteration's epochs."""
 
-    def __init__(self, obs_size: int, act_size: int, cfg: PPOConfig):
+    def __init__(self, obs_size: int, act_size: int, cfg: PPOConfig, rest_action: np.ndarray | None = None):
         self.cfg = cfg
         self.net = ActorCritic(obs_size, act_size, cfg)
+        if cfg.actor_init == "rest_pose" and rest_action is not None:
+            with torch.no_grad():
+                self.net.actor[-1].bias.copy_(torch.as_tensor(rest_action, dtype=torch.float32))
         self.actor_opt = make_optimizer(self.net.actor.parameters(), cfg.actor_lr, cfg)
         self.critic_opt = make_optimizer(self.net.critic.parameters(), cfg.critic_lr, cfg)
 
