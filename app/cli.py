@@ -192,6 +192,10 @@ def build_parser() -> argparse.ArgumentParser:
     studio = sub.add_parser("studio", help="open the studio window (the same as no command)")
     studio.add_argument("--ray", metavar="ADDRESS", help="Ray cluster for the queue's ray jobs in this session "
                         "(default: the address last set in the queue panel; e.g. 127.0.0.1:6379)")
+    studio.add_argument("--play", metavar="CHECKPOINT", help="start playing a policy checkpoint ('demo': the embedded demo)")
+    studio.add_argument("--quit-after", type=float, metavar="SECONDS", help="close the studio after this many seconds "
+                        "(scripted screenshots and checks)")
+    studio.add_argument("--screenshot", metavar="PNG", help="with --quit-after: save the window to this file first")
     studio.set_defaults(func=_studio)
 
     queue = sub.add_parser("queue", help="the training queue without a window (shared with the studio)")

@@ -11,6 +11,7 @@ panel (settings key ``queue/ray_address``), unless ``$SMP_RAY_ADDRESS`` or ``mak
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 from PySide6.QtCore import QSettings
@@ -103,4 +104,41 @@ def run_studio(args=None) -> int:
     window = make_window(ray_address=getattr(args, "ray", None))
     load_default_clip(window)
     window.show()
+    play = getattr(args, "play", None)
+    if play:
+        checkpoint = demo_checkpoint(window) if play == "demo" else play
+        if checkpoint is None or not window.play_checkpoint(str(checkpoint)):
+            print(f"error: cannot play {play!r}: {window.statusBar().currentMessage() or 'no demo checkpoint'}",
+                  file=sys.stderr)
+        else:
+            print(f"playing {checkpoint}", flush=True)
+    quit_after = getattr(args, "quit_after", None)
+    if quit_after is not None:
+        from PySide6.QtCore import QTimer
+
+        def finish() -> None:
+            shot = getattr(args, "screenshot", None)
+            if shot and not window.grab().save(str(shot)):
+                print(f"error: cannot save the screenshot to {shot}", file=sys.stderr)
+            window.close()
+            app.quit()
+
+        QTimer.singleShot(int(quit_after * 1000), finish)
     return app.exec()
+
+
+def demo_checkpoint(window) -> str | None:
+    """The embedded demo checkpoint the checkpoint browser selects on a first run."""
+    item = window.checkpoints.tree.currentItem()
+    from app.panels.checkpoints import KIND_ROLE, PATH_ROLE
+
+    if item is not None and item.data(0, KIND_ROLE) == "checkpoint" and "demo" in str(item.data(0, PATH_ROLE)):
+        return item.data(0, PATH_ROLE)
+    from app.panels.checkpoints import DEMO_RUNS, find_runs
+    from core.jobs.run_dir import RunDir
+
+    for run in find_runs(DEMO_RUNS):
+        p = RunDir(run).latest_checkpoint()
+        if p is not None:
+            return str(p)
+    return None

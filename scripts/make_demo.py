@@ -103,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(run_dst.path)
     run_dst.create()
     it = int(header["iteration"])
+    # Playback needs the networks only: the optimizer moments (two thirds of the file) stay behind,
+    # so the demo plays but cannot be trained further (a new run can start from its config).
+    st = {**st, "actor_opt": {**st["actor_opt"], "state": {}}, "critic_opt": {**st["critic_opt"], "state": {}}}
+    header["demo"] = {"source": str(run.path), "optimizer_state": "left out"}
     save_checkpoint(run_dst.checkpoint_path(it), st, header, rng, tensors)
     spec = dict(spec)
     spec["config"] = rewrite_config(spec["config"], prior_rel, out_rel)
@@ -124,10 +128,11 @@ own runs, so the first click plays a policy with live SDS plots on a fresh clone
 - `{prior_rel}`: the prior from `{args.prior}` exported frozen (EMA weights only,
   `python main.py prior export`), trained for {export_step(prior_dst)} steps.
 - `{out_rel}`: the policy run `{args.run}` at iteration {it} ({header.get('samples', 0):,} samples,
-  {hours:.2f} CPU-hours of rollout, reward and update time), task `{header['config']['task']}`,
-  mean episode length {last.get('episode_length', float('nan')):.1f} steps, mean task reward
+  {hours:.2f} hours of rollout, reward and update time on one core), task `{header['config']['task']}`,
+  without its optimizer state (it plays; it does not resume). At that iteration: mean episode
+  length {last.get('episode_length', float('nan')):.1f} steps, mean task reward
   {last.get('reward_task_mean', float('nan')):.3f} and mean SMP reward {last.get('reward_prior_mean', float('nan')):.3f}
-  per step at that iteration. See docs/results.md for how far this is from the paper.
+  per step. See docs/results.md for how far this is from the paper.
 
 Total size: {total_mb:.1f} MB (budget {BUDGET_MB:.0f} MB).
 """

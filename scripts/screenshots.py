@@ -1,7 +1,9 @@
 """Render the studio's screenshots into docs/screenshots/ (needs an X display; on a headless box:
 ``xvfb-run -a -s "-screen 0 1920x1080x24" .venv/bin/python scripts/screenshots.py``).
 
-Shots: the main window playing DeepMimic's walk; the training queue with finished, running and
+Shots: the first run (a fresh window playing the embedded demo policy, chosen in the checkpoint
+browser, with live SDS plots); the prior editor composing the demo prior's styles by body group
+with preview samples; the main window playing DeepMimic's walk; the training queue with finished, running and
 failed jobs (smoke workers, real processes); a tiny trained policy played with live reward plots,
 heat colouring and its task marker; the same policy with the ghost of its run's reference clip
 (the walk); that policy and one trained for steering side by side. Everything is written to a temporary runs
@@ -75,6 +77,38 @@ def main() -> int:
 
     OUT.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="smp-shots-"))
+
+    # --- first run: fresh settings, the demo selected in Checkpoints, one click on Play ----------
+    first = make_window(studio_settings(tmp / "first.ini"), tmp / "first" / "runs", max_concurrent=1)
+    first.resize(*SIZE)
+    load_default_clip(first)
+    first.checkpoints.set_root(tmp / "first" / "runs")  # a fresh clone has no runs of its own yet
+    first.show()
+    first.docks["Checkpoints"].raise_()
+    wait(app, 1.0)
+    first.checkpoints.play_button.click()
+    wait(app, 6.0)
+    first.plots.loss_plot.redraw()
+    first.plots.reward_plot.redraw()
+    wait(app, 0.3)
+    first.grab().save(str(OUT / "first_run.png"))
+    first.stop_policy()
+
+    # --- the prior editor: the demo prior's run style on the upper body, walk below ------------
+    from app.panels.checkpoints import DEMO_RUNS
+
+    pe = first.prior_editor
+    pe.set_prior(str(DEMO_RUNS.parent / "priors" / "walk_jog_run" / "prior.safetensors"))
+    pe.name_edit.setText("run arms, walking legs")
+    pe.mode_masked.setChecked(True)
+    pe.set_parts([("upper", "run", 2.0), ("lower", "walk", 1.5)])
+    first.docks["Prior editor"].raise_()
+    pe.previewer.preview()
+    pe.previewer.wait(120_000)
+    wait(app, 3.0)
+    first.grab().save(str(OUT / "prior_editor.png"))
+    first.close()
+
     w = make_window(studio_settings(tmp / "studio.ini"), tmp / "runs" / "studio", max_concurrent=2)
     w.resize(*SIZE)
     load_default_clip(w)
@@ -144,7 +178,7 @@ def main() -> int:
     cw.grab().save(str(OUT / "studio_compare.png"))
     cw.close()
     w.close()
-    print(f"wrote {', '.join(p.name for p in sorted(OUT.glob('studio_*.png')))} to {OUT}")
+    print(f"wrote {', '.join(p.name for p in sorted(OUT.glob('*.png')))} to {OUT}")
     return 0
 
 

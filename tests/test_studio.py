@@ -117,7 +117,8 @@ def test_checkpoint_browser_plays_a_policy_with_live_rewards(qtbot, make, tiny_r
     items = w.checkpoints.checkpoint_items()
     labels = [i.text(0) for i in items]
     assert "iter 2" in labels and "iter 1" in labels
-    top = w.checkpoints.tree.topLevelItem(0)
+    tops = [w.checkpoints.tree.topLevelItem(i) for i in range(w.checkpoints.tree.topLevelItemCount())]
+    top = next(t for t in tops if not t.text(0).startswith("demo/"))  # the embedded demo is listed first
     assert top.text(1) == "finished" and top.text(2) == "2"
     w.show()
     qtbot.waitExposed(w)

@@ -5,7 +5,10 @@ checkpoint emits ``play_requested(path)``; the main window plays it (``app.polic
 and feeds the live plots. Activating a run emits ``run_opened(path)`` (its training curves).
 Selecting two checkpoints (Ctrl/Shift-click) and pressing Compare emits
 ``compare_requested(path_a, path_b)``: the main window plays both side by side.
-The runs folder persists in the QSettings the panel is given.
+The runs folder persists in the QSettings the panel is given. The embedded demo's runs
+(``resources/demo/runs``, made by ``scripts/make_demo.py``) are listed first as ``demo/...``,
+expanded, with the newest demo checkpoint selected, so a fresh install plays a policy on the
+first click of Play.
 """
 from __future__ import annotations
 
@@ -16,13 +19,14 @@ from PySide6.QtWidgets import (QAbstractItemView, QFileDialog, QHBoxLayout, QLin
                                QTreeWidgetItem, QVBoxLayout, QWidget)
 
 from core.jobs.run_dir import RunDir
-from core.paths import PROJECT_ROOT
+from core.paths import PROJECT_ROOT, RESOURCES
 
 ROOT_KEY = "checkpoints/runs_root"
 PATH_ROLE = Qt.ItemDataRole.UserRole
 KIND_ROLE = Qt.ItemDataRole.UserRole + 1
 SHOWN_METRICS = ("reward_total_mean", "reward_task_mean", "reward_prior_mean")
 MAX_DEPTH = 3
+DEMO_RUNS = RESOURCES / "demo" / "runs"
 
 
 def is_run_dir(p: Path) -> bool:
@@ -45,6 +49,14 @@ def find_runs(root: Path, depth: int = MAX_DEPTH) -> list[Path]:
     for c in children:
         out += find_runs(c, depth - 1)
     return out
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    try:
+        path.resolve().relative_to(folder.resolve())
+        return True
+    except (ValueError, OSError):
+        return False
 
 
 def _fmt(v) -> str:
@@ -113,8 +125,15 @@ class CheckpointsPanel(QWidget):
         expanded = {self.tree.topLevelItem(i).data(0, PATH_ROLE) for i in range(self.tree.topLevelItemCount())
                     if self.tree.topLevelItem(i).isExpanded()}
         current = self.tree.currentItem().data(0, PATH_ROLE) if self.tree.currentItem() else None
+        first_fill = self.tree.topLevelItemCount() == 0 and current is None
         self.tree.clear()
         root = self.root()
+        demo_runs = [] if _inside(root, DEMO_RUNS) else find_runs(DEMO_RUNS)
+        for run in demo_runs:
+            item = self._run_item(run, DEMO_RUNS, prefix="demo/")
+            item.setToolTip(0, f"{run}\nThe embedded demo (resources/demo/README.md says how it was made)")
+            self.tree.addTopLevelItem(item)
+            item.setExpanded(first_fill or str(run) in expanded)
         for run in find_runs(root):
             item = self._run_item(run, root)
             self.tree.addTopLevelItem(item)
@@ -123,6 +142,8 @@ class CheckpointsPanel(QWidget):
             for it in self._items():
                 if it.data(0, PATH_ROLE) == current:
                     self.tree.setCurrentItem(it)
+        elif first_fill and demo_runs and self.tree.topLevelItem(0).childCount():
+            self.tree.setCurrentItem(self.tree.topLevelItem(0).child(0))  # Play plays the demo
 
     def _items(self):
         for i in range(self.tree.topLevelItemCount()):
@@ -131,11 +152,11 @@ class CheckpointsPanel(QWidget):
             for k in range(top.childCount()):
                 yield top.child(k)
 
-    def _run_item(self, run: Path, root: Path) -> QTreeWidgetItem:
+    def _run_item(self, run: Path, root: Path, prefix: str = "") -> QTreeWidgetItem:
         rd = RunDir(run)
         rows = {int(r["iteration"]): r for r in rd.metrics() if isinstance(r.get("iteration"), int)}
         last = rows[max(rows)] if rows else {}
-        label = str(run.relative_to(root)) if run != root else run.name
+        label = prefix + (str(run.relative_to(root)) if run != root else run.name)
         item = QTreeWidgetItem([label, rd.status(), str(last.get("iteration", "")),
                                 *(_fmt(last.get(k)) for k in SHOWN_METRICS)])
         item.setData(0, PATH_ROLE, str(run))
