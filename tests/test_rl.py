@@ -260,24 +260,28 @@ def test_ppo_learns_a_point_mass_task():
 
 
 def test_adaptive_kl_rate_tracks_the_kl_target():
-    """A rate far too large for the fixed std is cut until the per-minibatch KL nears desired_kl;
-    a fixed rate leaves the KL where it is. Same data, same seed: only the schedule differs."""
-    def kl_after(schedule: str) -> tuple[float, float]:
+    """A rate far too large for the fixed std is cut, update by update, until one update moves the
+    policy by about desired_kl; a fixed rate keeps moving it far more. Fresh rollouts of the current
+    policy each update, same seeds: only the schedule differs."""
+    def kls_of(schedule: str) -> tuple[list[float], float]:
         torch.manual_seed(0)
         cfg = P.PPOConfig(actor_hidden=(32,), critic_hidden=(32,), action_std=0.05, actor_lr=1e-2,
                           lr_schedule=schedule, desired_kl=0.01, max_lr=0.1)
         agent = P.PPO(4, 2, cfg)
         g = torch.Generator().manual_seed(1)
-        obs = torch.randn(512, 4, generator=g)
-        acts, logp, _ = agent.net.act(obs, generator=g)
-        adv = torch.randn(512, generator=g)
-        kls = [agent.update(P.Batch(obs, acts, logp, adv, torch.zeros(512)), 64, g).kl for _ in range(6)]
-        return float(np.mean(kls[1:])), agent.actor_opt.param_groups[0]["lr"]  # after the first cut
+        kls = []
+        for _ in range(24):
+            obs = torch.randn(512, 4, generator=g)
+            acts, logp, _ = agent.net.act(obs, generator=g)
+            adv = torch.randn(512, generator=g)
+            kls.append(agent.update(P.Batch(obs, acts, logp, adv, torch.zeros(512)), 64, g).kl)
+        return kls, agent.actor_opt.param_groups[0]["lr"]
 
-    kl_fixed, lr_fixed = kl_after("fixed")
-    kl_adapt, lr_adapt = kl_after("adaptive_kl")
+    kl_fixed, lr_fixed = kls_of("fixed")
+    kl_adapt, lr_adapt = kls_of("adaptive_kl")
     assert lr_fixed == 1e-2 and lr_adapt < 1e-3
-    assert kl_adapt < 0.3 * kl_fixed and 0.0025 < kl_adapt < 0.04, (kl_fixed, kl_adapt)
+    late_fixed, late_adapt = np.mean(kl_fixed[-8:]), np.mean(kl_adapt[-8:])
+    assert late_adapt < 0.4 * late_fixed and 0.005 < late_adapt < 0.02, (late_fixed, late_adapt)
 
 
 def test_untrained_policy_holds_the_rest_pose_or_mid_range():

@@ -52,15 +52,15 @@ class PPOConfig:
     """Actor learning rate (reference: SGD 1e-4; 5e-5 for AMP tasks); the starting rate under
     lr_schedule = "adaptive_kl"."""
     lr_schedule: str = "fixed"
-    """"fixed" (the reference) or "adaptive_kl": before each actor minibatch step the actor rate is
-    divided by 1.5 when the policy's KL from the rollout policy exceeds 2 x desired_kl and multiplied
-    by 1.5 below desired_kl / 2. Measured on target speed (64 envs, 80 iterations, one seed each):
-    fixed Adam 3e-4 clipped 70 % of ratios, Adam 1e-4 and SGD 1e-4 45 %, adaptive_kl 12-24 %, yet the
-    episode length grew alike in all (15 -> 20-22 steps): at this scale learning is bound by samples,
-    not by the step size, so the reference's fixed rate stays the default. Under adaptive_kl, Adam
-    needs rates near 1e-6: with the fixed std of 0.05 one Adam step moves the mean by ~0.05 std."""
+    """"fixed" (the reference) or "adaptive_kl": after each update the actor rate is divided by 1.5
+    when the update moved the policy by more than 2 x desired_kl (KL from the rollout policy over
+    the whole rollout) and multiplied by 1.5 below desired_kl / 2. Once per iteration, not per
+    minibatch: the KL from the rollout policy is 0 at the start of every update, so a per-minibatch
+    rule ramps the rate up by 1.5 per step each time and overshoots. Measured on target speed (64
+    envs, 80 iterations, one seed each): fixed Adam 3e-4 clipped 70 % of ratios, Adam 1e-4 and SGD
+    1e-4 45 %, yet the episode length grew alike in all, so the reference's fixed rate stays the default."""
     desired_kl: float = 0.01
-    """Target KL(old || new) per actor minibatch for lr_schedule = "adaptive_kl"."""
+    """Target KL(old || new) of one update, for lr_schedule = "adaptive_kl"."""
     min_lr: float = 1e-8
     """Lower bound of the adaptive actor rate."""
     max_lr: float = 1e-3
@@ -345,14 +345,16 @@ class PPO:
                 if not torch.isfinite(loss):
                     stats.nonfinite = True
                     return stats
-                if cfg.lr_schedule == "adaptive_kl":
-                    adapt_lr(self.actor_opt, kl.item(), cfg)
                 self.actor_opt.zero_grad(set_to_none=True)
                 loss.backward()
                 self.actor_opt.step()
                 rows.append((loss.item(), surr.item(), bound.item(), cf.item(), kl.item()))
-        (stats.actor_loss, stats.surrogate, stats.bound_loss, stats.clip_frac,
-         stats.kl) = (float(v) for v in np.mean(rows, 0))
+        stats.actor_loss, stats.surrogate, stats.bound_loss, stats.clip_frac, _ = (float(v) for v in np.mean(rows, 0))
+        with torch.no_grad():  # how far this whole update moved the policy, over the whole rollout
+            stats.kl = float(((b_mean_old - net.mean_action(batch.obs)).pow(2)
+                              / (2 * net.log_std.exp().pow(2))).sum(-1).mean())
+        if cfg.lr_schedule == "adaptive_kl":
+            adapt_lr(self.actor_opt, stats.kl, cfg)
         stats.actor_lr = float(self.actor_opt.param_groups[0]["lr"])
         if not all(torch.isfinite(p).all() for p in net.parameters()):
             stats.nonfinite = True
