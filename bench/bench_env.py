@@ -1,7 +1,16 @@
 """Benchmark: env control steps/s (obs + task reward + prior windows) vs raw batched stepping.
 
-Raw = ``BatchStepper`` alone on the same scene model and substeps (no observations, no
-task, no resets), measured in the same run. Run: ``python bench/bench_env.py [--quick]``.
+Raw = the env's own ``BatchStepper`` (same thread pool, same MjData) stepping the same scene
+and substeps with nothing around it (no observations, no task, no resets). Two things keep
+the comparison about the work around the physics and nothing else:
+  - each raw round starts from the env's current states. Left to itself, a raw batch under
+    fixed actions falls and lies on the floor, whose contacts cost the solver about 16% more
+    than the env's mostly standing, auto-reset batch (measured at 256 envs);
+  - raw, env and env without windows are measured interleaved, in rounds of a few control
+    steps, and each ratio is the median of the per-round ratios, so load from other processes
+    on a shared machine falls on all three alike. (A separate pool for raw, as this benchmark
+    first had, measured raw slower than the whole env at times.)
+Run: ``python -m bench.bench_env [--quick]``.
 """
 from __future__ import annotations
 
@@ -10,33 +19,30 @@ import time
 
 import numpy as np
 
-from core.sim.stepper import BatchStepper
 from core.sim.vec_env import VecEnv
 
-
-def _rate(fn, n_envs: int, seconds: float) -> float:
-    fn()  # warm up
-    steps, t0 = 0, time.perf_counter()
-    while True:
-        fn()
-        steps += 1
-        dt = time.perf_counter() - t0
-        if dt >= seconds and steps >= 3:
-            return steps * n_envs / dt
+ROUND_STEPS = 5  # control steps per measurement per round
 
 
-def measure(n_envs: int, threads: int, task: str, substeps: int, seconds: float) -> tuple[float, float, float]:
+def measure(n_envs: int, threads: int, task: str, substeps: int, seconds: float) -> dict[str, float]:
+    """Control steps/s of raw stepping, the env and the env without windows (``seconds`` of stepping
+    each), and the env/raw and no-windows/raw ratios as medians over rounds."""
     timestep = 1.0 / (30 * substeps)
     rng = np.random.default_rng(0)
     env = VecEnv(n_envs, task, num_threads=threads, substeps=substeps, timestep=timestep)
     env.reset()
     acts = rng.uniform(-0.3, 0.3, (n_envs, env.num_actions))
-    env_rate = _rate(lambda: env.step(acts), n_envs, seconds)
-    env.compute_windows = False
-    env_nowin = _rate(lambda: env.step(acts), n_envs, seconds)
-    raw = BatchStepper(env.model, threads)
+    raw = env.stepper
     states = env.states
     ctrl = env.targets(acts)
+
+    def env_step():
+        env.compute_windows = True
+        env.step(acts)
+
+    def env_nowin():
+        env.compute_windows = False
+        env.step(acts)
 
     def raw_step():
         nonlocal states
@@ -44,19 +50,38 @@ def measure(n_envs: int, threads: int, task: str, substeps: int, seconds: float)
         if not np.isfinite(states).all():
             states = env.states
 
-    raw_rate = _rate(raw_step, n_envs, seconds)
-    raw.close()
+    runs = {"raw": raw_step, "env": env_step, "nowin": env_nowin}
+    times: dict[str, list[float]] = {k: [] for k in runs}
+    for fn in runs.values():  # warm up
+        fn()
+    while min(sum(t) for t in times.values()) < seconds or len(times["raw"]) < 5:
+        for k, fn in runs.items():
+            if k == "raw":  # step the env's own current states: the same contacts, the same physics cost
+                states = env.states
+            t0 = time.perf_counter()
+            for _ in range(ROUND_STEPS):
+                fn()
+            times[k].append(time.perf_counter() - t0)
     env.close()
-    return raw_rate, env_rate, env_nowin
+    out = {k: len(t) * ROUND_STEPS * n_envs / sum(t) for k, t in times.items()}
+    # A load burst from another process can fall on one measurement of a round and not the
+    # others; the median over rounds of the per-round ratio is robust to that, a ratio of the
+    # totals is not.
+    raw_t = np.array(times["raw"])
+    out["env/raw"] = float(np.median(raw_t / np.array(times["env"])))
+    out["nowin/raw"] = float(np.median(raw_t / np.array(times["nowin"])))
+    return out
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--task", default="target_location")
     p.add_argument("--substeps", type=int, default=4)
-    p.add_argument("--seconds", type=float, default=1.0, help="time per measurement")
+    p.add_argument("--seconds", type=float, default=2.0,
+                   help="seconds of stepping for each of raw, env and env without windows, per row")
     p.add_argument("--quick", action="store_true", help="only 256 envs on 2 threads")
     p.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
+    p.add_argument("--note", default="", help="a sentence recorded under the table (e.g. what else loaded the machine)")
     a = p.parse_args()
     sizes = [256] if a.quick else [16, 64, 256, 1024]
     threads = [2] if a.quick else [1, 2]
@@ -65,17 +90,22 @@ def main() -> None:
     rows = []
     for n in sizes:
         for t in threads:
-            raw, env, nowin = measure(n, t, a.task, a.substeps, a.seconds)
-            print(f"{n:5d} {t:3d} {raw:9.0f} {env:9.0f} {env / raw:7.2f} {nowin:9.0f} {nowin / raw:6.2f}", flush=True)
-            rows.append([n, t, f"{raw:,.0f}", f"{env:,.0f}", f"{env / raw:.2f}", f"{nowin:,.0f}", f"{nowin / raw:.2f}"])
+            m = measure(n, t, a.task, a.substeps, a.seconds)
+            raw, env, nowin, r_env, r_nowin = m["raw"], m["env"], m["nowin"], m["env/raw"], m["nowin/raw"]
+            print(f"{n:5d} {t:3d} {raw:9.0f} {env:9.0f} {r_env:7.2f} {nowin:9.0f} {r_nowin:6.2f}", flush=True)
+            rows.append([n, t, f"{raw:,.0f}", f"{env:,.0f}", f"{r_env:.2f}", f"{nowin:,.0f}", f"{r_nowin:.2f}"])
     if a.record:
         from bench.report import record, table
 
         body = table(rows, ["envs", "threads", "raw batched stepping", "env (obs + task + prior windows)",
-                            "env / raw", "env without windows", "ratio"])
+                            "env / raw", "env without windows", "without windows / raw"])
         body += (f"\n\nControl steps/s at 30 Hz, task {a.task}, {a.substeps} substeps (dt 1/{30 * a.substeps}); "
-                 "raw = mujoco.rollout stepping of the same scene alone, measured in the same run. Goal: env/raw >= 0.8 "
-                 "at 256 envs on 2 threads.")
+                 "raw = mujoco.rollout stepping of the same scene alone, measured interleaved with the env "
+                 f"(rounds of {ROUND_STEPS} steps each) in the same run, each raw round from the env's current "
+                 "states; the ratios are medians over rounds of the per-round ratio, so load from other "
+                 "processes falls on both alike. Goal: env/raw >= 0.8 at 256 envs on 2 threads.")
+        if a.note:
+            body += " " + a.note
         record("env", "Vectorized env: control steps/s against raw batched stepping", body,
                "python -m bench.bench_env --record" + (" --quick" if a.quick else ""))
 

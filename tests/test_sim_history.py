@@ -1,15 +1,33 @@
-"""The env's cached feature history equals the one feature function on the same states."""
+"""The env's cached feature history equals the one feature function on the env's own frames."""
 from __future__ import annotations
 
 import numpy as np
 
+from core.motion.features import WINDOW, window_features
 from core.sim.vec_env import VecEnv
 
 
 def test_cached_windows_equal_window_features():
-    env = VecEnv(5, "steering", seed=2)
+    """A reference history kept here from ``env.frame`` alone: each step shifts in the new frame;
+    an env that finished (and was reset) restarts as 10 copies of its first frame."""
+    n = 5
+    env = VecEnv(n, "steering", seed=2)
     env.reset()
+    rep = lambda a: np.repeat(a[:, None], WINDOW, axis=1).copy()  # noqa: E731
+    f = env.frame
+    ref = [rep(f.body_pos), rep(f.body_rot), rep(f.root_vel), rep(f.root_ang)]
     rng = np.random.default_rng(1)
-    for _ in range(25):  # includes falls and auto-resets
-        env.step(rng.uniform(-1, 1, (5, 28)))
-        np.testing.assert_allclose(env.history.windows(), env.history.reference_windows(), atol=1e-10)
+    resets = 0
+    for _ in range(40):  # includes falls and auto-resets
+        _, _, term, trunc, info = env.step(rng.uniform(-1, 1, (n, 28)))
+        f, done = env.frame, term | trunc
+        resets += int(done.sum())
+        for h, v in zip(ref, (f.body_pos, f.body_rot, f.root_vel, f.root_ang)):
+            h[:, :-1] = h[:, 1:].copy()
+            h[:, -1] = v
+            h[done] = rep(v[done])
+        want = window_features(env.spec, *ref)
+        np.testing.assert_allclose(env.history.windows(), want, rtol=0, atol=1e-10)
+        live = ~done  # the windows handed out are those before the resets
+        np.testing.assert_allclose(info["windows"][live], want[live].astype(np.float32), rtol=1e-6, atol=1e-6)
+    assert resets > 0

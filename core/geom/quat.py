@@ -25,30 +25,88 @@ def conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
+def _out(shape_a: tuple, shape_b: tuple, dtype, size: int) -> np.ndarray:
+    """An empty result array of the broadcast leading shape (float64 unless the inputs are floats)."""
+    dtype = dtype if dtype.kind == "f" else np.float64
+    shape = shape_a if shape_a == shape_b or not shape_b else np.broadcast_shapes(shape_a, shape_b)
+    return np.empty(shape + (size,), dtype)
+
+
+# mul and rotate are the env's innermost loops (dozens of calls per control step on arrays of
+# a few thousand rows). Component arithmetic written straight into the output avoids the
+# moveaxis/stack/np.cross machinery, which cost more than the math at these sizes. The
+# formulas and their order of operations are those of the np.stack / np.cross versions they
+# replace, so the results are bit for bit the same (tests/test_quat_fast.py).
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    a, b = np.asarray(a), np.asarray(b)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = _out(a.shape[:-1], b.shape[:-1], np.result_type(a, b), 4)
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
 
 
-def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)``."""
-    w = q[..., :1]
-    u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+def rotate(q: np.ndarray, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Rotate vectors ``v (..., 3)`` by unit quaternions ``q (..., 4)``: v + w t + u x t, t = 2 u x v.
+
+    ``out`` (optional) receives the result, e.g. a slice of a feature or observation array;
+    a float32 ``out`` gets the float64 result rounded, as ``astype`` would.
+    """
+    q, v = np.asarray(q), np.asarray(v)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    if out is None:
+        out = _out(q.shape[:-1], v.shape[:-1], np.result_type(q, v), 3)
+    out[..., 0] = vx + w * tx + (y * tz - z * ty)
+    out[..., 1] = vy + w * ty + (z * tx - x * tz)
+    out[..., 2] = vz + w * tz + (x * ty - y * tx)
+    return out
 
 
 def inv_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return rotate(conj(q), v)
+
+
+def rotate_yaw(q: np.ndarray, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """:func:`rotate` for rotations about z, ``q = (w, 0, 0, z)`` (``heading_inv_quat``'s kind);
+    the x, y components are taken to be 0 without being read.
+
+    Why: every feature window and observation rotates vectors into a heading frame. With
+    x = y = 0, the terms of ``rotate`` that multiply them are zeros and drop out exactly, so
+    this is the same arithmetic minus those terms: equal to ``rotate`` bit for bit on finite
+    input (up to the sign of a zero), with 11 numpy operations instead of 27.
+    """
+    q, v = np.asarray(q), np.asarray(v)
+    w, z = q[..., 0], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    tx = -2.0 * (z * vy)
+    ty = 2.0 * (z * vx)
+    if out is None:
+        out = _out(q.shape[:-1], v.shape[:-1], np.result_type(q, v), 3)
+    out[..., 0] = vx + w * tx - z * ty
+    out[..., 1] = vy + w * ty + z * tx
+    out[..., 2] = vz
+    return out
+
+
+def mul_yaw(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`mul` for a rotation about z on the left, ``a = (w, 0, 0, z)``; as :func:`rotate_yaw`,
+    the zero terms drop out exactly (12 operations instead of 28, same numbers on finite input)."""
+    a, b = np.asarray(a), np.asarray(b)
+    aw, az = a[..., 0], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = _out(a.shape[:-1], b.shape[:-1], np.result_type(a, b), 4)
+    out[..., 0] = aw * bw - az * bz
+    out[..., 1] = aw * bx - az * by
+    out[..., 2] = aw * by + az * bx
+    out[..., 3] = aw * bz + az * bw
+    return out
 
 
 def from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
@@ -138,11 +196,34 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def to_tan_norm(q: np.ndarray) -> np.ndarray:
-    """6D rotation: the rotated x axis followed by the rotated z axis."""
-    x = rotate(q, np.broadcast_to(np.array([1.0, 0.0, 0.0]), q.shape[:-1] + (3,)))
-    z = rotate(q, np.broadcast_to(np.array([0.0, 0.0, 1.0]), q.shape[:-1] + (3,)))
-    return np.concatenate([x, z], axis=-1)
+_X_AXIS = np.array([1.0, 0.0, 0.0])
+_Z_AXIS = np.array([0.0, 0.0, 1.0])
+
+
+def to_tan_norm(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """6D rotation: the rotated x axis followed by the rotated z axis (into ``out`` if given).
+
+    Written as :func:`rotate` of the unit x and z axes with the terms that multiply their zero
+    components left out (they are exact zeros): the same numbers as ``rotate`` on finite input,
+    up to the sign of a zero, in a third of the operations (the features and observations
+    take tan-norms of every joint every control step).
+    """
+    q = np.asarray(q)
+    q = q.astype(np.result_type(q, _X_AXIS), copy=False)  # as rotate(q, float64 axis) promotes
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    if out is None:
+        out = _out(q.shape[:-1], (), q.dtype, 6)
+    x2, y2, z2 = 2.0 * x, 2.0 * y, 2.0 * z
+    nx2, ny2 = -x2, -y2
+    # rotate(q, e_x): t = (0, 2z, -2y)
+    out[..., 0] = 1.0 + (y * ny2 - z * z2)
+    out[..., 1] = w * z2 - x * ny2
+    out[..., 2] = w * ny2 + x * z2
+    # rotate(q, e_z): t = (2y, -2x, 0)
+    out[..., 3] = w * y2 - z * nx2
+    out[..., 4] = w * nx2 + z * y2
+    out[..., 5] = 1.0 + (x * nx2 - y * y2)
+    return out
 
 
 def from_tan_norm(t: np.ndarray) -> np.ndarray:
@@ -158,13 +239,27 @@ def from_tan_norm(t: np.ndarray) -> np.ndarray:
 
 def heading(q: np.ndarray) -> np.ndarray:
     """Yaw angle of the rotated x axis in the ground (xy) plane; the world is Z-up."""
-    x = rotate(q, np.broadcast_to(np.array([1.0, 0.0, 0.0]), q.shape[:-1] + (3,)))
-    return np.arctan2(x[..., 1], x[..., 0])
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    y2, z2 = 2.0 * y, 2.0 * z
+    ny2 = -y2
+    # The x and y of rotate(q, e_x), as in to_tan_norm. The leading 0.0 + is rotate's own first
+    # term: it turns a -0 into +0, which arctan2 would otherwise read as -pi instead of pi.
+    return np.arctan2(0.0 + w * z2 - x * ny2, 1.0 + (y * ny2 - z * z2))
+
+
+def yaw_quat(h: np.ndarray) -> np.ndarray:
+    """The rotation by angles ``h`` about the world z axis: ``from_axis_angle(z, h)``, whose x and y
+    are exact zeros (written as such rather than computed as 0 * sin)."""
+    half = np.asarray(h, dtype=float) / 2
+    q = np.zeros(half.shape + (4,))
+    q[..., 0] = np.cos(half)
+    q[..., 3] = np.sin(half)
+    return q
 
 
 def heading_quat(q: np.ndarray) -> np.ndarray:
-    h = heading(q)
-    return from_axis_angle(np.broadcast_to(np.array([0.0, 0.0, 1.0]), h.shape + (3,)), h)
+    return yaw_quat(heading(q))
 
 
 def heading_inv_quat(q: np.ndarray) -> np.ndarray:

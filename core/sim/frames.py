@@ -5,6 +5,11 @@ turns a batch of them into world body positions/rotations (numpy forward kinemat
 final qpos, so they are exact for the state, not one substep stale as ``MjData.xpos`` after
 ``mj_step`` would be), root velocities and object poses. Tasks, observations and the prior's
 feature history all read a ``SimFrame`` and never MuJoCo.
+
+Per-frame derived quantities (heading, joint tan-norms, key bodies relative to the root) are
+needed by the observation, the task and the prior's history in the same control step; a frame
+computes each once, on first use, and keeps it. A frame's arrays are therefore read-only by
+convention: build a new frame (as the env does every step) rather than editing one in place.
 """
 from __future__ import annotations
 
@@ -12,8 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from core.character.kinematics import forward_kinematics, local_rotations
-from core.character.mujoco_pose import qpos_to_pose
+from core.character.kinematics import local_rotations
 from core.geom import quat
 
 
@@ -34,6 +38,13 @@ class SimFrame:
     prev_root_pos: np.ndarray | None = None  # (N, 3) root position one control step earlier
     dt: float = 1.0 / 30.0  # control step
     step: np.ndarray | None = None  # (N,) control steps since the episode began
+    # derived from the character's arrays only (never from objects, contacts or step counts)
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def _cached(self, key, compute):
+        if key not in self._cache:
+            self._cache[key] = compute()
+        return self._cache[key]
 
     @property
     def root_pos(self) -> np.ndarray:
@@ -47,13 +58,19 @@ class SimFrame:
     def num_envs(self) -> int:
         return self.body_pos.shape[0]
 
+    def heading(self) -> np.ndarray:
+        """(N,) yaw of the root's +x axis."""
+        return self._cached("heading", lambda: quat.heading(self.root_rot))
+
     def heading_inv(self) -> np.ndarray:
-        return quat.heading_inv_quat(self.root_rot)
+        return self._cached("heading_inv", lambda: quat.conj(quat.yaw_quat(self.heading())))
 
     def facing_xy(self) -> np.ndarray:
         """(N, 2) unit horizontal direction of the root's +x axis."""
-        h = quat.heading(self.root_rot)
-        return np.stack([np.cos(h), np.sin(h)], axis=-1)
+        def compute():
+            h = self.heading()
+            return np.stack([np.cos(h), np.sin(h)], axis=-1)
+        return self._cached("facing_xy", compute)
 
     def root_vel_fd(self) -> np.ndarray:
         """(N, 3) root velocity by finite difference over the control step (MimicKit's task velocity)."""
@@ -64,12 +81,20 @@ class SimFrame:
     def to_heading(self, v: np.ndarray) -> np.ndarray:
         """World vectors ``(N, 3)`` (or ``(N, K, 3)``) into each env's heading frame."""
         hinv = self.heading_inv()
-        if v.ndim == 3:
-            hinv = np.broadcast_to(hinv[:, None], v.shape[:-1] + (4,))
-        return quat.rotate(hinv, v)
+        return quat.rotate_yaw(hinv[:, None] if v.ndim == 3 else hinv, v)
 
     def local_joint_rot(self, spec) -> np.ndarray:
         return local_rotations(spec, self.body_rot)
+
+    def joint_tan_norm(self, spec) -> np.ndarray:
+        """(N, J, 6) tan-norms of each non-root body's rotation relative to its parent."""
+        return self._cached(("joint_tan_norm", spec.character_id),
+                            lambda: quat.to_tan_norm(self.local_joint_rot(spec)))
+
+    def key_rel(self, spec) -> np.ndarray:
+        """(N, K, 3) key body positions minus the root position, world axes."""
+        return self._cached(("key_rel", spec.character_id),
+                            lambda: self.body_pos[:, spec.key_body_indices] - self.root_pos[:, None])
 
     def select(self, idx: np.ndarray) -> "SimFrame":
         """The frame of a subset of envs."""
@@ -83,12 +108,10 @@ class SimFrame:
 
 def frame_from_states(scene, states: np.ndarray, sensordata: np.ndarray | None = None) -> SimFrame:
     """A SimFrame from FULLPHYSICS states ``(N, S)`` and optional per-substep sensordata ``(N, k, ns)``."""
-    spec = scene.spec
     qpos = states[:, scene.qpos_index()]
     qvel = states[:, scene.qvel_index()]
-    cq = qpos[:, :scene.char_nq]
-    root_p, root_q, joint_q = qpos_to_pose(spec, cq)
-    body_pos, body_rot = forward_kinematics(spec, root_p, root_q, joint_q)
+    root_p, root_q, joint_q = scene.kinematics.pose(qpos[:, :scene.char_nq])
+    body_pos, body_rot = scene.kinematics.forward(root_p, root_q, joint_q)
     root_vel = qvel[:, 0:3].copy()
     root_ang = quat.rotate(root_q, qvel[:, 3:6])  # free-joint angular velocity is body-local
     frame = SimFrame(body_pos, body_rot, root_vel, root_ang, qvel[:, 6:scene.char_nv].copy())
@@ -104,3 +127,43 @@ def frame_from_states(scene, states: np.ndarray, sensordata: np.ndarray | None =
         for name, k in scene.object_sensor.items():
             frame.hits[name] = touched[:, k]
     return frame
+
+
+def _put(full: np.ndarray, ids: np.ndarray, part: np.ndarray) -> np.ndarray:
+    full = full.copy()
+    full[ids] = part
+    return full
+
+
+def replace_rows(frame: SimFrame, ids: np.ndarray, sub: SimFrame) -> SimFrame:
+    """A new frame: ``frame`` with envs ``ids`` taken from ``sub`` (bodies, velocities, objects).
+
+    For the env after it overwrote some envs' states (resets): the other rows did not change,
+    so recomputing only these gives the frame ``frame_from_states`` would give for all. Contacts,
+    ``prev_root_pos``, ``step`` and ``dt`` are left for the caller to set.
+    """
+    return SimFrame(_put(frame.body_pos, ids, sub.body_pos), _put(frame.body_rot, ids, sub.body_rot),
+                    _put(frame.root_vel, ids, sub.root_vel), _put(frame.root_ang, ids, sub.root_ang),
+                    _put(frame.dof_vel, ids, sub.dof_vel),
+                    {k: _put(frame.obj_pos[k], ids, v) for k, v in sub.obj_pos.items()},
+                    {k: _put(frame.obj_rot[k], ids, v) for k, v in sub.obj_rot.items()},
+                    {k: _put(frame.obj_vel[k], ids, v) for k, v in sub.obj_vel.items()},
+                    dt=frame.dt)
+
+
+def with_objects(frame: SimFrame, scene, states: np.ndarray, ids: np.ndarray) -> SimFrame:
+    """A new frame: ``frame`` with the objects of envs ``ids`` re-read from ``states`` (after the env
+    placed or launched them). The character's arrays and what was derived from them are shared:
+    an object placement does not move the character, so there is nothing to recompute."""
+    f = SimFrame(frame.body_pos, frame.body_rot, frame.root_vel, frame.root_ang, frame.dof_vel,
+                 dict(frame.obj_pos), dict(frame.obj_rot), dict(frame.obj_vel), frame.hits, frame.floor_contact,
+                 frame.prev_root_pos, frame.dt, frame.step)
+    f._cache.update(frame._cache)
+    rows = states[ids]
+    for o in scene.objects:
+        q = rows[:, scene.qpos_index()][:, scene.object_qpos[o.name]]
+        v = rows[:, scene.qvel_index()][:, scene.object_qvel[o.name]]
+        f.obj_pos[o.name] = _put(frame.obj_pos[o.name], ids, q[:, 0:3])
+        f.obj_rot[o.name] = _put(frame.obj_rot[o.name], ids, q[:, 3:7])
+        f.obj_vel[o.name] = _put(frame.obj_vel[o.name], ids, v[:, 0:3])
+    return f

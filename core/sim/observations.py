@@ -19,15 +19,20 @@ def char_obs_size(spec: CharacterSpec) -> int:
     return 1 + 6 + 3 + 3 + 6 * spec.num_joints + dofs + 3 * len(spec.key_bodies)
 
 
-def char_obs(spec: CharacterSpec, frame: SimFrame) -> np.ndarray:
-    n = frame.num_envs
+def char_obs(spec: CharacterSpec, frame: SimFrame, out: np.ndarray | None = None) -> np.ndarray:
+    """``(N, char_obs_size)``; written into ``out`` (e.g. the float32 observation's first columns) if
+    given, each block straight into its columns rather than concatenated and cast afterwards."""
+    n, J, K = frame.num_envs, spec.num_joints, len(spec.key_bodies)
+    if out is None:
+        out = np.empty((n, char_obs_size(spec)))
     hinv = frame.heading_inv()
-    root_q = frame.root_rot
-    height = frame.root_pos[:, 2:3]
-    rot = quat.to_tan_norm(quat.mul(hinv, root_q))
-    vel = quat.rotate(hinv, frame.root_vel)
-    ang = quat.rotate(hinv, frame.root_ang)
-    joints = quat.to_tan_norm(frame.local_joint_rot(spec)).reshape(n, -1)
-    keys = frame.body_pos[:, spec.key_body_indices] - frame.root_pos[:, None]
-    keys = frame.to_heading(keys).reshape(n, -1)
-    return np.concatenate([height, rot, vel, ang, joints, frame.dof_vel, keys], axis=-1)
+    j0 = 1 + 6 + 3 + 3  # after height, root rotation, root velocities
+    k0 = j0 + 6 * J + frame.dof_vel.shape[1]
+    out[:, 0] = frame.root_pos[:, 2]
+    quat.to_tan_norm(quat.mul_yaw(hinv, frame.root_rot), out=out[:, 1:7])
+    quat.rotate_yaw(hinv, frame.root_vel, out=out[:, 7:10])
+    quat.rotate_yaw(hinv, frame.root_ang, out=out[:, 10:13])
+    out[:, j0:j0 + 6 * J] = frame.joint_tan_norm(spec).reshape(n, 6 * J)
+    out[:, j0 + 6 * J:k0] = frame.dof_vel
+    quat.rotate_yaw(hinv[:, None], frame.key_rel(spec), out=np.reshape(out[:, k0:k0 + 3 * K], (n, K, 3), copy=False))
+    return out

@@ -17,6 +17,7 @@ import numpy as np
 
 from core.character.humanoid import MJCF_PATH, CharacterSpec, load_character
 from core.errors import ConfigError, DataError
+from core.sim.fast_kinematics import PoseKinematics
 
 FLOOR_GEOM = "floor"
 
@@ -47,6 +48,10 @@ class Scene:
     object_qvel: dict[str, slice] = field(default_factory=dict)  # 6 numbers each
     floor_sensor: slice = field(default_factory=lambda: slice(0, 0))  # sensordata: one per character body, floor contacts
     object_sensor: dict[str, int] = field(default_factory=dict)  # sensordata: object vs character
+    kinematics: PoseKinematics = field(init=False, repr=False)  # the character's batched qpos -> body states
+
+    def __post_init__(self):
+        self.kinematics = PoseKinematics(self.spec)
 
     @property
     def nq(self) -> int:

@@ -10,6 +10,12 @@ non-finite (or that MuJoCo reset itself after an instability) are reset, counted
 ``info["nonfinite_resets"]`` and reported as truncated; they never poison the batch.
 
 Step order (MimicKit): action -> physics -> task update -> history -> obs -> reward -> done.
+
+Everything after the physics runs on one thread while the physics runs on all of them, so its
+cost counts (the goal is >= 0.8 of raw batched stepping, ``bench/bench_env.py``): the frame
+caches the per-frame quantities that observation, task and history share, the history keeps
+frame-invariant features, and resets recompute only the reset envs' rows.
+``tests/test_vec_env_replay.py`` holds the outputs to a recording of the unoptimised code.
 """
 from __future__ import annotations
 
@@ -21,7 +27,7 @@ import numpy as np
 from core.character.humanoid import MJCF_PATH
 from core.errors import ConfigError
 from core.motion.features import FEATURE_FPS, WINDOW
-from core.sim.frames import SimFrame, frame_from_states
+from core.sim.frames import SimFrame, frame_from_states, replace_rows, with_objects
 from core.sim.history import FeatureHistory
 from core.sim.observations import char_obs, char_obs_size
 from core.sim.scene import build_scene
@@ -84,6 +90,7 @@ class VecEnv:
         self._states = np.tile(self._row0, (N, 1))
         self._steps = np.zeros(N, dtype=np.int64)
         self.history = FeatureHistory(self.spec, N, WINDOW)
+        self._rest_frame = frame_from_states(self.scene, self._row0[None])
         self._frame: SimFrame = frame_from_states(self.scene, self._states)
 
     def _bad_body(self, b: str):
@@ -131,7 +138,7 @@ class VecEnv:
         rows[:, vs.start:vs.start + self.scene.char_nv] = init.qvel
         self._states[ids] = rows
         self._steps[ids] = 0
-        self._refresh_frame()
+        self._refresh_frame(ids)
         f = self._frame
         if init.hist_pos is not None:
             self.history.fill(ids, init.hist_pos, init.hist_rot, init.hist_vel, init.hist_ang)
@@ -153,16 +160,32 @@ class VecEnv:
             v0 = 1 + self.scene.nq + va.start
             self._states[ids, v0:v0 + 3] = r.vel
             self._states[ids, v0 + 3:v0 + 6] = 0.0
-        self._refresh_frame(keep_contacts=True)
+        changed = np.unique(np.concatenate([np.asarray(r.env_ids, dtype=int).reshape(-1) for r in resets]))
+        self._frame = with_objects(self._frame, self.scene, self._states, changed)
+        self._frame.step = self._steps.copy()
 
-    def _refresh_frame(self, keep_contacts: bool = False) -> None:
-        old = self._frame if hasattr(self, "_frame") else None
-        f = frame_from_states(self.scene, self._states)
-        if old is not None:
-            f.prev_root_pos, f.step, f.dt = old.prev_root_pos, self._steps.copy(), self.dt
-            if keep_contacts:
-                f.floor_contact, f.hits = old.floor_contact, old.hits
+    def _refresh_frame(self, ids: np.ndarray) -> None:
+        """Rebuild the frame after the character states of envs ``ids`` were overwritten (resets).
+        Only those rows are recomputed; the frame is a new object (frames are never edited), and
+        its contacts are unknown (None) until the next step."""
+        old = self._frame
+        f = replace_rows(old, ids, self._frames_of(ids))
+        f.prev_root_pos, f.step = old.prev_root_pos, self._steps.copy()
         self._frame = f
+
+    def _frames_of(self, ids: np.ndarray) -> SimFrame:
+        """The frame of envs ``ids`` from their states. Most resets start from the rest state,
+        whose frame never changes: rows equal to it copy the frame computed once in ``__init__``
+        (the batched forward kinematics costs about the same for 1 row as for 100)."""
+        rows = self._states[ids]
+        rest = (rows == self._row0).all(axis=1)
+        if not rest.any():
+            return frame_from_states(self.scene, rows)
+        sub = self._rest_frame.select(np.zeros(len(ids), dtype=int))
+        if not rest.all():
+            moved = np.flatnonzero(~rest)
+            sub = replace_rows(sub, moved, frame_from_states(self.scene, rows[moved]))
+        return sub
 
     # --- stepping ----------------------------------------------------------------------
     def targets(self, actions: np.ndarray) -> np.ndarray:
@@ -203,7 +226,7 @@ class VecEnv:
         self._frame = f
         self._write_objects(self.task.update(f, self._rng))
         f = self._frame
-        self._push_history(f)
+        self.history.push_frame(f, self.spec)
 
         obs = self._obs(f)
         reward = np.nan_to_num(np.clip(self.task.reward(f), 0.0, 1.0))
@@ -221,7 +244,7 @@ class VecEnv:
         if len(done):
             info["final_obs"] = obs.copy()
             self._reset_envs(done)
-            obs[done] = self._obs(self._frame)[done]
+            obs[done] = self._obs(self._frame, done)
         return obs, reward.astype(np.float32), terminated, truncated, info
 
     def _fell(self, f: SimFrame) -> np.ndarray:
@@ -232,16 +255,21 @@ class VecEnv:
             fell |= f.body_pos[:, self._head, 2] < self.min_head_height
         return fell
 
-    def _push_history(self, f: SimFrame) -> None:
-        self.history.push(f.body_pos, f.body_rot, f.root_vel, f.root_ang)
-
-    def _obs(self, f: SimFrame) -> np.ndarray:
-        return np.concatenate([char_obs(self.spec, f), self.task.observe(f)], axis=-1).astype(np.float32)
+    def _obs(self, f: SimFrame, rows: np.ndarray | None = None) -> np.ndarray:
+        """float32 observations of all envs, or of envs ``rows`` only (the character part is
+        per-env; the task's goal arrays cover all envs, so it observes the whole frame)."""
+        goal = self.task.observe(f)
+        if rows is not None:
+            f, goal = f.select(rows), goal[rows]
+        out = np.empty((f.num_envs, self.obs_size), dtype=np.float32)
+        char_obs(self.spec, f, out=out[:, :self.char_obs_size])
+        out[:, self.char_obs_size:] = goal
+        return out
 
     # --- views -------------------------------------------------------------------------
     def feature_windows(self) -> np.ndarray:
         """The prior's input: features of each env's last 10 frames, ``(N, 10, 114)`` float32."""
-        return self.history.windows().astype(np.float32)
+        return self.history.windows(np.float32)
 
     @property
     def frame(self) -> SimFrame:
