@@ -4,7 +4,11 @@ For each experiment below it reads ``runs/train/<name>/`` (spec.json, metrics.js
 eval.json from ``python main.py eval RUN``) and reports the evaluated metric, samples,
 iterations, CPU hours (wall time of the training iterations x the CPU threads used) and
 the seed. A second table sets SMP beside AMP, AMP-frozen and no prior on target speed and
-walk imitation. Runs that do not exist yet are listed as such; no number is ever typed in.
+walk imitation. A third section follows every run folder present (also ones outside the
+experiment list, e.g. archived variants): episode length and per-step rewards at the start and
+the end of training, learning curves drawn into docs/learning_curves.png, and the policy's
+contact sheet and video when scripts/make_policy_media.py made them. Runs that do not exist yet
+are listed as such; no number is ever typed in.
 Run: python scripts/make_results.py [--runs runs/train]
 """
 from __future__ import annotations
@@ -121,12 +125,81 @@ def build_text(runs: Path) -> str:
             "network sizes and PPO settings.\n\n" + baselines_table(runs))
 
 
+def _window_mean(rows: list[dict], key: str) -> float | None:
+    vals = [r[key] for r in rows if isinstance(r.get(key), (int, float))]
+    return sum(vals) / len(vals) if vals else None
+
+
+def progress_section(runs: Path, docs: Path, window: int = 20) -> str:
+    """Where every run folder stands: start vs end of training (means over ``window`` iterations),
+    learning curves (PNG) and links to the policy media that exist."""
+    folders = sorted(p for p in runs.iterdir() if (p / "metrics.jsonl").is_file()) if runs.is_dir() else []
+    if not folders:
+        return "## Training progress\n\nNo run folders yet.\n"
+    lines = ["## Training progress", "",
+             f"Means over the first and the last {window} iterations of each run folder under `runs/train/` "
+             "(episode length in 30 Hz steps; rewards per step). Runs prefixed `zero_init_` are the same "
+             "experiments trained with `ppo.actor_init = \"zero\"` (the reference initialization), kept for comparison.",
+             "", "| run | iterations | samples | episode length (first -> last) | task reward | SMP reward | media |",
+             "|---|---|---|---|---|---|---|"]
+    curves = []
+    for f in folders:
+        rows = RunDir(f).metrics()
+        if not rows:
+            continue
+        head, tail = rows[:window], rows[-window:]
+        media = [f"[{kind}]({p.name})" for kind, p in (("sheet", docs / f"policy_{f.name}.png"),
+                                                        ("video", docs / f"policy_{f.name}.mp4")) if p.exists()]
+
+        def pair(key: str) -> str:
+            a, b = _window_mean(head, key), _window_mean(tail, key)
+            return "—" if a is None or b is None else f"{a:.3g} -> {b:.3g}"
+
+        lines.append(f"| `{f.name}` | {rows[-1]['iteration']} | {rows[-1]['samples']:,} | {pair('episode_length')} | "
+                     f"{pair('reward_task_mean')} | {pair('reward_prior_mean')} | {' '.join(media) or '—'} |")
+        curves.append((f.name, rows))
+    png = docs / "learning_curves.png"
+    try:
+        plot_curves(curves, png, window)
+        lines += ["", f"![Learning curves]({png.name})"]
+    except ImportError as exc:  # matplotlib missing: the table still stands
+        lines += ["", f"(learning curves not drawn: {exc})"]
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(curves: list[tuple[str, list[dict]]], png: Path, window: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=100)
+    for name, rows in curves:
+        x = np.array([r["samples"] for r in rows], dtype=float) / 1e6
+        for ax, key in zip(axes, ("episode_length", "reward_task_mean", "reward_prior_mean")):
+            y = np.array([r.get(key) if isinstance(r.get(key), (int, float)) else np.nan for r in rows], dtype=float)
+            k = min(window, len(y))
+            smooth = np.convolve(np.nan_to_num(y), np.ones(k) / k, mode="valid") if k else y
+            ax.plot(x[k - 1:], smooth, label=name, lw=1.2)
+    for ax, title in zip(axes, ("episode length (steps)", "task reward per step", "SMP reward per step")):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("samples (millions)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    tmp = png.with_suffix(".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(png)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", default=str(ROOT / "runs/train"))
     ap.add_argument("--out", default=str(ROOT / "docs/results.md"))
     a = ap.parse_args(argv)
-    text = build_text(Path(a.runs))
+    text = build_text(Path(a.runs)) + "\n" + progress_section(Path(a.runs), Path(a.out).parent)
     atomic_write_text(a.out, text)
     print(text)
     return 0

@@ -52,5 +52,8 @@ def test_baseline_runs_share_the_smp_runs_settings():
                 continue
             c = load_trainer_config(root / f"{name}.toml")
             assert c.out == f"runs/train/{name}"
-            for k in ("task", "task_config", "num_envs", "rollout_steps", "iterations", "ppo", "state_init"):
+            for k in ("task", "task_config", "num_envs", "rollout_steps", "iterations", "ppo"):
                 assert getattr(c, k) == getattr(smp, k), (name, k)
+            # Both start from natural motion: SMP from its prior (GSI, dataset-free), the baselines
+            # from the clips they read anyway (RSI); otherwise the same rule.
+            assert c.state_init == smp.state_init or (smp.state_init, c.state_init) == ("gsi", "reference"), name
