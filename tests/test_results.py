@@ -24,7 +24,7 @@ def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
                         rollout_steps=8, iterations=1, threads=1, seed=5,
                         ppo=dict(actor_hidden=[16], critic_hidden=[16]))
     train(cfg)
-    ev = evaluate(cfg.out, episodes=4, max_steps=20)
+    ev = evaluate(cfg.out, episodes=4, max_steps=150)  # an untrained policy from the rest pose falls within ~2 s
     assert ev["reward"] == "none"
     train(TrainerConfig(**{**cfg.to_dict(), "out": str(runs / "target_speed_amp_cpu")}))
     text = mr.build_text(runs)

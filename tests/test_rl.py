@@ -409,6 +409,20 @@ def test_evaluate_imitation_with_dtw(tmp_path):
     assert json.loads((tmp_path / "run" / "eval.json").read_text())["episodes"] == out["episodes"]
 
 
+def test_normalized_return_counts_a_fall_as_lost_time(tmp_path):
+    """An untrained policy falls within a second of a 4 s episode: its normalized task return (return
+    over the full episode's 120 steps) must be far below its mean reward over the steps it lived."""
+    from core.rl.evaluate import evaluate
+
+    cfg = _cfg(tmp_path / "run", reward="none", iterations=1, episode_seconds=4.0,
+               ppo=dict(TINY_PPO, actor_init="zero"))  # mid-range targets: it squats and falls
+    train(cfg)
+    out = evaluate(cfg.out, episodes=4, num_envs=4)
+    assert out["fall_rate"] == 1.0 and out["episode_length"] < 60
+    assert out["normalized_task_return"] < 0.6 * out["task_reward_per_step"], out
+    assert out["normalized_task_return"] > 0
+
+
 def test_evaluate_getup_reports_success(tmp_path):
     from core.rl.evaluate import evaluate
 

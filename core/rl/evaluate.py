@@ -2,8 +2,11 @@
 
 As the reference's test mode (FACTS section 9): mean actions, run until every env has
 finished at least ceil(episodes / num_envs) episodes, and count only the task reward (the
-prior's reward is a training signal). The normalized task return is the mean per-step
-task reward of an episode, averaged over episodes (1.0 = perfect every step). For tasks
+prior's reward is a training signal). The normalized task return is an episode's task return
+divided by the most it could earn, one per step of the full episode length (task rewards are in
+[0, 1]), averaged over episodes: 1.0 = perfect to the time limit, and an episode cut short by a
+fall earns nothing for the time it did not live. (The per-step mean over the steps lived, which
+does not punish falling, is reported beside it as ``task_reward_per_step``.) For tasks
 with a success test (getup, carry) it reports the fraction of episodes that end in success
 and the fraction that ever succeed. For imitation with a reference clip it reports the
 DTW-aligned body-position error (``core.rl.dtw``) of each env's first episode. Results go
@@ -71,7 +74,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     task_sum, length = np.zeros(n), np.zeros(n, dtype=np.int64)
     ever = np.zeros(n, dtype=bool)
     count = np.zeros(n, dtype=np.int64)
-    ep_return, ep_len, ep_success, ep_ever, ep_fall = [], [], [], [], []
+    ep_return, ep_step_mean, ep_len, ep_success, ep_ever, ep_fall = [], [], [], [], [], []
     obs, _ = env.reset(seed=seed)
     try:
         for _ in range(limit):
@@ -90,7 +93,8 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
                     traj_rot[e].append(env.frame.body_rot[e].copy())
             for i in np.flatnonzero(done):
                 if count[i] < per_env:
-                    ep_return.append(task_sum[i] / max(length[i], 1))
+                    ep_return.append(task_sum[i] / env.max_steps)
+                    ep_step_mean.append(task_sum[i] / max(length[i], 1))
                     ep_len.append(int(length[i]))
                     ep_success.append(bool(info["success"][i]))
                     ep_ever.append(bool(ever[i]))
@@ -105,6 +109,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
            "task": cfg.task, "reward": cfg.reward, "episodes": len(ep_len),
            "normalized_task_return": float(np.mean(ep_return)) if ep_return else None,
            "normalized_task_return_std": float(np.std(ep_return)) if ep_return else None,
+           "task_reward_per_step": float(np.mean(ep_step_mean)) if ep_step_mean else None,
            "episode_length": float(np.mean(ep_len)) if ep_len else None,
            "fall_rate": float(np.mean(ep_fall)) if ep_fall else None}
     if cfg.task in ("getup", "carry"):
