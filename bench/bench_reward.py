@@ -59,23 +59,30 @@ def bench_size(width: int, layers: int, batch: int, compile_too: bool = False) -
     naive_losses(prior, x[:256], noise[:, :256])  # warm up every path before timing it
     sds_losses(prior, prior.normalize(torch.as_tensor(x[:256], dtype=torch.float32)), PAPER_TIMESTEPS,
                noise=noise[:, :256])
-    t0 = time.perf_counter()
-    L_naive = naive_losses(prior, x, noise)
-    t_naive = time.perf_counter() - t0
+    def best(fn, repeat: int = 3):
+        """(result, best seconds of ``repeat`` calls): one call is too noisy on a shared box."""
+        out, t_best = None, float("inf")
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            out = fn()
+            t_best = min(t_best, time.perf_counter() - t0)
+        return out, t_best
+
+    L_naive, t_naive = best(lambda: naive_losses(prior, x, noise))
     xn = prior.normalize(torch.as_tensor(x, dtype=torch.float32))
-    t0 = time.perf_counter()
-    L_stack = sds_losses(prior, xn, PAPER_TIMESTEPS, noise=noise).numpy()
-    t_stack = time.perf_counter() - t0
+    L_stack, t_stack = best(lambda: sds_losses(prior, xn, PAPER_TIMESTEPS, noise=noise).numpy())
     sds_losses(prior, xn[:256], PAPER_TIMESTEPS, bf16=True, noise=noise[:, :256])  # warm up the bf16 kernels
-    t0 = time.perf_counter()
-    L_bf16 = sds_losses(prior, xn, PAPER_TIMESTEPS, bf16=True, noise=noise).numpy()
-    t_bf16 = time.perf_counter() - t0
+    L_bf16, t_bf16 = best(lambda: sds_losses(prior, xn, PAPER_TIMESTEPS, bf16=True, noise=noise).numpy())
+    # The trainer's setting (reward_chunk = 256): 256 windows x 3 timesteps per denoiser call stay in cache.
+    L_c32, t_c32 = best(lambda: sds_losses(prior, xn, PAPER_TIMESTEPS, noise=noise, chunk=256).numpy())
+    L_c16, t_c16 = best(lambda: sds_losses(prior, xn, PAPER_TIMESTEPS, bf16=True, noise=noise, chunk=256).numpy())
     # Normalize as the running mean would, and scale so rewards spread over (0, 1) rather
     # than sitting near e^-6: the comparison must be sensitive to loss differences.
     mu = L_naive.mean(axis=0) * 6.0
     r_naive = rewards_from(L_naive, mu)
     paths = [("naive: 3 fp32 forwards", L_naive, t_naive), ("stacked fp32", L_stack, t_stack),
-             ("stacked bf16 autocast", L_bf16, t_bf16)]
+             ("stacked bf16 autocast", L_bf16, t_bf16), ("stacked fp32, 256-window chunks", L_c32, t_c32),
+             ("stacked bf16, 256-window chunks (trainer default)", L_c16, t_c16)]
     if compile_too:
         from core.diffusion.prior import compiled
 
