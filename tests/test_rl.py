@@ -423,6 +423,25 @@ def test_normalized_return_counts_a_fall_as_lost_time(tmp_path):
     assert out["normalized_task_return"] > 0
 
 
+def test_evaluate_starts_a_gsi_run_from_prior_states(tmp_path, tiny_prior, monkeypatch):
+    """A policy trained from GSI states is evaluated from GSI states of its own prior, not the rest pose."""
+    from core.prior import gsi as G
+    from core.rl.evaluate import evaluate
+
+    cfg = _cfg(tmp_path / "run", prior=tiny_prior, state_init="gsi", gsi_size=8, iterations=1, episode_seconds=1.0)
+    train(cfg)
+    made = []
+    real = G.GSIBuffer.__init__
+
+    def spy(self, *a, **k):
+        real(self, *a, **k)
+        made.append(self)
+
+    monkeypatch.setattr(G.GSIBuffer, "__init__", spy)
+    out = evaluate(cfg.out, episodes=2, num_envs=2)
+    assert len(made) == 1 and made[0].generated >= 2 and out["episodes"] >= 2
+
+
 def test_evaluate_getup_reports_success(tmp_path):
     from core.rl.evaluate import evaluate
 

@@ -1,6 +1,7 @@
 """Evaluate a trained policy: deterministic actions, task returns, success, DTW tracking error.
 
-As the reference's test mode (FACTS section 9): mean actions, run until every env has
+As the reference's test mode (FACTS section 9): mean actions, episodes starting as training
+did (RSI from the run's clips, GSI from its prior, else the task's default), run until every env has
 finished at least ceil(episodes / num_envs) episodes, and count only the task reward (the
 prior's reward is a training signal). The normalized task return is an episode's task return
 divided by the most it could earn, one per step of the full episode length (task rewards are in
@@ -50,6 +51,16 @@ def _reference_clip(cfg: TrainerConfig, spec):
     return lib.clips[0].motion.body_states(spec)
 
 
+def gsi_init(cfg: TrainerConfig, env, seed: int, size: int = 256):
+    """A GSI buffer from the run's prior and recipe (as the trainer builds it), ``size`` windows."""
+    from core.prior.gsi import GSIBuffer
+    from core.rl.rewards import load_checked_prior, prior_path, smp_eps_fn
+
+    prior = load_checked_prior(prior_path(cfg), env)
+    return GSIBuffer(prior, env.spec, env.model, eps_fn=smp_eps_fn(cfg, prior, env), size=size,
+                     refresh_count=max(1, size // 4), seed=seed)
+
+
 def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, num_envs: int | None = None,
              seed: int = 12345, max_steps: int | None = None, dtw_envs: int = 4, write: bool = True) -> dict:
     from core.rl.trainer import build_env, reference_init
@@ -63,6 +74,8 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     env = build_env(cfg, num_envs=n, seed=seed)
     if cfg.state_init == "reference":
         env.state_init = reference_init(cfg, env)
+    elif cfg.state_init == "gsi":  # start where training started: states sampled from the run's prior
+        env.state_init = gsi_init(cfg, env, seed)
     per_env = math.ceil(episodes / n)
     limit = max_steps or (per_env + 1) * env.max_steps
     ref = _reference_clip(cfg, env.spec) if cfg.task == "imitation" else None
