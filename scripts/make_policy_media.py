@@ -70,8 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         name = run.path.name
         mp4 = render_policy(ckpt, out / f"policy_{name}.mp4", seconds=a.seconds)
         motions, lengths = rollout_motion(ckpt, a.seconds)
-        rows = [(f"{m.name}: {m.num_frames - 1} steps ({(m.num_frames - 1) / CONTROL_HZ:.1f} s)", m)
-                for m in motions[:4]]
+        rows = [(f"{m.name}: {m.num_frames - 1} steps", m) for m in motions[:4]]  # the sheet adds the duration
         png = contact_sheet(rows, out / f"policy_{name}.png", frames_per_row=8, cell_width=150, cell_height=200)
     except SMPError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -139,7 +139,10 @@ def progress_section(runs: Path, docs: Path, window: int = 20) -> str:
     lines = ["## Training progress", "",
              f"Means over the first and the last {window} iterations of each run folder under `runs/train/` "
              "(episode length in 30 Hz steps; rewards per step). Runs prefixed `zero_init_` are the same "
-             "experiments trained with `ppo.actor_init = \"zero\"` (the reference initialization), kept for comparison.",
+             "experiments trained with `ppo.actor_init = \"zero\"` (the reference initialization) and "
+             "`default_init_target_speed_cpu` the target-speed run started from the rest pose instead of GSI states; "
+             "both kept for comparison. CPU hours include any time a run was paused mid-iteration (SIGSTOP) to "
+             "free the machine for a benchmark.",
              "", "| run | iterations | samples | episode length (first -> last) | task reward | SMP reward | media |",
              "|---|---|---|---|---|---|---|"]
     curves = []
