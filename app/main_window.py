@@ -8,6 +8,11 @@ Over the source the view draws a ghost (``app.ghost_control``: a pinned clip, a 
 run's motion dataset or prior samples, on the same playback time) and, while a policy plays,
 the task's markers; ``app.recording_control`` records the view to MP4. Two checkpoints chosen
 together in the browser play side by side in an ``app.compare_window.CompareWindow``.
+Nothing slow runs on the GUI thread while something plays: the view renders on its own thread
+(``viewers.mujoco_view``), and a policy's steps (env, SMP reward, per-body heat) run on a
+``app.policy_stepper.PolicyStepper`` thread; the timer only asks for a step when one is due and
+shows each finished sample on a later tick. Pausing, single steps and stopping wait for the step
+in flight, so the player's env is then in the state on screen.
 The training queue's model and runner are handed in (so tests can point them at a temp folder),
 and window geometry, dock layout and panel settings live in the ``QSettings`` handed in.
 """
@@ -53,6 +58,9 @@ class StudioWindow(QMainWindow):
         self.model = scene_model(self.spec)
         self.player = ClipPlayer(None, self.spec, self.model.nq, self.model.qpos0)
         self.policy = None  # app.policy_player.PolicyPlayer while a checkpoint plays
+        self.stepper = None  # app.policy_stepper.PolicyStepper stepping self.policy off the GUI thread
+        self._policy_sample = None  # the PlaybackSample on screen (None before the first step)
+        self._policy_start_qpos = None  # the policy's pose before its first step
         self.last_error = ""
         self.policy_paused = False
         self.markers: tuple = ()  # the playing policy's task markers after its last step
@@ -101,6 +109,8 @@ class StudioWindow(QMainWindow):
         self._restore_layout()
         self._clock = QElapsedTimer()
         self._clock.start()
+        self._clock_label = QElapsedTimer()  # since the policy's status text was last set
+        self._clock_label.start()
         self._policy_time = 0.0
         self.timer = QTimer(self)
         self.timer.setInterval(15)
@@ -274,8 +284,13 @@ class StudioWindow(QMainWindow):
         finally:
             self.unsetCursor()
         self.stop_policy()
+        from app.policy_stepper import PolicyStepper
+
         player.heat = self.heat_action.isChecked()
         self.policy = player
+        self._policy_sample = None
+        self._policy_start_qpos = player.qpos()
+        self.stepper = PolicyStepper(player)
         self.player.playing = False
         self._policy_time = 0.0
         self.plots.set_noise_levels(player.timesteps)
@@ -291,8 +306,16 @@ class StudioWindow(QMainWindow):
 
     def stop_policy(self) -> None:
         if self.policy is not None:
+            stepper, self.stepper = self.stepper, None
+            if stepper is not None:
+                try:
+                    stepper.finish()
+                except Exception:  # a failing step while stopping: nothing more to show
+                    pass
+                stepper.stop()
             self.policy.close()
             self.policy = None
+            self._policy_sample = None
             self.policy_paused = False
             self.markers = ()
             self.view.set_geom_rgba(None)
@@ -320,6 +343,7 @@ class StudioWindow(QMainWindow):
             self.compare_window.close()
         if self.policy is not None:  # one thing plays at a time: the CPU goes to the comparison
             self.policy_paused = True
+            self._finish_policy_step()
         self.player.playing = False
         self._refresh_controls()
         w = CompareWindow(players[0], players[1], self.model, self.spec, self)
@@ -348,6 +372,8 @@ class StudioWindow(QMainWindow):
     def toggle_play(self) -> None:
         if self.policy is not None:
             self.policy_paused = not self.policy_paused
+            if self.policy_paused:
+                self._finish_policy_step()  # the env stops in the state on screen
         elif self.player.motion is not None:
             self.player.playing = not self.player.playing
         self._clock.restart()
@@ -357,7 +383,8 @@ class StudioWindow(QMainWindow):
         if self.policy is not None:
             if frames > 0:
                 self.policy_paused = True
-                self._policy_step()
+                if not self._finish_policy_step():  # nothing was in flight: one step, waited for
+                    self._run_policy(self.stepper.step_now)
         elif self.player.motion is not None:
             self.player.step(frames)
             if frames > 0:
@@ -391,7 +418,11 @@ class StudioWindow(QMainWindow):
     def refresh_ghost(self) -> None:
         """Redraw the ghost at the current playback time (after its track or visibility changed)."""
         if self.policy is not None:
-            self.ghost.update(self.policy.episode_steps / CONTROL_HZ, self.policy.qpos())
+            s = self._policy_sample
+            if s is None:
+                self.ghost.update(0.0, self._policy_start_qpos)
+            else:
+                self.ghost.update(s.episode_step / CONTROL_HZ, s.qpos)
         else:
             self.ghost.update(self.player.time, self.player.qpos())
 
@@ -399,10 +430,28 @@ class StudioWindow(QMainWindow):
         if self.policy is not None and self.markers and self.markers_action.isChecked():
             add_markers(scn, self.markers)
 
-    def _policy_step(self) -> None:
+    def _run_policy(self, fetch) -> bool:
+        """Show the sample ``fetch()`` returns (a stepper call); a failed step is a message and stops
+        the policy. True when a sample was shown."""
+        try:
+            s = fetch()
+        except Exception as exc:  # e.g. the simulation blew up: report it, keep the studio
+            self.show_error(f"The policy stopped: {type(exc).__name__}: {exc}")
+            self.stop_policy()
+            return False
+        if s is None:
+            return False
+        self._show_policy_sample(s)
+        return True
+
+    def _finish_policy_step(self) -> bool:
+        """Wait for the step in flight, if any, and show it."""
+        return self.stepper is not None and self._run_policy(self.stepper.finish)
+
+    def _show_policy_sample(self, s) -> None:
         from viewers.heat import heat_rgba
 
-        s = self.policy.step()
+        self._policy_sample = s
         self.view.set_state(s.qpos[:self.model.nq])
         self.markers = s.markers
         if s.done:
@@ -418,16 +467,20 @@ class StudioWindow(QMainWindow):
         if self.policy is not None:
             if self.policy_paused:
                 return
+            step = 1.0 / CONTROL_HZ
             self._policy_time += dt * self.player.speed
-            n = 0
-            while self._policy_time >= 1.0 / CONTROL_HZ and n < 4:
-                self._policy_time -= 1.0 / CONTROL_HZ
-                n += 1
-                self._policy_step()
-            if n == 4:
-                self._policy_time = 0.0  # too slow for real time: run as fast as we can
-            if n:
-                self.time_label.setText(f"policy step {self.policy.steps}  |  {self.view.frames_per_second():.0f} fps")
+            if self._run_policy(self.stepper.poll):
+                self._policy_time -= step
+                if self._clock_label.elapsed() >= 250:  # a status-bar repaint per step would be GUI time for nothing
+                    self._clock_label.restart()
+                    self.time_label.setText(f"policy step {self._policy_sample.step}  |  "
+                                            f"{self.view.frames_per_second():.0f} fps")
+            if self.policy is None:  # the step failed and the policy was stopped
+                return
+            if self._policy_time > 4 * step:
+                self._policy_time = step  # too slow for real time: run as fast as we can, no catch-up burst
+            if self._policy_time >= step:
+                self.stepper.request()
         elif self.player.playing:
             self.player.advance(dt)
             self._refresh_controls()

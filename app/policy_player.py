@@ -6,7 +6,9 @@ in the checkpoint) and, when the run used the SMP reward, the reward model with 
 loss means saved in the checkpoint, so r_smp here is the reward the policy was trained on.
 Each ``step()`` applies the deterministic action and returns a ``PlaybackSample`` (a
 snapshot: qpos and the task's markers for the viewer, numbers for the plots). The caller owns
-the clock. ``restart()`` and ``start_like()`` put the episode back at a known initial state, so
+the clock. ``step()`` is ``compute_step()`` (the work: env, reward, heat; safe on a worker
+thread) then ``deliver(sample)`` (``steps`` counts samples handed to the caller), so a window
+that computes steps on a thread (``app.policy_stepper``) counts only what it has shown. ``restart()`` and ``start_like()`` put the episode back at a known initial state, so
 two players (the checkpoint browser's side-by-side view) can start from the same one.
 """
 from __future__ import annotations
@@ -63,7 +65,8 @@ class PolicyPlayer:
                 self.note = f"r_smp not shown: {exc}"
         self._torch = torch
         self.seed = seed
-        self.steps = 0
+        self.steps = 0  # samples delivered to the caller
+        self._computed = 0  # steps computed (one more than ``steps`` while a step is in flight)
         self.episode_steps = 0
         self.heat = True  # compute per-body SDS heat each step (the viewer's heat colouring)
         self.restart()
@@ -119,10 +122,20 @@ class PolicyPlayer:
         return True
 
     def step(self) -> PlaybackSample:
+        """One step, computed and delivered."""
+        return self.deliver(self.compute_step())
+
+    def deliver(self, sample: PlaybackSample) -> PlaybackSample:
+        """Count ``sample`` as handed to the caller (``steps``)."""
+        self.steps = max(self.steps, sample.step)
+        return sample
+
+    def compute_step(self) -> PlaybackSample:
+        """Apply the policy's action for one control step and score it; ``steps`` is not counted here."""
         with self._torch.no_grad():
             a = self.net.mean_action(self._torch.as_tensor(self.obs)).numpy()
         self.obs, r, te, tr, info = self.env.step(a)
-        self.steps += 1
+        self._computed += 1
         done = bool(te[0] or tr[0])
         self.episode_steps = 0 if done else self.episode_steps + 1
         losses, r_smp, heat = None, None, None
@@ -134,7 +147,7 @@ class PolicyPlayer:
                 heat = self.reward.body_heat(info["windows"], self.env.spec)[0]
         r_task = float(r[0])
         total = self.cfg.prior_weight * (r_smp or 0.0) + self.cfg.task_weight * r_task
-        return PlaybackSample(self.steps, self.env.qpos(0), losses, r_smp, r_task, float(total), done, heat,
+        return PlaybackSample(self._computed, self.env.qpos(0), losses, r_smp, r_task, float(total), done, heat,
                               self.markers(), self.episode_steps)
 
     def close(self) -> None:

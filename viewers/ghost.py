@@ -13,7 +13,7 @@ translucent geom separately.
 GL contract (see DESIGN.md, "Rendering pitfalls seen here"):
   - ``draw`` runs in MuJoCo's context right after ``mjr_render``, into MuJoCo's offscreen FBO,
     so the ghost is depth-tested against the scene MuJoCo just drew and is part of the frame
-    that is resolved and blitted into Qt's FBO (and read back by screenshots and recordings).
+    that is read back and shown (and saved by screenshots and recordings).
   - MuJoCo renders with reversed depth (near plane at depth 1, far at 0) and, when the driver has
     ARB_clip_control, a [0, 1] clip range. Instead of depending on that setting, the vertex
     shader puts every vertex mid-range (z = w/2, inside both clip conventions; points behind the
@@ -212,14 +212,20 @@ def _f32(m: np.ndarray) -> bytes:
 
 
 class GhostPainter:
-    """moderngl resources for drawing ghosts in the GL context current at construction."""
+    """moderngl resources for drawing ghosts in the GL context current at construction.
 
-    def __init__(self) -> None:
+    ``loader`` (an object with ``load_opengl_function(name) -> address``) says how to find that
+    context's GL functions. Pass one whenever more than one context may paint ghosts: without it
+    moderngl attaches to the current context once and hands that same Context object to every later
+    caller in the process, whichever context is current then.
+    """
+
+    def __init__(self, loader=None) -> None:
         import moderngl
 
         self._mgl = moderngl
-        # The context is Qt's (MuJoCo's compatibility profile): moderngl attaches to it, it does not own it.
-        self.ctx = moderngl.create_context()
+        # The context is MuJoCo's (a compatibility profile): moderngl attaches to it, it does not own it.
+        self.ctx = moderngl.create_context(context=loader) if loader is not None else moderngl.create_context()
         self.prog = self.ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
         meshes = {"sphere": sphere_mesh(), "cylinder": cylinder_mesh(), "box": box_mesh()}
         self._count = {k: len(v) for k, v in meshes.items()}

@@ -2,7 +2,11 @@
 
 Architecture: both widgets are handed plain numbers and arrays and own only what drawing needs.
 ``StreamPlot`` keeps a fixed-size ring buffer per named series (snapshots: old samples fall
-off the end) and redraws at most every ``redraw_ms``; ``CurvesPlot`` is handed whole curves
+off the end) and redraws at most every ``redraw_ms``. Redrawing is GUI-thread time: a scrolling
+plot cost 10-30 ms a redraw on this machine, mostly pyqtgraph re-painting its axis labels, so the
+x range moves in half-window jumps and the y range changes only when the samples leave it or
+fill less than half of it (the axes change only then), the axes are cached as pixmaps,
+live plots redraw 5 times a second, and plots fed together take turns (about 1-2 ms a redraw); ``CurvesPlot`` is handed whole curves
 (one per run) and draws them smoothed, with the raw curve faint behind. Neither knows where
 the numbers come from (a policy being played, ``metrics.jsonl`` of a run).
 """
@@ -14,6 +18,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import pyqtgraph as pg
+from PySide6.QtWidgets import QGraphicsItem
 
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))
@@ -81,14 +86,19 @@ class RingBuffer:
 class StreamPlot(pg.PlotWidget):
     """Live samples of a few named series (one curve each) over the last ``capacity`` steps."""
 
-    def __init__(self, title: str = "", capacity: int = 600, y_label: str = "", redraw_ms: float = 50.0,
+    _made = 0  # instances so far: each starts its redraw clock half a period after the one before
+
+    def __init__(self, title: str = "", capacity: int = 600, y_label: str = "", redraw_ms: float = 200.0,
                  parent=None):
         super().__init__(parent=parent)
         self.setBackground("w")
         self.buffer = RingBuffer(capacity)
         self.redraw_ms = redraw_ms
         self._curves: dict[str, pg.PlotDataItem] = {}
-        self._last_draw = 0.0
+        # Two plots fed by the same sample would otherwise redraw in the same pass of the event loop,
+        # and their repaints would add up into one longer stall.
+        self._last_draw = time.monotonic() * 1000 - (StreamPlot._made % 2) * 0.5 * redraw_ms
+        StreamPlot._made += 1
         self._step = 0
         item = self.getPlotItem()
         item.setTitle(title, color="#333", size="10pt")
@@ -97,6 +107,12 @@ class StreamPlot(pg.PlotWidget):
         if y_label:
             item.setLabel("left", y_label)
         self.legend = item.addLegend(offset=(-10, 10), labelTextColor="#333")
+        for side in ("left", "bottom"):  # repainted from a pixmap until their ticks change
+            item.getAxis(side).setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
+        item.enableAutoRange(x=False, y=False)
+        self._x0: float | None = None  # left end of the shown x window (capacity steps wide)
+        self._y: tuple[float, float] | None = None  # the shown y range
+        item.setXRange(0, self.buffer.capacity, padding=0)
 
     def append(self, step: float | None = None, **values: float | None) -> None:
         """Add one sample per named series (missing or None: a gap); ``step`` defaults to a counter."""
@@ -115,6 +131,37 @@ class StreamPlot(pg.PlotWidget):
                 self._curves[name] = curve
             x, y = self.buffer.get(name)
             curve.setData(x, y, connect="finite")
+        self._page_x()
+        self._fit_y()
+
+    def _fit_y(self) -> None:
+        """Show all samples, changing the y range only when they leave it or use less than half of it."""
+        finite = [v[np.isfinite(v)] for v in self.buffer.series.values()]
+        finite = [v for v in finite if len(v)]
+        if not finite:
+            return
+        lo, hi = min(float(v.min()) for v in finite), max(float(v.max()) for v in finite)
+        span = max(hi - lo, 1e-6 * max(1.0, abs(hi)), 1e-9)
+        y = self._y
+        if y is None or lo < y[0] or hi > y[1] or span < 0.5 * (y[1] - y[0]):
+            self._y = (lo - 0.1 * span, hi + 0.1 * span)
+            self.getPlotItem().setYRange(*self._y, padding=0)
+
+    def _page_x(self) -> None:
+        """Keep the newest sample in view, moving the window by half its width when it runs out."""
+        n = len(self.buffer)
+        if not n:
+            return
+        xs = self.buffer.x[self.buffer._order()]
+        first, last, width = float(np.nanmin(xs)), float(np.nanmax(xs)), float(self.buffer.capacity)
+        x0 = self._x0
+        if x0 is None or last < x0:  # the first samples (or a counter that started over)
+            x0 = first
+        elif last > x0 + width:  # ran past the right end: jump so the newest sample is mid-window
+            x0 = last - 0.5 * width
+        if x0 != self._x0:
+            self._x0 = x0
+            self.getPlotItem().setXRange(x0, x0 + width, padding=0)
 
     def clear_samples(self) -> None:
         self.buffer.clear()
@@ -123,6 +170,8 @@ class StreamPlot(pg.PlotWidget):
         self.legend.clear()
         self._curves.clear()
         self._step = 0
+        self._x0 = self._y = None
+        self.getPlotItem().setXRange(0, self.buffer.capacity, padding=0)
 
     def curve_names(self) -> list[str]:
         return list(self._curves)

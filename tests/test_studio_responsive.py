@@ -1,0 +1,198 @@
+"""The studio stays responsive while it plays: MuJoCo renders on the viewer's own thread, a policy
+steps (env, SMP reward, heat) on another, and the GUI thread only shows finished frames and samples.
+
+The GL tests play the embedded demo (a real prior and policy) in a 960x540 viewer, with the ghost
+and heat colouring on, and check where the work ran, that frames and steps keep coming, and how
+late a 5 ms timer on the GUI thread was. Before this design the GUI thread rendered each frame
+itself (193-343 ms stalls measured at 960x540 on this 2-core machine under load).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from studio_helpers import rest_motion, shown_view, studio, tiny_prior, tiny_run  # noqa: F401
+
+STALL_P99_MS = 100.0  # loose for a loaded CI machine: 5-40 ms measured here, 180-280 ms before
+
+
+# --- no GL --------------------------------------------------------------------------------------
+
+def test_render_scale_fits_the_budget_and_stays_full_when_fast():
+    from viewers.render_scale import STEP, RenderScale
+
+    r = RenderScale(budget_ms=16.0, min_scale=0.5)
+    assert r.scale() == 1.0  # nothing measured yet
+    r.observe(1.0, 10.0)
+    assert r.scale() == 1.0  # a full frame within the budget
+    r = RenderScale(budget_ms=16.0, min_scale=0.5, smoothing=1.0)
+    r.observe(1.0, 32.0)  # twice the budget: half the pixels, 1/sqrt(2) of the size, rounded down
+    s = r.scale()
+    assert s == pytest.approx(np.floor((0.5 ** 0.5) / STEP) * STEP) and s * s * 32.0 <= 16.0
+    r.observe(0.5, 40.0)  # 160 ms a full frame: clamped at half size
+    assert r.scale() == 0.5
+    with pytest.raises(ValueError, match="min_scale"):
+        RenderScale(min_scale=0.0)
+
+
+def test_stream_plot_pages_its_x_window_and_keeps_its_y_range(qtbot):
+    from viewers.plots import StreamPlot
+
+    p = StreamPlot("t", capacity=100, redraw_ms=0)
+    qtbot.addWidget(p)
+    for i in range(1, 101):
+        p.append(step=i, a=np.sin(i / 5.0))
+    (x0, x1), (y0, y1) = p.getPlotItem().viewRange()
+    assert (x0, x1) == pytest.approx((1, 101))
+    assert y0 < -0.99 and y1 > 0.99
+    p.append(step=101, a=0.5)
+    assert p.getPlotItem().viewRange()[0] == pytest.approx((1, 101))  # still inside: no move
+    p.append(step=102, a=0.5)  # past the right end: the window jumps by half its width
+    assert p.getPlotItem().viewRange()[0] == pytest.approx((52, 152))
+    assert p.getPlotItem().viewRange()[1] == pytest.approx((y0, y1))  # samples inside the range: unchanged
+    p.append(step=103, a=5.0)  # a sample above it: the range grows to show it
+    assert p.getPlotItem().viewRange()[1][1] > 5.0
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("stepper_run")
+    return tiny_run(root, tiny_prior(root))
+
+
+def test_policy_stepper_runs_steps_off_the_calling_thread(run):
+    from app.policy_player import PolicyPlayer
+    from app.policy_stepper import PolicyStepper
+
+    player = PolicyPlayer(run / "checkpoints" / "iter_000002.safetensors")
+    ran_on = []
+    compute = player.compute_step
+
+    def recording_compute():
+        ran_on.append(threading.get_ident())
+        return compute()
+
+    player.compute_step = recording_compute  # the real step, noting which thread ran it
+    stepper = PolicyStepper(player)
+    try:
+        assert stepper.poll() is None and not stepper.busy  # nothing asked for yet
+        assert stepper.request() and not stepper.request()  # one step in flight at a time
+        s1 = stepper.finish()
+        assert s1.step == 1 and player.steps == 1
+        np.testing.assert_array_equal(s1.qpos, player.qpos())  # the env is in the state handed out
+        assert stepper.finish() is None  # nothing in flight any more
+        stepper.request()
+        deadline = time.monotonic() + 30
+        s2 = None
+        while s2 is None and time.monotonic() < deadline:
+            s2 = stepper.poll()
+            time.sleep(0.001)
+        assert s2 is not None and s2.step == 2 and player.steps == 2
+        assert stepper.step_now().step == 3
+        assert ran_on and threading.get_ident() not in ran_on
+        assert s1.losses is not None and s1.body_heat is not None  # reward and heat were computed there
+    finally:
+        stepper.stop()
+        player.close()
+
+
+# --- GL -----------------------------------------------------------------------------------------
+
+@pytest.mark.gl
+def test_reduced_frames_while_moving_then_a_full_size_frame_when_still(qtbot):
+    from viewers.offscreen import scene_model
+
+    model = scene_model()
+    v = shown_view(qtbot, model, size=(480, 270))
+    v.set_render_scale(0.5)
+    q = model.qpos0.copy()
+    sizes = set()
+    for i in range(40):
+        q[0] = 0.01 * i
+        v.set_state(q)
+        qtbot.wait(10)
+        sizes.add(round(v.render_scale(), 2))
+    assert 0.5 in sizes, f"no reduced frame while the pose changed every 10 ms (scales {sizes})"
+    qtbot.waitUntil(lambda: v.render_scale() == 1.0, timeout=5000)  # held still: redrawn full size
+    assert v.grab_rgb().shape == (270, 480, 3)
+
+
+@pytest.mark.gl
+def test_gui_thread_stays_responsive_while_a_policy_plays(qtbot, studio, monkeypatch):
+    from PySide6.QtCore import QElapsedTimer, QTimer
+
+    from app.ghost import clip_track
+    from app.policy_player import PolicyPlayer
+    from app.studio import demo_checkpoint
+    from viewers.frame_renderer import SceneRenderer
+
+    gui = threading.get_ident()
+    threads = {"render": set(), "step": set()}
+    render, compute = SceneRenderer.render, PolicyPlayer.compute_step
+
+    def noted_render(self, req):
+        threads["render"].add(threading.get_ident())
+        return render(self, req)
+
+    def noted_compute(self):
+        threads["step"].add(threading.get_ident())
+        return compute(self)
+
+    monkeypatch.setattr(SceneRenderer, "render", noted_render)  # the real methods, noting their thread
+    monkeypatch.setattr(PolicyPlayer, "compute_step", noted_compute)
+
+    w = studio
+    w.resize(1400, 900)
+    with qtbot.waitExposed(w):
+        w.show()
+    w.view.setFixedSize(960, 540)
+    demo = demo_checkpoint(w)
+    assert demo is not None and w.play_checkpoint(demo), w.last_error
+    assert w.heat_action.isChecked()
+    w.ghost.set_track(clip_track(rest_motion(frames=31, step=0.02), w.spec, w.model.nq))
+    qtbot.waitUntil(lambda: w.policy.steps >= 5, timeout=30000)  # torch and the renderer warmed up
+
+    gaps: list[float] = []
+    clock = QElapsedTimer()
+    clock.start()
+    last = [clock.nsecsElapsed()]
+
+    def tick():
+        now = clock.nsecsElapsed()
+        gaps.append((now - last[0]) / 1e6 - 5.0)
+        last[0] = now
+
+    shown = [0]
+    w.view.frame_shown.connect(lambda: shown.__setitem__(0, shown[0] + 1))
+    probe = QTimer()
+    probe.setInterval(5)
+    probe.timeout.connect(tick)
+    steps0 = w.policy.steps
+    probe.start()
+    qtbot.wait(4000)
+    probe.stop()
+
+    assert threads["render"] and gui not in threads["render"], "MuJoCo rendered on the GUI thread"
+    assert threads["step"] and gui not in threads["step"], "the policy stepped on the GUI thread"
+    assert w.policy.steps - steps0 >= 20, f"only {w.policy.steps - steps0} policy steps in 4 s"
+    assert shown[0] >= 20, f"only {shown[0]} new frames painted in 4 s"
+    assert w.view.ghost_backend == "moderngl" and w.view.ghost_qpos() is not None
+    # The 99th percentile, not the maximum: on a loaded 2-core machine the OS sometimes leaves any
+    # thread unscheduled for 100-300 ms (the GUI thread of an idle Qt loop too); a GUI thread that
+    # renders or steps itself is late on every frame (p99 180-280 ms measured here before).
+    late = sorted(gaps[3:])
+    p99 = late[int(0.99 * (len(late) - 1))]
+    assert p99 < STALL_P99_MS, f"the GUI thread was {p99:.0f} ms late at the 99th percentile (longest {late[-1]:.0f})"
+    assert late[-1] < 1000.0, f"the GUI thread froze for {late[-1]:.0f} ms"
+
+    # Paused, the env holds the state on screen and the view settles on a full-size frame of it.
+    w.toggle_play()
+    s = w._policy_sample
+    np.testing.assert_array_equal(w.policy.qpos(), s.qpos)
+    assert w.policy.steps == s.step
+    qtbot.waitUntil(lambda: w.view.render_scale() == 1.0, timeout=5000)
+    img = w.view.grab_rgb()
+    assert img.shape == (540, 960, 3) and float(img.std()) > 15.0
