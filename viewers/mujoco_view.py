@@ -39,7 +39,7 @@ from viewers.render_thread import RenderThread  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-from PySide6.QtCore import QPointF, QRect, Qt, QTimer, Signal  # noqa: E402
+from PySide6.QtCore import QMetaMethod, QPointF, QRect, Qt, QTimer, Signal  # noqa: E402
 from PySide6.QtGui import QColor, QImage, QMouseEvent, QPainter, QSurfaceFormat, QWheelEvent  # noqa: E402
 from PySide6.QtWidgets import QWidget  # noqa: E402
 
@@ -132,6 +132,10 @@ class MujocoView(QWidget):
         self._settle_timer.setInterval(SETTLE_MS)
         self._settle_timer.timeout.connect(lambda: self._submit(refine=True))
         self._frame_arrived.connect(self._on_frame, Qt.ConnectionType.QueuedConnection)
+        # Per-frame signals are emitted only while something listens: PySide6 6.12.0 drops a
+        # reference to True on every emit from Python, and Python 3.11 aborts when it runs out.
+        self._drawn_meta = QMetaMethod.fromSignal(self.frame_drawn)
+        self._shown_meta = QMetaMethod.fromSignal(self.frame_shown)
 
     # --- what to draw -----------------------------------------------------------------------
     def set_model(self, model: mujoco.MjModel, track_body: int | str = 1, max_geom: int = 2000) -> None:
@@ -425,7 +429,8 @@ class MujocoView(QWidget):
         self._scale.observe(frame.width / max(1, w), frame.render_ms)
         self._shown = frame
         self._image = _qimage(frame)
-        self.frame_drawn.emit(frame.render_ms)
+        if self.isSignalConnected(self._drawn_meta):
+            self.frame_drawn.emit(frame.render_ms)
         super().update()
         if not frame.full_size:
             self._settle_timer.start()  # restarted by each reduced frame: fires once things hold still
@@ -452,7 +457,8 @@ class MujocoView(QWidget):
         if self._shown is not None and self._shown is not self._painted:
             self._painted = self._shown
             self._paint_times.append(time.perf_counter())
-            self.frame_shown.emit()
+            if self.isSignalConnected(self._shown_meta):
+                self.frame_shown.emit()
 
     def showEvent(self, event) -> None:  # noqa: N802
         super().showEvent(event)
