@@ -34,6 +34,9 @@ SKIP = {
     "./scripts/test": "runs the suite that runs this check (CI runs it through .ci/run)",
     ".ci/run": "installs system packages; CI runs it on a clean clone",
 }
+# Installing into the linked .venv would re-point its editable install at the scratch copy
+# (which is deleted afterwards) and break the checkout's own environment.
+SKIP_ANYWHERE = {"pip install": "changes the shared .venv; scripts/setup and .ci/run install the same"}
 ERROR_MARKS = ("Traceback (most recent call last)", "error:")
 
 
@@ -108,6 +111,9 @@ def fresh_user_env(scratch: Path) -> dict:
 def run_one(cmd: Command, cwd: Path, env: dict, budget: float) -> Outcome:
     for prefix, why in SKIP.items():
         if cmd.text == prefix or cmd.text.startswith(prefix + " "):
+            return Outcome(cmd, "skipped", 0.0, why)
+    for part, why in SKIP_ANYWHERE.items():
+        if part in cmd.text:
             return Outcome(cmd, "skipped", 0.0, why)
     log = tempfile.TemporaryFile()
     t0 = time.monotonic()
