@@ -9,7 +9,8 @@ the default adaptive resolution (frames rendered smaller while the picture moves
 full-size frame when it stops) and frames always at full size; a clip playing, and the embedded
 demo policy playing (env, SMP reward, heat and live plots); with no workers and with two. The
 ceiling: MuJoCo's renderer alone (render and read back, no Qt, no other work) at the same sizes,
-measured in the same run.
+measured in the same run, and the stalls of the studio doing nothing (on this virtual machine even an
+idle Qt event loop is sometimes not scheduled for 50-200 ms, so that row is the floor of the stall column).
 Run: xvfb-run -a -s "-screen 0 1920x1080x24" python -m bench.bench_studio
 """
 from __future__ import annotations
@@ -26,8 +27,9 @@ from bench.report import record, table
 SIZE = (960, 540)
 
 
-def measure(app, window, seconds: float) -> dict:
-    """Frames painted per second, stalls (ms) and the mean render scale over ``seconds`` of real time."""
+def measure(app, window, seconds: float, frames: bool = True) -> dict:
+    """Frames painted per second, stalls (ms) and the mean render scale over ``seconds`` of real time
+    (``frames=False``: ask for no frames, to see the stalls of a studio doing nothing)."""
     from PySide6.QtCore import QElapsedTimer, QTimer
 
     view = window.view
@@ -52,12 +54,14 @@ def measure(app, window, seconds: float) -> dict:
 
     def on_drawn(ms: float):
         render_ms.append(ms)
-        view.request_frame()  # keep the render thread busy: frames as fast as it delivers them
+        if frames:
+            view.request_frame()  # keep the render thread busy: frames as fast as it delivers them
 
     view.frame_shown.connect(on_shown)
     view.frame_drawn.connect(on_drawn)
     probe.start()
-    view.request_frame()
+    if frames:
+        view.request_frame()
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         app.processEvents()
@@ -144,6 +148,11 @@ def main() -> int:
             load_default_clip(window)
 
     try:
+        window.toggle_play()  # the clip paused: nothing moves, nothing is drawn
+        idle = measure(app, window, 5.0, frames=False)
+        rows.append(["nothing playing (this machine's floor)", "none", "0", "", "", f"{idle['stall']:.0f}",
+                     f"{idle['p99']:.0f}"])
+        window.toggle_play()
         run("clip, no workers", 5.0)
         run("demo policy, no workers", 5.0, policy=True)
         for seed in (0, 1):
@@ -171,7 +180,8 @@ def main() -> int:
              "moves (a 60 frames/s budget, at least half size) and scales the image up; a policy row shows "
              "what the policy's 30 Hz steps and the renderer give together. Load average (1 min) "
              f"{load_start[0]:.1f} at the start, {load_end[0]:.1f} at the end: other processes on the machine "
-             "take CPU from software GL, so numbers vary from run to run.")
+             "take CPU from software GL, and the virtual machine itself sometimes is not scheduled (see the "
+             "\"nothing playing\" row), so numbers vary from run to run.")
     record("studio", "Studio responsiveness: viewer frame rate and event-loop stalls", body,
            'xvfb-run -a -s "-screen 0 1920x1080x24" python -m bench.bench_studio')
     return 0
