@@ -63,6 +63,7 @@ class PolicyPlayer:
                 self.reward = model.inner
             except Exception as exc:  # the prior may have moved; play without r_smp, say why
                 self.note = f"r_smp not shown: {exc}"
+        self._start_like_training(cfg, seed)
         self._torch = torch
         self.seed = seed
         self.steps = 0  # samples delivered to the caller
@@ -70,6 +71,23 @@ class PolicyPlayer:
         self.episode_steps = 0
         self.heat = True  # compute per-body SDS heat each step (the viewer's heat colouring)
         self.restart()
+
+    def _start_like_training(self, cfg, seed: int) -> None:
+        """Episodes start as they did in training: RSI from the run's clips or GSI from its prior.
+        A policy shown from states it never trained from looks worse than it is. Without the clips
+        or the prior (moved, or a clone without the corpus) it starts from the task's default, and
+        ``note`` says so."""
+        try:
+            if cfg.state_init == "reference":
+                from core.rl.trainer import reference_init
+
+                self.env.state_init = reference_init(cfg, self.env)
+            elif cfg.state_init == "gsi":
+                from core.rl.evaluate import gsi_init
+
+                self.env.state_init = gsi_init(cfg, self.env, seed, size=64)
+        except Exception as exc:  # a missing dataset or prior must not stop playback
+            self.note = (self.note + "; " if self.note else "") + f"starting from the default pose: {exc}"
 
     @property
     def timesteps(self) -> tuple[int, ...]:

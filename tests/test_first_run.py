@@ -97,3 +97,23 @@ def test_run_command_opens_the_studio_playing_the_demo(tmp_path):
     assert "playing" in r.stdout and "demo/runs/target_speed" in r.stdout and "error" not in r.stderr.lower()
     img = np.asarray(Image.open(shot).convert("RGB"), dtype=float)
     assert img.shape[0] > 400 and img.shape[1] > 600 and img.std() > 20  # a drawn window, not a blank one
+
+
+def test_playback_starts_an_rsi_run_from_its_clips(tmp_path):
+    """An imitation policy trained from reference states is played from reference states too."""
+    from app.policy_player import PolicyPlayer
+    from core.jobs.run_dir import RunDir
+    from core.rl.config import TrainerConfig
+    from core.rl.trainer import train
+
+    ds = tmp_path / "walk.toml"
+    ds.write_text('name = "walk"\n[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\n')
+    cfg = TrainerConfig(out=str(tmp_path / "run"), task="imitation", reward="none", iterations=1, num_envs=4,
+                        rollout_steps=8, threads=1, state_init="reference", motion_dataset=str(ds),
+                        ppo=dict(actor_hidden=[16], critic_hidden=[16]))
+    train(cfg)
+    player = PolicyPlayer(RunDir(cfg.out).latest_checkpoint())
+    assert player.env.state_init is not None, player.note
+    q = player.qpos()
+    rest = np.asarray(player.env.model.qpos0)[:len(q)]
+    assert np.abs(q[7:] - rest[7:]).max() > 0.05  # mid-walk joint angles, not the rest pose
