@@ -140,6 +140,12 @@ class GSIBuffer:
         self.generated = 0
         self._fill(self.size)
 
+    @classmethod
+    def for_env(cls, prior, env, eps_fn=None, size: int = 4096, seed: int = 0) -> "GSIBuffer":
+        """A buffer for ``env``'s character and scene that regenerates a quarter of itself per
+        refresh (the reference: 1024 of 4096), the rule training and evaluation share."""
+        return cls(prior, env.spec, env.model, eps_fn=eps_fn, size=size, refresh_count=max(1, size // 4), seed=seed)
+
     def _generate(self, n: int) -> InitStates:
         import torch
 

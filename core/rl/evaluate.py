@@ -57,8 +57,7 @@ def gsi_init(cfg: TrainerConfig, env, seed: int, size: int = 256):
     from core.rl.rewards import load_checked_prior, prior_path, smp_eps_fn
 
     prior = load_checked_prior(prior_path(cfg), env)
-    return GSIBuffer(prior, env.spec, env.model, eps_fn=smp_eps_fn(cfg, prior, env), size=size,
-                     refresh_count=max(1, size // 4), seed=seed)
+    return GSIBuffer.for_env(prior, env, eps_fn=smp_eps_fn(cfg, prior, env), size=size, seed=seed)
 
 
 def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, num_envs: int | None = None,

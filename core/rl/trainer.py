@@ -114,8 +114,7 @@ class Trainer:
             from core.prior.gsi import GSIBuffer
 
             inner = self.reward_model.inner
-            self.gsi = GSIBuffer(inner.prior, self.env.spec, self.env.model, eps_fn=inner.eps_fn,
-                                 size=cfg.gsi_size, refresh_count=max(1, cfg.gsi_size // 4), seed=cfg.seed)
+            self.gsi = GSIBuffer.for_env(inner.prior, self.env, eps_fn=inner.eps_fn, size=cfg.gsi_size, seed=cfg.seed)
             self.env.state_init = self.gsi
         self.ppo = PPO(self.env.obs_size, self.env.num_actions, cfg.ppo, rest_action=self.env.spec.rest_action)
         self.gen = torch.Generator().manual_seed(cfg.seed)
