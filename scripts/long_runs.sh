@@ -3,6 +3,7 @@
 # every step resumes from its last checkpoint, so rerunning after an interruption continues
 # where it stopped. Logs go to each run folder.
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
+#          scripts/long_runs.sh stand   # two 300-iteration balance checks (std 0.05 vs 0.02), minutes each
 #          scripts/long_runs.sh eval    # evaluate the newest checkpoint of each policy run so far,
 #                                       # then regenerate docs/results.md (safe while they train)
 set -u
@@ -28,6 +29,7 @@ evaluate() {  # the newest checkpoint of every policy run that has one
 case "${1:-}" in
     speed) prior walk_jog_run_cpu && policy target_speed_cpu ;;
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
+    stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|walk|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|walk|stand|eval" >&2; exit 2 ;;
 esac

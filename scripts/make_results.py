@@ -141,7 +141,9 @@ def progress_section(runs: Path, docs: Path, window: int = 20) -> str:
              "(episode length in 30 Hz steps; rewards per step). Runs prefixed `zero_init_` are the same "
              "experiments trained with `ppo.actor_init = \"zero\"` (the reference initialization) and "
              "`default_init_target_speed_cpu` the target-speed run started from the rest pose instead of GSI states; "
-             "both kept for comparison. CPU hours include any time a run was paused mid-iteration (SIGSTOP) to "
+             "runs prefixed `std005_` were trained with the reference action noise (std 0.05) before the CPU "
+             "experiments moved to 0.02 (see `stand_still_std005_cpu` beside `stand_still_cpu`); "
+             "all kept for comparison. CPU hours include any time a run was paused mid-iteration (SIGSTOP) to "
              "free the machine for a benchmark.",
              "", "| run | iterations | samples | episode length (first -> last) | task reward | SMP reward | media |",
              "|---|---|---|---|---|---|---|"]
