@@ -40,6 +40,7 @@ from viewers.mujoco_view import MujocoView
 from viewers.offscreen import scene_model
 
 LAYOUT_VERSION = 1
+HIGH_QUALITY_KEY = "viewer/high_quality"
 CONTROL_HZ = 30.0
 ABOUT = ("<b>SMP Studio</b><br>Score-matching motion priors for physics-based character control: "
          "browse and retarget motion, compose priors, queue PPO training in worker processes, "
@@ -172,6 +173,11 @@ class StudioWindow(QMainWindow):
                                            checkable=True)
         self.markers_action.setChecked(True)
         self.markers_action.setToolTip("Draw the task's targets, ball and box while a policy plays")
+        self.quality_action = self._action("High-quality rendering", self._set_high_quality, checkable=True)
+        self.quality_action.setToolTip("Shadows, reflections and multisampling. On software GL (no GPU) they "
+                                       "cost 3-6x per frame (see docs/benchmarks.md), so they are off there by "
+                                       "default; with a GPU they are on either way.")
+        self.quality_action.setChecked(self.settings.value(HIGH_QUALITY_KEY, False, type=bool))
         self.rec = RecordingControl(self)
         self.reset_layout_action = self._action("Reset layout", self.reset_layout)
         self.about_action = self._action("About SMP Studio", self.show_about)
@@ -209,6 +215,7 @@ class StudioWindow(QMainWindow):
         v.addAction(self.ghost.toggle_action)
         v.addMenu(self.ghost.menu)
         v.addAction(self.markers_action)
+        v.addAction(self.quality_action)
         v.addSeparator()
         v.addAction(self.reset_layout_action)
         h = mb.addMenu("&Help")
@@ -408,6 +415,12 @@ class StudioWindow(QMainWindow):
         if self.policy is None and self.player.motion is not None:
             self.player.seek_phase(value / 1000.0)
             self._refresh_controls(move_slider=False)
+
+    def _set_high_quality(self, on: bool) -> None:
+        """Shadows, reflections and MSAA whatever the GL; off: the view chooses (none on software GL)."""
+        self.view.set_shadows(True if on else None)
+        self.view.set_msaa(int(self.model.vis.quality.offsamples) if on else None)
+        self.settings.setValue(HIGH_QUALITY_KEY, bool(on))
 
     def _set_heat(self, on: bool) -> None:
         if self.policy is not None:

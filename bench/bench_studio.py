@@ -11,10 +11,12 @@ demo policy playing (env, SMP reward, heat and live plots); with no workers and 
 ceiling: MuJoCo's renderer alone (render and read back, no Qt, no other work) at the same sizes,
 measured in the same run, and the stalls of the studio doing nothing (on this virtual machine even an
 idle Qt event loop is sometimes not scheduled for 50-200 ms, so that row is the floor of the stall column).
-Run: xvfb-run -a -s "-screen 0 1920x1080x24" python -m bench.bench_studio
+Run: xvfb-run -a -s "-screen 0 1920x1080x24" python -m bench.bench_studio  (--renderer: only the renderer
+by setting, printed, nothing recorded)
 """
 from __future__ import annotations
 
+import copy
 import os
 import sys
 import tempfile
@@ -76,32 +78,69 @@ def measure(app, window, seconds: float, frames: bool = True) -> dict:
             "render_ms": float(np.median(render_ms)) if render_ms else 0.0}
 
 
-def ceiling(model, seconds: float = 2.0) -> dict[float, float]:
-    """Median milliseconds of MuJoCo's renderer alone (render + read back) per linear scale of SIZE."""
+def _frame_costs(renderer, req, seconds: float) -> tuple[float, float]:
+    """Median wall and CPU milliseconds per frame (render + read back). CPU is this process's time,
+    the GL rasterizer threads included: it does not grow when other processes take the cores."""
+    renderer.render(req)
+    wall, cpu, t0 = [], [], time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        c0 = time.process_time()
+        frame = renderer.render(req)
+        cpu.append(1000.0 * (time.process_time() - c0))
+        if frame.error:
+            raise RuntimeError(frame.error)
+        wall.append(frame.render_ms)
+    return float(np.median(wall)), float(np.median(cpu))
+
+
+def renderer_settings(model, seconds: float = 0.6, rounds: int = 3) -> list[tuple[str, float, float]]:
+    """MuJoCo's renderer alone (no Qt) at SIZE for each setting the viewer can draw with, and at half
+    size: (setting, median wall ms, median CPU ms). Rounds interleave the settings, so a burst of load
+    from other processes falls on all of them."""
     import mujoco
 
     from viewers.frame_renderer import FrameRequest, SceneRenderer
     from viewers.offscreen import TRACK
 
-    r = SceneRenderer()
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     mujoco.mj_comPos(model, data)
     cam = TRACK.camera(data.subtree_com[1])
-    out = {}
-    try:
-        for scale in (1.0, 0.5):
-            w, h = int(SIZE[0] * scale), int(SIZE[1] * scale)
-            req = FrameRequest(0, model, model.qpos0.copy(), cam, mujoco.MjvOption(), w, h)
-            if r.render(req).error:
-                raise RuntimeError(r.render(req).error)
-            times, t0 = [], time.perf_counter()
-            while time.perf_counter() - t0 < seconds:
-                times.append(r.render(req).render_ms)
-            out[scale] = float(np.median(times))
-    finally:
-        r.close()
-    return out
+    bare_floor = copy.deepcopy(model)
+    bare_floor.mat_texid[:] = -1  # the skybox is not a material's: it stays
+
+    def req(m=model, w=SIZE[0], h=SIZE[1], **kw):
+        return FrameRequest(0, m, m.qpos0.copy(), cam, mujoco.MjvOption(), w, h, **kw)
+
+    samples = int(model.vis.quality.offsamples)
+    cases = {  # name: (MuJoCo's own texture filtering?, request)
+        "viewer default": (False, req()),
+        "viewer default, 480x270": (False, req(w=SIZE[0] // 2, h=SIZE[1] // 2)),
+        "MuJoCo's texture filtering (the default before)": (True, req()),
+        "untextured floor (not used; for scale)": (False, req(bare_floor)),
+        "shadows and reflections": (False, req(shadows=True)),
+        f"MSAA {samples}": (False, req(samples=samples)),
+        f"high quality: shadows, reflections, MSAA {samples}": (False, req(shadows=True, samples=samples)),
+    }
+    wall: dict[str, list[float]] = {k: [] for k in cases}
+    cpu: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(rounds):
+        for mujoco_filtering in (False, True):  # one GL context at a time on this thread
+            r = SceneRenderer(software_filtering=not mujoco_filtering)
+            try:
+                for name, (own, rq) in cases.items():
+                    if own == mujoco_filtering:
+                        w, c = _frame_costs(r, rq, seconds)
+                        wall[name].append(w)
+                        cpu[name].append(c)
+            finally:
+                r.close()
+    return [(k, float(np.median(wall[k])), float(np.median(cpu[k]))) for k in cases]
+
+
+def settings_table(settings: list[tuple[str, float, float]]) -> str:
+    return table([[name, f"{w:.1f}", f"{c:.1f}"] for name, w, c in settings],
+                 ["renderer setting", "wall ms / frame", "CPU ms / frame"])
 
 
 def main() -> int:
@@ -123,7 +162,7 @@ def main() -> int:
     window.view.setFixedSize(*SIZE)
     for _ in range(20):
         app.processEvents()
-    bare = ceiling(window.model)
+    settings = renderer_settings(window.model)
     demo = demo_checkpoint(window)
     view = window.view
     rows = []
@@ -172,20 +211,38 @@ def main() -> int:
     load_end = os.getloadavg()
     body = table(rows, ["condition", "frames", "viewer frames/s (960x540)", "mean rendered size",
                         "render ms (median)", "longest stall (ms)", "99th pct stall (ms)"])
+    bare = {name: (w, c) for name, w, c in settings}
+    full, half = bare["viewer default"], bare["viewer default, 480x270"]
     body += (f"\n\nCeiling, MuJoCo's renderer alone in the same run (render + read back, no Qt): "
-             f"{bare[1.0]:.1f} ms at 960x540 ({1000 / bare[1.0]:.0f} frames/s), {bare[0.5]:.1f} ms at 480x270 "
-             f"({1000 / bare[0.5]:.0f} frames/s), on {gl}. The viewer renders on its own thread and the GUI "
+             f"{full[0]:.1f} ms at 960x540 ({1000 / full[0]:.0f} frames/s), {half[0]:.1f} ms at 480x270 "
+             f"({1000 / half[0]:.0f} frames/s), on {gl}. The viewer renders on its own thread and the GUI "
              "thread only paints finished images; a stall is the lateness of a 5 ms QTimer. Goals: >= 60 "
              "frames/s, longest stall <= 50 ms with two workers. \"adaptive\" renders smaller while the picture "
              "moves (a 60 frames/s budget, at least half size) and scales the image up; a policy row shows "
              "what the policy's 30 Hz steps and the renderer give together. Load average (1 min) "
              f"{load_start[0]:.1f} at the start, {load_end[0]:.1f} at the end: other processes on the machine "
              "take CPU from software GL, and the virtual machine itself sometimes is not scheduled (see the "
-             "\"nothing playing\" row), so numbers vary from run to run.")
+             "\"nothing playing\" row), so numbers vary from run to run.\n\n"
+             "MuJoCo's renderer alone by setting (960x540 unless named; median of interleaved rounds). CPU ms is "
+             "this process's CPU time per frame, rasterizer threads included: what a frame costs whatever else "
+             "runs; wall ms falls below it when a second core is free. The floor does not reflect (reflectance "
+             "0), so reflections cost nothing in this scene; the sky and the floor's texture are most of a "
+             "default frame (the viewer samples them more cheaply on software GL: "
+             "viewers.frame_renderer.SceneRenderer._filter_textures).\n\n")
+    body += settings_table(settings)
     record("studio", "Studio responsiveness: viewer frame rate and event-loop stalls", body,
            'xvfb-run -a -s "-screen 0 1920x1080x24" python -m bench.bench_studio')
     return 0
 
 
+def print_renderer_settings() -> int:
+    """``--renderer``: only the renderer-by-setting table, printed (nothing recorded)."""
+    from viewers.offscreen import scene_model
+
+    print(f"load average {os.getloadavg()[0]:.1f}")
+    print(settings_table(renderer_settings(scene_model())))
+    return 0
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(print_renderer_settings() if "--renderer" in sys.argv[1:] else main())

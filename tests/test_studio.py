@@ -90,6 +90,31 @@ def test_layout_persists_and_resets(qtbot, make, settings_path):
         and w2.docks["Prior editor"].isVisible()
 
 
+def test_high_quality_rendering_is_a_remembered_view_choice(qtbot, make):
+    w = make()
+    w.show()
+    qtbot.waitExposed(w)
+    qtbot.waitUntil(lambda: bool(w.view.gl_info), timeout=10000)
+    software = w.view.is_software_gl()
+    assert not w.quality_action.isChecked()
+    assert w.view.shadows_enabled() == (not software)
+    plain = w.view.grab_rgb()
+    w.quality_action.trigger()
+    assert w.view.shadows_enabled() and w.view.msaa_samples() == int(w.model.vis.quality.offsamples) > 0
+    shaded = w.view.grab_rgb()
+    assert shaded.shape == plain.shape
+    if software:  # a GPU draws shadows either way; on software GL this choice adds them
+        assert np.abs(shaded.astype(int) - plain.astype(int)).mean() > 0.5
+    w.close()
+    w2 = make()
+    w2.show()
+    qtbot.waitUntil(lambda: bool(w2.view.gl_info), timeout=10000)
+    assert w2.quality_action.isChecked() and w2.view.shadows_enabled()
+    w2.quality_action.trigger()
+    assert w2.view.shadows_enabled() == (not software)
+    assert w2.view.msaa_samples() == (0 if software else int(w2.model.vis.quality.offsamples))
+
+
 def test_bad_bvh_shows_the_reason_and_the_studio_goes_on(qtbot, make, tmp_path):
     from app.studio import load_default_clip
 

@@ -47,6 +47,11 @@ _GL_UNSIGNED_BYTE = 0x1401
 _GL_ARRAY_BUFFER = 0x8892
 _GL_ELEMENT_ARRAY_BUFFER = 0x8893
 _GL_PACK_ALIGNMENT = 0x0D05
+_GL_TEXTURE_2D = 0x0DE1
+_GL_TEXTURE_CUBE_MAP = 0x8513
+_GL_TEXTURE_MIN_FILTER = 0x2801
+_GL_LINEAR = 0x2601
+_GL_LINEAR_MIPMAP_NEAREST = 0x2701
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,6 +128,8 @@ class _GL:
         "glUseProgram": (None, [ctypes.c_uint]),
         "glBindVertexArray": (None, [ctypes.c_uint]),
         "glBindBuffer": (None, [ctypes.c_uint, ctypes.c_uint]),
+        "glBindTexture": (None, [ctypes.c_uint, ctypes.c_uint]),
+        "glTexParameteri": (None, [ctypes.c_uint, ctypes.c_uint, ctypes.c_int]),
     }
 
     def __init__(self, platform: str) -> None:
@@ -169,10 +176,15 @@ def _make_context(width: int, height: int):
 
 
 class SceneRenderer:
-    """MuJoCo's renderer and the ghost painter in a GL context owned by the thread that first renders."""
+    """MuJoCo's renderer and the ghost painter in a GL context owned by the thread that first renders.
 
-    def __init__(self, max_size: tuple[int, int] = (1920, 1080)) -> None:
+    ``software_filtering`` (default on): on software GL, sample the skybox without mipmaps and 2D
+    textures from the nearest mipmap instead of blending two (see ``_filter_textures``).
+    """
+
+    def __init__(self, max_size: tuple[int, int] = (1920, 1080), software_filtering: bool = True) -> None:
         self._max_size = max_size
+        self._software_filtering = software_filtering
         self._glctx = None
         self._platform = ""
         self._gl: _GL | None = None
@@ -226,7 +238,31 @@ class SceneRenderer:
         finally:
             q.offsamples = model_samples
         self._mjr_samples = samples
+        if self._software_filtering and self.is_software():
+            self._filter_textures()
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
+
+    def _filter_textures(self) -> None:
+        """Cheaper texture sampling on software GL, where the sky and the checker floor cost more than
+        everything else in a frame (llvmpipe at 960x540: the skybox alone about 4 ms of 23, the floor's
+        texture about 7).
+
+        The skybox (a smooth gradient, magnified on screen) is sampled without mipmaps: the same
+        pixels, about 1.5-2.5 ms less. 2D textures (the floor) are sampled bilinearly from the nearest
+        mipmap rather than trilinearly from two: about 1.5-3 ms less, a mean pixel difference of 0.1
+        of 255 on the floor. MuJoCo sets LINEAR_MIPMAP_LINEAR on both when it uploads them.
+        """
+        gl, ctx = self._gl, self._mjr
+        for i in range(ctx.ntexture):
+            if ctx.textureType[i] == mujoco.mjtTexture.mjTEXTURE_SKYBOX:
+                target, min_filter = _GL_TEXTURE_CUBE_MAP, _GL_LINEAR
+            elif ctx.textureType[i] == mujoco.mjtTexture.mjTEXTURE_2D:
+                target, min_filter = _GL_TEXTURE_2D, _GL_LINEAR_MIPMAP_NEAREST
+            else:  # cube maps on geoms keep their mipmaps
+                continue
+            gl.glBindTexture(target, int(ctx.texture[i]))
+            gl.glTexParameteri(target, _GL_TEXTURE_MIN_FILTER, min_filter)
+            gl.glBindTexture(target, 0)
 
     def _ensure_size(self, w: int, h: int) -> None:
         ctx = self._mjr
