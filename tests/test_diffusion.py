@@ -252,6 +252,29 @@ mirror = true
 
 @pytest.mark.slow
 @pytest.mark.timeout(1200)  # ~30 s on a quiet 2-core machine; minutes when other jobs share it
+def test_frozen_frames_hold_the_pose_and_still_zeroes_root_velocity(shared_data):
+    from core.diffusion import perturb as P
+    from core.motion.features import feature_layout
+    from core.motion.library import load_library
+    from core.motion.loaders import load_any
+
+    spec = load_library(DATASETS / "clip_walk.toml").spec
+    m = load_any(shared_data / "motions/deepmimic/motions/humanoid3d_walk.txt", spec, None)
+    real, hitch, still = P.real_windows(m, spec), P.frozen(m, spec, 5), P.frozen(m, spec, 5, still=True)
+    layout = feature_layout(spec)
+    vel = np.zeros(layout.per_frame, dtype=bool)
+    for name in ("root_vel", "root_ang"):
+        vel[layout.slice(name)] = True
+    assert hitch.shape == still.shape == real.shape
+    rot = layout.slice("joint_rot")  # local joint rotations (positions are relative to the last frame)
+    np.testing.assert_allclose(hitch[:, :5, rot], real[:, :5, rot], atol=1e-6)  # the first half is real
+    # The last five frames are one pose: the same joint rotations in each.
+    assert np.abs(hitch[:, 5:, rot] - hitch[:, 5:6, rot]).max() < 1e-6
+    assert np.abs(hitch[:, 5:, vel]).max() > 0.1  # a hitch keeps the walking velocity
+    np.testing.assert_array_equal(still[:, 5:, vel], 0.0)  # a dead stop has none
+    np.testing.assert_array_equal(still[..., ~vel], hitch[..., ~vel])
+
+
 def test_small_prior_separates_real_from_perturbed(tmp_path, shared_data):
     """Trained on walk, run and two long walks; judged on long_walk3, a clip it never saw."""
     from core.diffusion import perturb as P

@@ -41,13 +41,24 @@ def time_warped(motion, spec: CharacterSpec, speed: float = 2.0, stride: int = 1
     return _windows_from_index(states, ends[:, None] + np.arange(-window + 1, 1)[None], spec)
 
 
-def frozen(motion, spec: CharacterSpec, frozen_frames: int = 5, stride: int = 1, window: int = WINDOW) -> np.ndarray:
-    """The last ``frozen_frames`` frames of each window repeat the frame before them."""
+def frozen(motion, spec: CharacterSpec, frozen_frames: int = 5, stride: int = 1, window: int = WINDOW,
+           still: bool = False) -> np.ndarray:
+    """The last ``frozen_frames`` frames of each window repeat the frame before them.
+
+    By default the repeated frames keep that frame's root velocities (a playback hitch: the pose
+    holds while the velocity channels still say it moves, which no simulator produces). With
+    ``still`` their root linear and angular velocities are zero, as in a simulated character
+    that stops dead mid-stride."""
     states = motion_frame_states(motion, spec, FEATURE_FPS)
     ends = _ends(len(states[0]), window, stride)
     idx = ends[:, None] + np.arange(-window + 1, 1)[None]
     idx[:, window - frozen_frames:] = idx[:, window - frozen_frames - 1:window - frozen_frames]
-    return _windows_from_index(states, idx, spec)
+    out = _windows_from_index(states, idx, spec)
+    if still:
+        layout = feature_layout(spec)
+        for name in ("root_vel", "root_ang"):
+            out[:, window - frozen_frames:, layout.slice(name)] = 0.0
+    return out
 
 
 def wrong_mirror(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW) -> np.ndarray:

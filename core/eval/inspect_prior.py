@@ -45,6 +45,7 @@ def perturbed_sets(motion, prior, donor_motion=None, seed: int = 0) -> dict[str,
         "noise (0.3 std)": perturb.noisy(real, prior.normalizer.std, 0.3, rng),
         "time warp x2": perturb.time_warped(motion, spec, speed=2.0),
         "frozen frames": perturb.frozen(motion, spec),
+        "frozen frames, still": perturb.frozen(motion, spec, still=True),
         "wrong-side mirror": perturb.wrong_mirror(motion, spec),
     }
     if donor_motion is not None:
