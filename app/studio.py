@@ -35,19 +35,27 @@ def runs_root() -> Path:
 
 
 RAY_ADDRESS_KEY = "queue/ray_address"
+WORKER_NICE_KEY = "queue/worker_nice"  # how much lower local training workers run than the studio (0: the same)
 
 
 def studio_runner(queue, root: str | Path, settings: QSettings, ray_address: str | None = None, **ray_options):
     """Local workers plus, when an address is known, a Ray cluster: ``ray_address``, else
     ``$SMP_RAY_ADDRESS``, else the address saved in ``settings``. Connecting starts in the
-    background; a malformed address is a warning, and the studio opens without Ray."""
+    background; a malformed address is a warning, and the studio opens without Ray. Local workers
+    run ``settings``' ``WORKER_NICE_KEY`` lower than the studio (default ``WORKER_NICE``)."""
     import warnings
 
     from core.errors import ConfigError
     from core.jobs.local_runner import LocalRunner
     from core.jobs.runners import Runners
+    from core.jobs.worker import WORKER_NICE
 
-    runners = Runners(queue, LocalRunner(queue, root), ray_options=ray_options)
+    try:
+        local = LocalRunner(queue, root, nice=int(settings.value(WORKER_NICE_KEY, WORKER_NICE)))
+    except (TypeError, ValueError) as exc:
+        warnings.warn(f"settings {WORKER_NICE_KEY}: {exc}; workers run {WORKER_NICE} lower than the studio")
+        local = LocalRunner(queue, root, nice=WORKER_NICE)
+    runners = Runners(queue, local, ray_options=ray_options)
     if ray_address is None:
         ray_address = os.environ.get("SMP_RAY_ADDRESS") or str(settings.value(RAY_ADDRESS_KEY, "") or "")
     if ray_address:

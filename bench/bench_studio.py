@@ -207,6 +207,7 @@ def main() -> int:
     finally:  # workers run in their own sessions: a failed measurement must not leave them training
         window.queue_panel.runner.shutdown(stop_workers=True)
     gl = view.gl_info
+    worker_nice = window.queue_panel.runner.by_kind["local"].nice
     window.close()
     load_end = os.getloadavg()
     body = table(rows, ["condition", "frames", "viewer frames/s (960x540)", "mean rendered size",
@@ -219,7 +220,8 @@ def main() -> int:
              "thread only paints finished images; a stall is the lateness of a 5 ms QTimer. Goals: >= 60 "
              "frames/s, longest stall <= 50 ms with two workers. \"adaptive\" renders smaller while the picture "
              "moves (a 60 frames/s budget, at least half size) and scales the image up; a policy row shows "
-             "what the policy's 30 Hz steps and the renderer give together. Load average (1 min) "
+             "what the policy's 30 Hz steps and the renderer give together. Training workers run at nice "
+             f"{worker_nice} (core.jobs.worker), below the studio. Load average (1 min) "
              f"{load_start[0]:.1f} at the start, {load_end[0]:.1f} at the end: other processes on the machine "
              "take CPU from software GL, and the virtual machine itself sometimes is not scheduled (see the "
              "\"nothing playing\" row), so numbers vary from run to run.\n\n"

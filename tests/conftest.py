@@ -58,6 +58,16 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
         require_shared_data()
 
 
+@pytest.fixture(autouse=True)
+def _studio_workers_at_the_tests_priority(monkeypatch):
+    """A studio made in a test starts its workers at the test's own priority: tests run niced
+    already, and on a machine busy with other work a worker ten steps lower still, its session
+    lowered with it, gets almost no CPU and the test times out (test_queue checks the lowering)."""
+    import core.jobs.worker as worker
+
+    monkeypatch.setattr(worker, "WORKER_NICE", 0)
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """The shared mocap corpus folder (read-only; write into ``tmp_path`` instead)."""

@@ -94,6 +94,53 @@ def test_smoke_job_runs_in_a_worker_process_and_finishes(runner):
     assert json.loads((rd.path / "job.json").read_text())["entry"] == SMOKE
 
 
+def _nice_of(pid: int) -> int:
+    return os.getpriority(os.PRIO_PROCESS, pid)
+
+
+def _autogroup_nice_of(pid: int) -> int | None:
+    """The nice value of the process's autogroup (Linux: a worker's own session); None without autogroup."""
+    try:
+        if Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() != "1":
+            return None
+        return int(Path(f"/proc/{pid}/autogroup").read_text().split("nice")[-1])
+    except (OSError, ValueError):
+        return None
+
+
+def test_workers_run_at_a_lower_priority_than_the_studio(tmp_path):
+    """So the GUI and its render thread win the cores: a runner made with nice=N (the studio's:
+    WORKER_NICE, 10) lowers its workers by N, and nice=0 (the default) keeps them level with the
+    caller. Where Linux schedules sessions as autogroups, the worker's own session is lowered too
+    (else its nice value changes nothing against the studio's session)."""
+    lower = 10
+    own = _nice_of(0)
+    if own >= 19:
+        pytest.skip("this test process already runs at the lowest priority")
+    q = JobQueue(tmp_path / "queue.json", max_concurrent=2)
+    lowered, level = LocalRunner(q, tmp_path / "runs", nice=lower), LocalRunner(q, tmp_path / "runs")
+    try:
+        assert level.nice == 0
+        expected = min(19, own + lower)
+        job = q.add(smoke(iterations=400, dt=0.02))
+        lowered.poll()
+        # The worker lowers itself first thing; at that priority on a busy machine the rest of its
+        # start (torch's import) may take long, so this waits for the priority, not for training.
+        wait_for(lowered, lambda: _nice_of(job.pid) != own and _autogroup_nice_of(job.pid) in (None, expected),
+                 timeout=60)
+        assert _nice_of(job.pid) == expected > own
+        same = q.add(smoke(iterations=400, dt=0.02))
+        level.start(same)
+        wait_for(level, lambda: same.run_dir and RunDir(same.run_dir).metrics(), timeout=60)
+        assert _nice_of(same.pid) == own
+        assert _autogroup_nice_of(same.pid) in (None, 0)
+    finally:
+        lowered.shutdown(stop_workers=True)
+        level.shutdown(stop_workers=True)
+    with pytest.raises(ValueError, match="nice"):
+        LocalRunner(q, tmp_path / "runs", nice=-1)
+
+
 def test_missing_trainer_fails_with_its_reason(runner):
     job = runner.queue.add(JobSpec(entry="core.rl.no_such_trainer:train", iterations=1))
     wait_for(runner, lambda: job.status in ("finished", "failed"))

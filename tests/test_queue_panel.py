@@ -106,3 +106,26 @@ def test_job_dialog_builds_jobs_and_sweeps(qtbot):
     assert dlg.sweep_axes() == (["happy", "sad"], [0, 1, 2, 7])
     with pytest.raises(ConfigError, match="seeds"):
         parse_seeds("a-b")
+
+
+def test_worker_priority_comes_from_the_studio_settings(tmp_path):
+    from PySide6.QtCore import QSettings
+
+    import core.jobs.worker as worker
+    from app.studio import WORKER_NICE_KEY, studio_runner
+
+    settings = QSettings(str(tmp_path / "settings.ini"), QSettings.Format.IniFormat)
+    q = JobQueue(tmp_path / "queue.json")
+    default = worker.WORKER_NICE  # 10; tests set 0 (conftest)
+
+    def nice() -> int:
+        return studio_runner(q, tmp_path / "runs", settings, ray_address="").by_kind["local"].nice
+
+    assert nice() == default
+    settings.setValue(WORKER_NICE_KEY, 3)
+    assert nice() == 3
+    settings.setValue(WORKER_NICE_KEY, 0)
+    assert nice() == 0
+    settings.setValue(WORKER_NICE_KEY, "high")
+    with pytest.warns(UserWarning, match=WORKER_NICE_KEY):
+        assert nice() == default

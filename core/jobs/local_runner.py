@@ -6,7 +6,9 @@ to decide how they ended, and starts queued jobs up to the queue's concurrency l
 learns goes back into the queue through ``mark_*``. Workers run ``python -m core.jobs.worker``
 in a new session (own process group), with torch/OpenMP thread counts set in their
 environment, so pause (SIGSTOP), resume (SIGCONT) and cancel (SIGTERM, then SIGKILL after a
-grace period) reach the whole worker, and a worker keeps training if the studio quits: on the
+grace period) reach the whole worker, and ``nice`` steps below the caller's CPU priority (the
+studio asks for ``WORKER_NICE``: on a 2-core machine its viewer otherwise shares the cores evenly
+with two trainings; a headless queue has nothing to yield to and keeps 0). A worker keeps training if the studio quits: on the
 next start the runner finds it again by pid and watches its run folder. It starts and watches
 only jobs whose ``runner`` is "local"; Ray jobs in the same queue belong to
 ``core.jobs.ray_runner``. ``job_progress``, ``job_log_text`` and ``failure_message`` read a run
@@ -158,7 +160,12 @@ class LocalRunner:
     """Start, pause, resume and cancel the queue's jobs as local worker processes."""
 
     def __init__(self, queue: JobQueue, runs_root: str | Path, python: str = sys.executable,
-                 env: dict[str, str] | None = None):
+                 env: dict[str, str] | None = None, nice: int = 0):
+        """``nice``: how much lower than this process the workers run (``os.nice``; 0: the same)."""
+        nice = int(nice)
+        if nice < 0:
+            raise ValueError(f"nice must be >= 0 (a worker cannot run above the studio), got {nice}")
+        self.nice = nice
         self.queue = queue
         self.runs_root = Path(runs_root)
         self.python = python
@@ -226,7 +233,8 @@ class LocalRunner:
         env.pop("QT_QPA_PLATFORM", None)
         log = open(rd.path / WORKER_LOG, "ab")
         try:
-            proc = subprocess.Popen([self.python, "-m", "core.jobs.worker", str(rd.path)], cwd=PROJECT_ROOT,
+            cmd = [self.python, "-m", "core.jobs.worker"] + (["--nice", str(self.nice)] if self.nice else [])
+            proc = subprocess.Popen(cmd + [str(rd.path)], cwd=PROJECT_ROOT,
                                     stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
                                     start_new_session=True)
         except OSError as exc:

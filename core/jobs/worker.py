@@ -1,4 +1,4 @@
-"""A training worker: ``python -m core.jobs.worker RUN_DIR`` trains one job and exits.
+"""A training worker: ``python -m core.jobs.worker [--nice N] RUN_DIR`` trains one job and exits.
 
 Architecture: the runner writes ``RUN_DIR/job.json`` (a ``JobSpec``) and starts this module in
 a fresh interpreter (spawned, never forked from the GUI). The worker sets torch's thread count
@@ -7,7 +7,9 @@ the trainer's config and calls ``train(config, callback)``. Everything it report
 run folder (``core.jobs.run_dir``): the trainer writes metrics, checkpoints and events; the
 worker adds a ``failed`` event when the entry cannot be imported or raises, so a watcher always
 learns why a run ended. SIGTERM asks for a clean stop: the callback returns False at the next
-iteration and the trainer saves and returns.
+iteration and the trainer saves and returns. ``--nice N`` lowers the worker's CPU priority by N
+first thing (the studio's local runner passes ``WORKER_NICE``), so on a machine with few cores the
+studio's GUI and render threads get the cores when they want them and training takes the rest.
 
 Exit codes: 0 finished (or stopped on request), 2 bad job file, 3 entry not importable,
 4 the trainer raised.
@@ -27,6 +29,8 @@ from core.jobs.queue import JobSpec
 from core.jobs.run_dir import RunDir
 
 JOB_FILE = "job.json"
+WORKER_NICE = 10
+"""How much lower than the studio its local workers run by default (``os.nice``); 0: the same priority."""
 _stop_requested = False
 
 
@@ -100,8 +104,9 @@ def run(run_dir: str | Path) -> int:
     except (ImportError, AttributeError) as exc:
         return _fail(rd, f"the trainer {spec.entry!r} is not available: {type(exc).__name__}: {exc}", 3)
     signal.signal(signal.SIGTERM, _request_stop)
+    niceness = os.nice(0) if hasattr(os, "nice") else 0
     rd.log(f"worker pid {os.getpid()}: {spec.entry} for {spec.label()} ({spec.iterations} iterations, "
-           f"{spec.num_envs} envs, {spec.torch_threads} torch threads)")
+           f"{spec.num_envs} envs, {spec.torch_threads} torch threads, nice {niceness})")
     try:
         cfg = build_config(module, trainer_config(spec, rd.path))
         params = inspect.signature(train).parameters
@@ -118,11 +123,47 @@ def run(run_dir: str | Path) -> int:
     return 0
 
 
+def lower_priority(increment: int) -> int:
+    """Raise this process's nice value by ``increment`` and return the new value.
+
+    Called before torch or MuJoCo start threads: on Linux the nice value belongs to each thread
+    and new threads inherit it from the one that makes them, so only the main thread's counts here.
+    A platform without ``os.nice`` or a refusal leaves the priority as it was.
+
+    Linux with autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``, on in most
+    desktop kernels) shares the CPU between sessions first and applies nice values only within
+    one, and the local runner starts each worker in a session of its own: there ``os.nice`` alone
+    changes nothing against the studio (measured: the same frames/s at nice 0 and 10). So a worker
+    that leads its own session also lowers its autogroup's nice; one started by hand in a
+    terminal's session leaves that session's group alone.
+    """
+    if not hasattr(os, "nice"):
+        return 0
+    try:
+        value = os.nice(max(0, increment))
+    except OSError:
+        return os.nice(0)
+    if increment > 0 and os.getsid(0) == os.getpid():
+        try:
+            Path("/proc/self/autogroup").write_text(str(value))
+        except OSError:  # no autogroup (another OS, a kernel without it): the nice value is all there is
+            pass
+    return value
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) != 1:
-        print("usage: python -m core.jobs.worker RUN_DIR", file=sys.stderr)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    nice = 0
+    if len(argv) == 3 and argv[0] == "--nice":
+        try:
+            nice = int(argv[1])
+        except ValueError:
+            nice = -1
+        argv = argv[2:]
+    if len(argv) != 1 or nice < 0:
+        print("usage: python -m core.jobs.worker [--nice N] RUN_DIR  (N >= 0)", file=sys.stderr)
         return 2
+    lower_priority(nice)
     return run(argv[0])
 
 
