@@ -1,10 +1,14 @@
 """Two checkpoints side by side: two viewers playing two policies in lockstep from one initial state.
 
 Architecture: ``CompareWindow`` is handed two loaded ``PolicyPlayer``s (the main window loads
-them, so a bad checkpoint is reported there) and owns them from then on: one timer steps both
-at the control rate, each ``PolicySide`` shows its pose, its task markers and a reward readout
-(this step's r_task, r_smp and total, and the episode's return so far). Restart puts both back
-at the same initial state (``PolicyPlayer.start_like``). Closing the window closes the players.
+them, so a bad checkpoint is reported there) and owns them from then on: each ``PolicySide``
+steps its player on a ``app.policy_stepper.PolicyStepper`` thread (env, SMP reward: two of them
+on the GUI thread were a stall of tens of ms per control step) and shows its pose, its task
+markers and a reward readout (this step's r_task, r_smp and total, and the episode's return so
+far). One timer asks both for a step when one is due and both have delivered the last, so they
+stay in lockstep. Pause, single steps and restart wait for the steps in flight first. Restart
+puts both back at the same initial state (``PolicyPlayer.start_like``). Closing the window
+stops the steppers and closes the players.
 """
 from __future__ import annotations
 
@@ -15,11 +19,11 @@ from PySide6.QtGui import QKeySequence, QShortcut
 from PySide6.QtWidgets import QHBoxLayout, QLabel, QPushButton, QVBoxLayout, QWidget
 
 from app.policy_player import PlaybackSample, PolicyPlayer
+from app.policy_stepper import PolicyStepper
 from viewers.markers import add_markers
 from viewers.mujoco_view import MujocoView
 
 CONTROL_HZ = 30.0
-MAX_STEPS_PER_TICK = 4
 
 
 def checkpoint_title(path: str | Path) -> str:
@@ -35,6 +39,7 @@ class PolicySide(QWidget):
     def __init__(self, player: PolicyPlayer, model, spec, parent=None) -> None:
         super().__init__(parent)
         self.player = player
+        self.stepper = PolicyStepper(player)
         self.model = model
         self.last: PlaybackSample | None = None
         self.episode_return = 0.0
@@ -64,8 +69,8 @@ class PolicySide(QWidget):
         self.view.set_state(self.player.qpos()[:self.model.nq])
         self._show_readout()
 
-    def step(self) -> PlaybackSample:
-        s = self.player.step()
+    def show(self, s: PlaybackSample) -> None:
+        """A finished step (from the stepper) on screen."""
         self.last = s
         self.episode_return += s.total
         self._markers = s.markers
@@ -74,7 +79,6 @@ class PolicySide(QWidget):
         if s.done:  # the env has already started the next episode
             self.episodes += 1
             self.episode_return = 0.0
-        return s
 
     def _show_readout(self) -> None:
         s = self.last
@@ -99,6 +103,7 @@ class CompareWindow(QWidget):
         self.sides = (PolicySide(a, model, spec), PolicySide(b, model, spec))
         self.playing = True
         self.same_start = False
+        self.failed = ""  # why stepping stopped, once a step raised
         self.play_button = QPushButton("Pause")
         self.step_button = QPushButton("Step ▸")
         self.restart_button = QPushButton("Restart both")
@@ -136,6 +141,9 @@ class CompareWindow(QWidget):
 
     def restart(self) -> None:
         """Both policies from the same initial state (the first one's)."""
+        self._finish_steps()
+        if self.failed:
+            return
         a, b = self.players
         a.restart()
         self.same_start = b.start_like(a)
@@ -145,8 +153,12 @@ class CompareWindow(QWidget):
                                 "the characters differ: each starts from its own initial state")
 
     def toggle_play(self) -> None:
+        if self.failed:
+            return
         self.playing = not self.playing
         self.play_button.setText("Pause" if self.playing else "Play")
+        if not self.playing:
+            self._finish_steps()  # both stop in the states on screen
         self._clock.restart()
         self._due = 0.0
 
@@ -154,28 +166,45 @@ class CompareWindow(QWidget):
         """One control step of both (pauses)."""
         if self.playing:
             self.toggle_play()
-        self._step_both()
+        self._show_each(lambda s: s.stepper.step_now())
 
-    def _step_both(self) -> None:
+    def _finish_steps(self) -> None:
+        """Wait for the steps in flight and show them (the players' envs are then in the states shown)."""
+        self._show_each(lambda s: s.stepper.finish())
+
+    def _show_each(self, fetch) -> None:
+        """Show ``fetch(side)`` of each side; a step that raised pauses both and says why."""
         for s in self.sides:
-            s.step()
+            try:
+                sample = fetch(s)
+            except Exception as exc:  # e.g. the simulation blew up: the window stays, both stop
+                self.failed = f"{checkpoint_title(s.player.path)} stopped: {type(exc).__name__}: {exc}"
+                self.start_note.setText(self.failed)
+                self.playing = False
+                self.play_button.setText("Play")
+                for b in (self.play_button, self.step_button, self.restart_button):
+                    b.setEnabled(False)  # its stepper has ended: nothing more to step
+                continue
+            if sample is not None:
+                s.show(sample)
 
     def _tick(self) -> None:
         dt = min(self._clock.restart() / 1000.0, 0.25)
         if not self.playing:
             return
-        self._due += dt
-        n = 0
-        while self._due >= 1.0 / CONTROL_HZ and n < MAX_STEPS_PER_TICK:
+        self._due = min(self._due + dt, 4.0 / CONTROL_HZ)  # slower than real time: no catch-up burst
+        # Lockstep: a side's finished step waits, unshown, until the other side's is finished too.
+        if all(s.stepper.busy for s in self.sides) and all(s.stepper.ready for s in self.sides):
+            self._show_each(lambda s: s.stepper.poll())
+        if self.playing and self._due >= 1.0 / CONTROL_HZ and not any(s.stepper.busy for s in self.sides):
             self._due -= 1.0 / CONTROL_HZ
-            n += 1
-            self._step_both()
-        if n == MAX_STEPS_PER_TICK:
-            self._due = 0.0  # slower than real time: run as fast as we can, in lockstep
+            for s in self.sides:
+                s.stepper.request()
 
     def closeEvent(self, event) -> None:
         self.timer.stop()
-        for p in self.players:
-            p.close()
+        for s in self.sides:
+            s.stepper.stop()
+            s.player.close()
         self.closed.emit()
         super().closeEvent(event)

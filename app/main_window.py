@@ -24,6 +24,7 @@ from PySide6.QtCore import QElapsedTimer, QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QFileDialog, QLabel, QMainWindow, QMessageBox, QSlider, QWidget)
 
+from app.background import BackgroundWork
 from app.ghost_control import GhostControl
 from app.motion_window import ClipPlayer
 from app.panels.checkpoints import CheckpointsPanel
@@ -32,6 +33,7 @@ from app.panels.plots import PlotsPanel
 from app.panels.queue import QueuePanel
 from app.recording_control import RecordingControl
 from core.character.humanoid import humanoid
+from core.errors import SMPError
 from core.jobs.local_runner import LocalRunner
 from core.jobs.queue import JobQueue
 from core.motion.motion import Motion
@@ -66,6 +68,7 @@ class StudioWindow(QMainWindow):
         self.policy_paused = False
         self.markers: tuple = ()  # the playing policy's task markers after its last step
         self.compare_window = None  # app.compare_window.CompareWindow while open
+        self._loading: tuple | None = None  # ("play", path) or ("compare", a, b) while the loader runs
 
         self.view = MujocoView()
         self.view.set_model(self.model, track_body=self.spec.body_names[0])
@@ -101,9 +104,15 @@ class StudioWindow(QMainWindow):
         self.motions.error.connect(self.show_error)
         self.queue_panel.error.connect(self.show_error)
         self.queue_panel.run_opened.connect(self.open_run)
-        self.checkpoints.play_requested.connect(self.play_checkpoint)
+        # A click loads in the background: a checkpoint's env, the reward's prior and the first
+        # episode's start state take seconds on a busy machine (1.9 s for the demo, 2 s more for
+        # torch's first import), which on the GUI thread froze the window.
+        self.loader = BackgroundWork(self)
+        self.loader.done.connect(self._checkpoints_loaded)
+        self.loader.failed.connect(self._checkpoints_failed)
+        self.checkpoints.play_requested.connect(self.load_checkpoint)
         self.checkpoints.run_opened.connect(self.open_run)
-        self.checkpoints.compare_requested.connect(self.compare_checkpoints)
+        self.checkpoints.compare_requested.connect(self.load_comparison)
 
         self.resize(1400, 900)
         self._default_state = self.saveState(LAYOUT_VERSION)
@@ -278,8 +287,46 @@ class StudioWindow(QMainWindow):
                                      f"{motion.fps:.4g} Hz, {motion.duration:.2f} s, {motion.loop}", 8000)
         self._refresh_controls()
 
+    def load_checkpoint(self, path: str) -> bool:
+        """Load a checkpoint off the GUI thread and play it once loaded (a click in the browser).
+        False, with a note, while another load is running."""
+        from app.policy_player import PolicyPlayer
+
+        return self._load_in_background(("play", path), lambda: PolicyPlayer(path))
+
+    def load_comparison(self, path_a: str, path_b: str) -> bool:
+        """``compare_checkpoints`` with the loading off the GUI thread (two checkpoints chosen in the browser)."""
+        return self._load_in_background(("compare", path_a, path_b), lambda: _load_players(path_a, path_b))
+
+    def _load_in_background(self, what: tuple, fn) -> bool:
+        if not self.loader.start(repr(what), fn):
+            self.statusBar().showMessage("Still loading the last checkpoint chosen; try again when it plays", 5000)
+            return False
+        self._loading = what
+        self.statusBar().showMessage(f"Loading {', '.join(Path(p).name for p in what[1:])}…")
+        return True
+
+    def _checkpoints_loaded(self, _label: str, result) -> None:
+        what, self._loading = self._loading, None
+        players = result if isinstance(result, tuple) else (result,)
+        if not self.isVisible():  # closed while loading: nobody to play them for
+            for p in players:
+                p.close()
+        elif what[0] == "play":
+            self._play_player(what[1], players[0])
+        else:
+            self._compare_players(players)
+
+    def _checkpoints_failed(self, _label: str, reason: str) -> None:
+        what, self._loading = self._loading, None
+        if what[0] == "play":
+            self.show_error(f"Cannot play {Path(what[1]).name}: {reason}")
+        else:  # the reason names the checkpoint that failed
+            self.show_error(f"Cannot compare {reason}")
+
     def play_checkpoint(self, path: str) -> bool:
-        """Play a policy checkpoint in a one-env simulation; False (and a message) if it cannot be loaded."""
+        """Play a policy checkpoint in a one-env simulation, loading it now (the caller waits); False
+        (and a message) if it cannot be loaded. A click in the browser uses ``load_checkpoint``."""
         from app.policy_player import PolicyPlayer
 
         self.setCursor(Qt.CursorShape.WaitCursor)
@@ -290,6 +337,10 @@ class StudioWindow(QMainWindow):
             return False
         finally:
             self.unsetCursor()
+        self._play_player(path, player)
+        return True
+
+    def _play_player(self, path: str, player) -> None:
         self.stop_policy()
         from app.policy_stepper import PolicyStepper
 
@@ -309,7 +360,6 @@ class StudioWindow(QMainWindow):
         self.statusBar().showMessage(f"Playing {Path(path).parent.parent.name}/{Path(path).name}: task "
                                      f"{player.task}{note}", 10000)
         self._refresh_controls()
-        return True
 
     def stop_policy(self) -> None:
         if self.policy is not None:
@@ -330,22 +380,22 @@ class StudioWindow(QMainWindow):
             self._refresh_controls()
 
     def compare_checkpoints(self, path_a: str, path_b: str) -> bool:
-        """Play two checkpoints side by side from the same initial state; False (and a message) on failure."""
-        from app.compare_window import CompareWindow
-        from app.policy_player import PolicyPlayer
-
-        players = []
+        """Play two checkpoints side by side from the same initial state, loading them now (the caller
+        waits); False (and a message) on failure."""
         self.setCursor(Qt.CursorShape.WaitCursor)
         try:
-            for p in (path_a, path_b):
-                players.append(PolicyPlayer(p))
-        except Exception as exc:  # a bad or foreign checkpoint must not take the studio down
-            for pl in players:
-                pl.close()
-            self.show_error(f"Cannot compare {Path(p).name}: {type(exc).__name__}: {exc}")
+            players = _load_players(path_a, path_b)
+        except SMPError as exc:
+            self.show_error(f"Cannot compare {exc}")
             return False
         finally:
             self.unsetCursor()
+        self._compare_players(players)
+        return True
+
+    def _compare_players(self, players) -> None:
+        from app.compare_window import CompareWindow
+
         if self.compare_window is not None:
             self.compare_window.close()
         if self.policy is not None:  # one thing plays at a time: the CPU goes to the comparison
@@ -358,7 +408,6 @@ class StudioWindow(QMainWindow):
         w.resize(1200, 560)
         w.show()
         self.compare_window = w
-        return True
 
     def _compare_closed(self) -> None:
         self.compare_window = None
@@ -517,3 +566,19 @@ class StudioWindow(QMainWindow):
             self.time_label.setText(f"{p.motion.name or 'clip'}  {p.phase() * p.duration:5.2f} / {p.duration:.2f} s"
                                     + (f"  ×{p.speed:g}" if p.slow else "")
                                     + f"  |  {self.view.frames_per_second():.0f} fps")
+
+
+def _load_players(path_a: str, path_b: str) -> tuple:
+    """Two ``PolicyPlayer``s, or an ``SMPError`` that begins with the name of the file that failed
+    (a first one loaded is closed again)."""
+    from app.policy_player import PolicyPlayer
+
+    players = []
+    try:
+        for path in (path_a, path_b):
+            players.append(PolicyPlayer(path))
+    except Exception as exc:  # a bad or foreign checkpoint must not take the studio down
+        for pl in players:
+            pl.close()
+        raise SMPError(f"{Path(path).name}: {type(exc).__name__}: {exc}") from exc
+    return tuple(players)

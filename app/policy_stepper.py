@@ -35,6 +35,12 @@ class PolicyStepper:
         with self._cv:
             return self._in_flight
 
+    @property
+    def ready(self) -> bool:
+        """A finished step (or the error it raised) waits for ``poll``."""
+        with self._cv:
+            return self._result is not None or self._error is not None
+
     def request(self) -> bool:
         """Start one step unless one is already in flight; False when one was."""
         with self._cv:

@@ -45,8 +45,9 @@ def test_two_checkpoints_play_side_by_side_from_one_start(qtbot, studio, run):
         panel.compare_button.click()
     assert sorted(p.rsplit("/", 1)[-1] for p in sig.args) == ["iter_000001.safetensors", "iter_000003.safetensors"]
 
+    qtbot.waitUntil(lambda: w.compare_window is not None, timeout=30000)  # loaded in the background
     cw = w.compare_window
-    assert cw is not None and cw.isVisible()
+    assert cw.isVisible()
     qtbot.waitExposed(cw)
     a, b = cw.players
     assert {a.path.name, b.path.name} == {"iter_000001.safetensors", "iter_000003.safetensors"}
@@ -85,4 +86,9 @@ def test_a_broken_checkpoint_in_a_comparison_is_a_message(qtbot, studio, run, tm
     w = studio
     assert not w.compare_checkpoints(str(run / "checkpoints" / "iter_000001.safetensors"), str(bad))
     assert "Cannot compare iter_000009.safetensors" in w.last_error and w.compare_window is None
+    dismiss_messages(w)
+    w.last_error = ""
+    assert w.load_comparison(str(run / "checkpoints" / "iter_000001.safetensors"), str(bad))  # as a click does
+    qtbot.waitUntil(lambda: "Cannot compare iter_000009.safetensors" in w.last_error, timeout=30000)
+    assert w.compare_window is None
     dismiss_messages(w)

@@ -69,7 +69,8 @@ def test_fresh_studio_offers_the_demo_and_plays_it_on_one_click(qtbot, tmp_path)
     qtbot.waitExposed(w)
     w.docks["Checkpoints"].raise_()
     w.checkpoints.play_button.click()
-    assert w.policy is not None and w.policy.reward is not None, w.statusBar().currentMessage()
+    qtbot.waitUntil(lambda: w.policy is not None or bool(w.last_error), timeout=60000)  # loads in the background
+    assert w.policy is not None and w.policy.reward is not None, w.last_error
     qtbot.waitUntil(lambda: w.policy.steps >= 15, timeout=60000)
     w.plots.reward_plot.redraw()
     _, y = w.plots.reward_plot.buffer.get("r_smp")

@@ -149,7 +149,8 @@ def test_checkpoint_browser_plays_a_policy_with_live_rewards(qtbot, make, tiny_r
     qtbot.waitExposed(w)
     with qtbot.waitSignal(w.checkpoints.play_requested):
         w.checkpoints._on_activated(items[labels.index("iter 2")])
-    assert w.policy is not None and w.policy.timesteps
+    qtbot.waitUntil(lambda: w.policy is not None, timeout=30000)  # loaded in the background
+    assert w.policy.timesteps
     qtbot.waitUntil(lambda: w.policy.steps >= 10, timeout=20000)
     w.plots.reward_plot.redraw()
     w.plots.loss_plot.redraw()

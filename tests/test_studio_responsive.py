@@ -196,3 +196,110 @@ def test_gui_thread_stays_responsive_while_a_policy_plays(qtbot, studio, monkeyp
     qtbot.waitUntil(lambda: w.view.render_scale() == 1.0, timeout=5000)
     img = w.view.grab_rgb()
     assert img.shape == (540, 960, 3) and float(img.std()) > 15.0
+
+
+class _GapProbe:
+    """How late a 5 ms QTimer on the GUI thread fires (ms past its interval), while it runs."""
+
+    def __init__(self) -> None:
+        from PySide6.QtCore import QElapsedTimer, QTimer
+
+        self.gaps: list[float] = []
+        self._clock = QElapsedTimer()
+        self._timer = QTimer()
+        self._timer.setInterval(5)
+        self._timer.timeout.connect(self._tick)
+
+    def _tick(self) -> None:
+        now = self._clock.nsecsElapsed()
+        self.gaps.append((now - self._last) / 1e6 - 5.0)
+        self._last = now
+
+    def __enter__(self) -> "_GapProbe":
+        self._clock.start()
+        self._last = self._clock.nsecsElapsed()
+        self._timer.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._timer.stop()
+
+    def longest(self) -> float:
+        return max(self.gaps[1:], default=0.0)
+
+
+@pytest.mark.gl
+def test_a_clicked_checkpoint_loads_off_the_gui_thread(qtbot, studio, monkeypatch, tmp_path):
+    """Loading builds the env, the reward's prior and the first start state (seconds on a busy
+    machine); a click starts it in the background and the GUI thread keeps running meanwhile."""
+    from app.policy_player import PolicyPlayer
+    from app.studio import demo_checkpoint
+
+    gui = threading.get_ident()
+    loaded_on = []
+    init = PolicyPlayer.__init__
+
+    def slow_init(self, *a, **kw):
+        loaded_on.append(threading.get_ident())
+        time.sleep(1.0)  # a load as slow as the demo's first one here
+        init(self, *a, **kw)
+
+    monkeypatch.setattr(PolicyPlayer, "__init__", slow_init)
+    w = studio
+    with qtbot.waitExposed(w):
+        w.show()
+    demo = demo_checkpoint(w)
+    assert demo is not None
+    with _GapProbe() as probe:
+        w.checkpoints.play_requested.emit(demo)  # what a double click or Play does
+        assert w.policy is None and w.loader.busy and "Loading" in w.statusBar().currentMessage()
+        assert not w.load_checkpoint(demo), "a second load while one runs is refused"
+        qtbot.waitUntil(lambda: w.policy is not None, timeout=30000)
+    assert loaded_on and gui not in loaded_on, "the checkpoint was loaded on the GUI thread"
+    assert probe.longest() < 800.0, f"the GUI thread was {probe.longest():.0f} ms late while loading"
+    qtbot.waitUntil(lambda: w.policy.steps >= 3, timeout=30000)
+
+    bad = tmp_path / "iter_000001.safetensors"
+    bad.write_bytes(b"not a checkpoint")
+    w.checkpoints.play_requested.emit(str(bad))
+    qtbot.waitUntil(lambda: "Cannot play iter_000001.safetensors" in w.last_error, timeout=30000)
+    assert w.policy is not None, "the policy playing before keeps playing"
+    from studio_helpers import dismiss_messages
+
+    dismiss_messages(w)
+
+
+@pytest.mark.gl
+def test_compared_policies_step_off_the_gui_thread_in_lockstep(qtbot, studio, monkeypatch):
+    from app.policy_player import PolicyPlayer
+    from app.studio import demo_checkpoint
+
+    gui = threading.get_ident()
+    stepped_on = set()
+    compute = PolicyPlayer.compute_step
+
+    def slow_compute(self):
+        stepped_on.add(threading.get_ident())
+        time.sleep(0.08)  # two steps like this per tick on the GUI thread were a 160 ms stall
+        return compute(self)
+
+    monkeypatch.setattr(PolicyPlayer, "compute_step", slow_compute)
+    w = studio
+    with qtbot.waitExposed(w):
+        w.show()
+    demo = demo_checkpoint(w)
+    assert w.compare_checkpoints(demo, demo), w.last_error
+    cw = w.compare_window
+    qtbot.waitExposed(cw)
+    a, b = cw.players
+    qtbot.waitUntil(lambda: a.steps >= 2, timeout=30000)
+    with _GapProbe() as probe:
+        qtbot.wait(2500)
+    cw.toggle_play()
+    assert a.steps == b.steps >= 10, (a.steps, b.steps)
+    assert stepped_on and gui not in stepped_on, "the compared policies stepped on the GUI thread"
+    late = sorted(probe.gaps[3:])
+    assert late[int(0.99 * (len(late) - 1))] < STALL_P99_MS, f"GUI thread late: {late[-10:]}"
+    cw.step()
+    assert a.steps == b.steps and not cw.playing
+    cw.close()
