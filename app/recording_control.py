@@ -59,7 +59,9 @@ class RecordingControl(QObject):
         view = self.window.view
         size = tuple(view.grab_rgb().shape[1::-1])  # the view's size now is the video's, even if it is resized
         try:
-            self.recording = Recording(path, lambda: view.grab_rgb(size), fps=FPS)
+            # Frames are drawn on the recording's thread from snapshots taken here (app.recording).
+            self.recording = Recording(path, lambda request: view.render_rgb(request, size), fps=FPS,
+                                       snapshot=view.snapshot)
         except SMPError as exc:
             self.window.show_error(f"Cannot record {Path(path).name}: {exc}")
             return False

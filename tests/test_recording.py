@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -105,6 +106,61 @@ def test_no_ffmpeg_is_a_message_naming_what_to_install(tmp_path, monkeypatch):
         find_ffmpeg()
 
 
+def test_a_slow_renderer_never_holds_up_the_caller(tmp_path):
+    """Frames are drawn on the recording's thread: advance() only queues a snapshot, and while the
+    renderer is behind, newly due frames repeat the last moment queued; the video keeps every frame."""
+    import threading
+    import time
+
+    from app.recording import MAX_PENDING, Recording
+
+    require_ffmpeg()
+    images = frames(40)
+    drawn_on = []
+
+    def slow_grab(snapshot):
+        drawn_on.append(threading.get_ident())
+        time.sleep(0.05)  # a full-size software-GL frame on a busy machine
+        return images[snapshot]
+
+    clock = iter(range(len(images)))
+    rec = Recording(tmp_path / "slow.mp4", slow_grab, fps=30.0, snapshot=lambda: next(clock))
+    caller = threading.get_ident()
+    t0 = time.perf_counter()
+    for _ in range(30):
+        assert rec.advance(1.0 / 30.0) == 1
+    queued_in = time.perf_counter() - t0
+    assert queued_in < 0.5, f"30 due frames took {queued_in:.2f} s to queue: the caller waited for drawing"
+    assert rec.frames == 31
+    out = rec.finish()
+    assert probe(out)["frames"] == 31
+    assert drawn_on[0] == caller and caller not in drawn_on[1:], "only frame 0 is drawn on the caller's thread"
+    assert len(drawn_on) - 1 <= MAX_PENDING + 30 // 2, "a renderer behind holds moments instead of queueing all"
+
+
+def test_a_renderer_error_ends_the_recording_with_a_message(tmp_path):
+    from app.recording import Recording
+    from core.errors import SMPError
+
+    require_ffmpeg()
+    calls = [0]
+
+    def grab(_snapshot):
+        calls[0] += 1
+        if calls[0] > 2:
+            raise TimeoutError("no frame within 30 s")
+        return frames(1)[0]
+
+    rec = Recording(tmp_path / "broken.mp4", grab, fps=30.0)
+    rec.advance(1.0 / 30.0)
+    rec.advance(1.0 / 30.0)
+    with pytest.raises(SMPError, match="no frame within"):
+        for _ in range(200):
+            rec.advance(1.0 / 30.0)
+            time.sleep(0.01)
+    assert not (tmp_path / "broken.mp4").exists() and not list(tmp_path.glob(".broken.*"))
+
+
 @pytest.mark.gl
 def test_studio_records_playback_to_mp4(qtbot, studio, tmp_path, monkeypatch):
     require_ffmpeg()
@@ -115,12 +171,26 @@ def test_studio_records_playback_to_mp4(qtbot, studio, tmp_path, monkeypatch):
     assert "Record MP4…" in [a.text() for a in file_menu.actions()]
     assert w.rec.record_action.shortcut().toString() == "Ctrl+R"
 
+    import threading
+
+    from viewers.mujoco_view import MujocoView
+
+    drawn_on = set()
+    render_rgb = MujocoView.render_rgb
+
+    def noted(self, request, size=None):
+        drawn_on.add(threading.get_ident())
+        return render_rgb(self, request, size)
+
+    monkeypatch.setattr(MujocoView, "render_rgb", noted)
     w.play_motion(rest_motion(frames=61, step=0.02, name="slide"))
     out = tmp_path / "playback.mp4"
     w0, h0 = w.view.grab_rgb().shape[1::-1]
     assert w.rec.start(out)
+    drawn_on.clear()  # frame 0 is drawn as recording starts, on the GUI thread
     assert w.rec.record_action.text() == "Stop recording"
     qtbot.waitUntil(lambda: w.rec.recording.frames >= 20, timeout=15000)
+    assert drawn_on and threading.get_ident() not in drawn_on, "recorded frames were drawn on the GUI thread"
     w.toggle_play()  # paused playback adds no frames
     n = w.rec.recording.frames
     qtbot.wait(300)

@@ -312,15 +312,27 @@ class MujocoView(QWidget):
         ``size`` (width, height) scales it to that size, so a recording keeps its size when the
         window is resized.
         """
-        frame = self._render_now()
-        rgb = frame.rgb()
-        if size is not None and (frame.width, frame.height) != tuple(size):
-            q = _qimage(frame).scaled(int(size[0]), int(size[1]), Qt.AspectRatioMode.IgnoreAspectRatio,
-                                      Qt.TransformationMode.SmoothTransformation)
-            q = q.convertToFormat(QImage.Format.Format_RGB888)
-            h, w, bpl = q.height(), q.width(), q.bytesPerLine()
-            rgb = np.frombuffer(q.constBits(), np.uint8).reshape(h, bpl)[:, :w * 3].reshape(h, w, 3).copy()
-        return rgb
+        return _rgb(self._render_now(), size)
+
+    def snapshot(self) -> FrameRequest:
+        """The current state as a full-size frame request, for ``render_rgb`` (GUI thread; a copy, cheap)."""
+        if self._model is None:
+            raise SMPError("the viewer has no model to draw")
+        self._ensure_thread()
+        return self._request(1.0)
+
+    def render_rgb(self, request: FrameRequest, size: tuple[int, int] | None = None) -> np.ndarray:
+        """``request`` (a ``snapshot``) drawn on the render thread, as ``grab_rgb`` returns it; waits.
+
+        Safe from any thread (it touches no widget), so a recording draws its frames off the GUI thread.
+        """
+        thread = self._thread
+        if thread is None:
+            raise SMPError("the viewer's render thread is not running (take a snapshot first)")
+        frame = thread.render_now(request)
+        if frame.pixels is None:
+            raise SMPError(f"the viewer cannot draw: {frame.error}")
+        return _rgb(frame, size)
 
     def grabFramebuffer(self) -> QImage:  # noqa: N802 - QOpenGLWidget's name, which callers use
         """The current state drawn now at full size, as a QImage."""
@@ -522,6 +534,18 @@ class MujocoView(QWidget):
     def _pixel_size(self) -> tuple[int, int]:
         r = self.devicePixelRatioF()
         return max(1, int(round(self.width() * r))), max(1, int(round(self.height() * r)))
+
+
+def _rgb(frame: Frame, size: tuple[int, int] | None) -> np.ndarray:
+    """A frame's pixels as an ``(H, W, 3)`` uint8 array, scaled to ``size`` (width, height) if given."""
+    rgb = frame.rgb()
+    if size is not None and (frame.width, frame.height) != tuple(size):
+        q = _qimage(frame).scaled(int(size[0]), int(size[1]), Qt.AspectRatioMode.IgnoreAspectRatio,
+                                  Qt.TransformationMode.SmoothTransformation)
+        q = q.convertToFormat(QImage.Format.Format_RGB888)
+        h, w, bpl = q.height(), q.width(), q.bytesPerLine()
+        rgb = np.frombuffer(q.constBits(), np.uint8).reshape(h, bpl)[:, :w * 3].reshape(h, w, 3).copy()
+    return rgb
 
 
 def _qimage(frame: Frame) -> QImage:
