@@ -4,7 +4,10 @@ Architecture: ``GhostControl`` belongs to the ``StudioWindow`` and reads what it
 (the loaded clip, the playing policy, the prior editor's recipe); the window calls
 ``update(t, qpos)`` whenever the character moves, with the playback time (the clip's time, or
 the policy's time in its episode) and the character's pose, and ``restart()`` when an episode
-or a clip starts over. The ghost's pose goes to ``MujocoView.set_ghost``.
+or a clip starts over. The ghost's pose goes to ``MujocoView.set_ghost``. Tracks that take time
+to make (prior samples: a DDIM chain of the prior; a reference clip: its dataset's library, loaded
+and retargeted on first use) are made by an ``app.background.BackgroundWork`` and shown when
+ready, one at a time, so the GUI thread never waits for them.
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ from PySide6.QtCore import QObject, Qt
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import QMenu
 
+from app.background import BackgroundWork
 from app.ghost import DatasetEntry, GhostTrack, clip_track, dataset_clip, dataset_entries, sample_track
 from core.errors import SMPError
 from core.motion.motion import Motion
@@ -29,6 +33,9 @@ class GhostControl(QObject):
         self.dataset = ""  # the playing run's motion dataset, if it has one
         self.reference_entries: list[DatasetEntry] = []
         self._draws = 0
+        self.work = BackgroundWork(self)
+        self.work.done.connect(self._track_made)
+        self.work.failed.connect(lambda _label, reason: self.window.show_error(reason))
         self.toggle_action = QAction("Ghost", window)
         self.toggle_action.setCheckable(True)
         self.toggle_action.setShortcut(QKeySequence(Qt.Key.Key_G))
@@ -69,29 +76,28 @@ class GhostControl(QObject):
 
     def _set_shown(self, on: bool) -> None:
         if on and self.track is None:
-            track = self._default_track()
-            if track is None:
+            if not self._make_default_track():
                 self.toggle_action.blockSignals(True)
                 self.toggle_action.setChecked(False)
                 self.toggle_action.blockSignals(False)
-                self.window.show_error("No ghost to show: load a clip in the Motions panel, play a run with a motion "
-                                       "dataset, or choose a prior in the Prior editor (View ▸ Ghost shows).")
-                return
-            self.track = track
-            track.restart()
-            self.window.statusBar().showMessage(f"Ghost: {track.label}", 8000)
+                if not self.work.busy:  # (busy: the status bar says what is being prepared)
+                    self.window.show_error("No ghost to show: load a clip in the Motions panel, play a run with a "
+                                           "motion dataset, or choose a prior in the Prior editor (View ▸ Ghost shows).")
+            return
         self.window.refresh_ghost()
 
-    def _default_track(self) -> GhostTrack | None:
-        """The run's first reference clip, else samples of the run's prior, else the loaded clip."""
+    def _make_default_track(self) -> bool:
+        """Start on the run's first reference clip, else samples of the run's prior, else show the
+        loaded clip; False when there is none of them."""
         w = self.window
         if w.policy is not None and self.reference_entries:
-            return self._reference(self.reference_entries[0])
+            return self.show_reference(self.reference_entries[0])
         if w.policy is not None and w.policy.reward is not None:
-            return self._samples()
+            return self.sample()
         if w.player.motion is not None:
-            return self._clip(w.player.motion)
-        return None
+            self.set_track(self._clip(w.player.motion))
+            return True
+        return False
 
     def _clip(self, m: Motion) -> GhostTrack:
         return clip_track(m, self.window.spec, self.window.model.nq)
@@ -103,38 +109,53 @@ class GhostControl(QObject):
         self.set_track(self._clip(self.window.player.motion))
         return True
 
-    def sample(self) -> bool:
-        """A new draw of prior samples as the ghost; False (and a message) when there is no prior to sample."""
-        track = self._samples()
-        if track is not None:
-            self.set_track(track)
-        return track is not None
+    def _make(self, what: str, fn) -> bool:
+        """Make a track with ``fn`` in the background and show it when ready; False while one is being made."""
+        if not self.work.start(what, fn):
+            self.window.statusBar().showMessage(f"Ghost: still preparing {self.work.label}", 5000)
+            return False
+        self.window.statusBar().showMessage(f"Ghost: preparing {what}…")
+        return True
 
-    def _samples(self) -> GhostTrack | None:
+    def _track_made(self, _label: str, track: GhostTrack) -> None:
+        self.set_track(track)
+
+    def sample(self) -> bool:
+        """Start a new draw of prior samples as the ghost (shown when drawn; a failure is a message).
+        False (and a message) when there is no prior to sample, or while a ghost is being prepared."""
         w = self.window
         self._draws += 1  # each draw shows new samples
-        w.setCursor(Qt.CursorShape.WaitCursor)
+        seed = self._draws
         try:
             if w.policy is not None and w.policy.reward is not None:
                 r = w.policy.reward  # the ε the policy is rewarded with: its run's recipe
-                return sample_track(r.prior, r.eps_fn, w.spec, w.model.nq, seed=self._draws,
-                                    label=f"samples of {Path(w.policy.path).parent.parent.name}'s prior")
+                label = f"samples of {Path(w.policy.path).parent.parent.name}'s prior"
+                return self._make(label, lambda: self._sampled(r.prior, r.eps_fn, seed, label))
             recipe_of = getattr(w.prior_editor, "recipe", None)
             if recipe_of is None:
                 raise SMPError("the prior editor is not available in this build")
+            recipe = recipe_of()
+        except Exception as exc:  # no recipe to sample: a message, not a crash
+            w.show_error(_cannot_sample(exc))
+            return False
+
+        def draw() -> GhostTrack:
             from core.diffusion.checkpoint import load_prior
             from core.prior.recipe import compile_recipe
 
-            recipe = recipe_of()
             prior = load_prior(recipe.prior)
-            return sample_track(prior, compile_recipe(recipe.root, prior, w.spec), w.spec, w.model.nq,
-                                seed=self._draws, label=f"samples of {Path(recipe.prior).name}")
+            return self._sampled(prior, compile_recipe(recipe.root, prior, w.spec), seed,
+                                 f"samples of {Path(recipe.prior).name}")
+
+        return self._make(f"samples of {Path(recipe.prior).name}", draw)
+
+    def _sampled(self, prior, eps_fn, seed: int, label: str) -> GhostTrack:
+        """``sample_track`` (on the background thread), its failure worded for the user."""
+        w = self.window
+        try:
+            return sample_track(prior, eps_fn, w.spec, w.model.nq, seed=seed, label=label)
         except Exception as exc:  # a missing or foreign prior is a message, not a crash
-            w.show_error(f"Cannot sample a prior for the ghost: {exc}. Choose a prior checkpoint in the Prior editor, "
-                         "or play a policy trained with the SMP reward.")
-            return None
-        finally:
-            w.unsetCursor()
+            raise SMPError(_cannot_sample(exc)) from exc
 
     # --- the run's reference clips ----------------------------------------------------------------
     def policy_started(self, player) -> None:
@@ -149,22 +170,19 @@ class GhostControl(QObject):
         self._fill_reference_menu()
         self.restart()
 
-    def _reference(self, entry: DatasetEntry) -> GhostTrack | None:
-        w = self.window
-        w.setCursor(Qt.CursorShape.WaitCursor)
-        try:
-            return self._clip(dataset_clip(self.dataset, entry, w.spec))
-        except Exception as exc:  # a clip that moved or fails to retarget: a message, the run plays on
-            w.show_error(f"Cannot load the reference clip {entry.label!r} of {Path(self.dataset).name}: {exc}")
-            return None
-        finally:
-            w.unsetCursor()
-
     def show_reference(self, entry: DatasetEntry) -> bool:
-        track = self._reference(entry)
-        if track is not None:
-            self.set_track(track)
-        return track is not None
+        """Start loading ``entry`` of the run's dataset as the ghost (shown when loaded; a failure is a
+        message); False while a ghost is being prepared."""
+        w, dataset = self.window, self.dataset
+
+        def load() -> GhostTrack:
+            try:
+                return self._clip(dataset_clip(dataset, entry, w.spec))
+            except Exception as exc:  # a clip that moved or fails to retarget: a message, the run plays on
+                raise SMPError(f"Cannot load the reference clip {entry.label!r} of {Path(dataset).name}: "
+                               f"{exc}") from exc
+
+        return self._make(entry.label, load)
 
     def _fill_reference_menu(self) -> None:
         menu = self.reference_menu
@@ -187,3 +205,8 @@ class GhostControl(QObject):
             view.set_ghost(self.track.qpos(t, qpos[:2]))
         elif view.ghost_qpos() is not None:
             view.set_ghost(None)
+
+
+def _cannot_sample(exc: BaseException) -> str:
+    return (f"Cannot sample a prior for the ghost: {exc}. Choose a prior checkpoint in the Prior editor, "
+            "or play a policy trained with the SMP reward.")

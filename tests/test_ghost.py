@@ -203,7 +203,7 @@ def test_studio_ghost_of_a_pinned_clip_follows_playback_time(qtbot, studio):
 
 
 @pytest.mark.gl
-def test_studio_ghost_of_the_runs_reference_clip_and_of_prior_samples(qtbot, studio, runs):
+def test_studio_ghost_of_the_runs_reference_clip_and_of_prior_samples(qtbot, studio, runs, monkeypatch):
     run, prior = runs
     w = studio
     with qtbot.waitExposed(w):
@@ -213,6 +213,7 @@ def test_studio_ghost_of_the_runs_reference_clip_and_of_prior_samples(qtbot, stu
     names = [a.text() for a in w.ghost.reference_menu.actions()]
     assert names == ["slide", "stand"] and w.ghost.reference_menu.isEnabled()
     w.ghost.toggle_action.trigger()  # default with a policy: the run's first reference clip
+    qtbot.waitUntil(lambda: w.ghost.track is not None, timeout=30000)  # loaded in the background
     assert w.ghost.track.label == "slide"
     qtbot.waitUntil(lambda: w.policy.steps >= 6, timeout=20000)
     w.toggle_play()
@@ -224,10 +225,26 @@ def test_studio_ghost_of_the_runs_reference_clip_and_of_prior_samples(qtbot, stu
     assert g[0] == pytest.approx(start[0] + 0.03 * 30 * min(t, 1.0), abs=0.02)
 
     w.ghost.reference_menu.actions()[1].trigger()
-    assert w.ghost.track.label == "stand"
+    qtbot.waitUntil(lambda: w.ghost.track.label == "stand", timeout=30000)
 
-    assert w.ghost.sample()  # samples of the run's own prior and recipe
-    assert "prior" in w.ghost.track.label and len(w.ghost.track.motions) > 1
+    import threading
+
+    import app.ghost_control as ghost_control
+
+    made_on = []
+    sample_track = ghost_control.sample_track
+
+    def noted(*a, **kw):
+        made_on.append(threading.get_ident())
+        return sample_track(*a, **kw)
+
+    monkeypatch.setattr(ghost_control, "sample_track", noted)
+    assert w.ghost.sample()  # samples of the run's own prior and recipe, drawn in the background
+    assert w.ghost.track.label == "stand" and w.ghost.work.busy
+    assert not w.ghost.sample(), "one draw at a time"
+    qtbot.waitUntil(lambda: "prior" in w.ghost.track.label, timeout=30000)
+    assert made_on and threading.get_ident() not in made_on, "the prior was sampled on the GUI thread"
+    assert len(w.ghost.track.motions) > 1
     w.step(1)
     assert np.isfinite(w.view.ghost_qpos()).all()
     w.stop_policy()
@@ -236,7 +253,7 @@ def test_studio_ghost_of_the_runs_reference_clip_and_of_prior_samples(qtbot, stu
     # Without a policy the samples come from the prior editor's recipe.
     assert w.prior_editor.set_prior(str(prior))
     assert w.ghost.sample()
-    assert w.ghost.track.label == f"samples of {prior.name}"
+    qtbot.waitUntil(lambda: w.ghost.track.label == f"samples of {prior.name}", timeout=30000)
     w.prior_editor.prior_edit.setText("")
     assert not w.ghost.sample() and "Cannot sample a prior" in w.last_error and "'prior'" in w.last_error
     dismiss_messages(w)
