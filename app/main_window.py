@@ -12,7 +12,9 @@ Nothing slow runs on the GUI thread while something plays: the view renders on i
 (``viewers.mujoco_view``), and a policy's steps (env, SMP reward, per-body heat) run on a
 ``app.policy_stepper.PolicyStepper`` thread; the timer only asks for a step when one is due and
 shows each finished sample on a later tick. Pausing, single steps and stopping wait for the step
-in flight, so the player's env is then in the state on screen.
+in flight, so the player's env is then in the state on screen. A checkpoint (or two to compare)
+chosen in the browser loads on a ``BackgroundWork`` and plays once loaded; recordings draw their
+frames on their own thread and the ghost makes its tracks in the background.
 The training queue's model and runner are handed in (so tests can point them at a temp folder),
 and window geometry, dock layout and panel settings live in the ``QSettings`` handed in.
 """
