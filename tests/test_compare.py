@@ -51,8 +51,13 @@ def test_two_checkpoints_play_side_by_side_from_one_start(qtbot, studio, run):
     qtbot.waitExposed(cw)
     a, b = cw.players
     assert {a.path.name, b.path.name} == {"iter_000001.safetensors", "iter_000003.safetensors"}
+    # The policies step on their own threads from the moment the window opens: pause them (which
+    # waits for the steps in flight) and start over as the window did, to read the start state.
+    cw.toggle_play()
+    cw.restart()
     assert cw.same_start and "same initial state" in cw.start_note.text()
     np.testing.assert_allclose(a.character_state()[0], b.character_state()[0])
+    cw.toggle_play()
 
     qtbot.waitUntil(lambda: a.steps >= 8 and b.steps >= 8, timeout=30000)
     cw.toggle_play()
