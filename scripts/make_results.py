@@ -102,6 +102,37 @@ def baselines_table(runs: Path) -> str:
     return "\n".join(lines) + f"\n\nEach cell: ours (PPO iterations) / paper. Runs: {runs_used}.\n"
 
 
+# The exploration-noise check behind the CPU experiments' action std (resources/experiments/*_cpu.toml):
+# the same stand-still run under the reference std and under the CPU one.
+NOISE_CHECK = ["stand_still_std005_cpu", "stand_still_cpu"]
+
+
+def noise_check_section(runs: Path, window: int = 20) -> str:
+    """Stand-still runs side by side: action std, training episode length, evaluated return and falls."""
+    lines = ["## Exploration noise: a balance check", "",
+             "Stand still (target speed 0 m/s, no prior, from the rest pose) with the CPU experiments' PPO "
+             "settings under two fixed action stds. Held without noise the rest pose stands; under exploration "
+             "noise it falls within seconds, so the policy has to learn to balance. "
+             "The CPU experiments use the std under which it does.", "",
+             "| run | action std | iterations | episode length while training (first -> last) | "
+             "normalized return (eval) | episode length (eval) | falls (eval) |", "|---|---|---|---|---|---|---|"]
+    for name in NOISE_CHECK:
+        s = summarize(RunDir(runs / name))
+        if s is None:
+            lines.append(f"| `{name}` | | not run yet | | | | |")
+            continue
+        rows = RunDir(runs / name).metrics()
+        a, b = _window_mean(rows[:window], "episode_length"), _window_mean(rows[-window:], "episode_length")
+        ev = s["eval"]
+        std = (s["spec"].get("ppo") or {}).get("action_std", "")
+        length, falls = ev.get("episode_length"), ev.get("fall_rate")
+        evald = (f"{fmt(ev.get('normalized_task_return'), 'r')} | {'—' if length is None else f'{length:.0f}'} | "
+                 f"{'—' if falls is None else f'{falls:.0%}'}") if ev else "not evaluated | | "
+        pair = "—" if a is None or b is None else f"{a:.3g} -> {b:.3g}"
+        lines.append(f"| `{name}` | {std} | {s['iterations']} | {pair} | {evald} |")
+    return "\n".join(lines) + "\n"
+
+
 def build_text(runs: Path) -> str:
     rows = []
     for name, what, key, paper, goal in EXPERIMENTS:
@@ -204,7 +235,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=str(ROOT / "runs/train"))
     ap.add_argument("--out", default=str(ROOT / "docs/results.md"))
     a = ap.parse_args(argv)
-    text = build_text(Path(a.runs)) + "\n" + progress_section(Path(a.runs), Path(a.out).parent)
+    text = (build_text(Path(a.runs)) + "\n" + noise_check_section(Path(a.runs)) + "\n"
+            + progress_section(Path(a.runs), Path(a.out).parent))
     atomic_write_text(a.out, text)
     print(text)
     return 0

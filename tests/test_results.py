@@ -21,10 +21,10 @@ def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
     runs = tmp_path / "runs"
     # A real (tiny) no-prior run, evaluated, and an AMP run folder that was trained but not evaluated.
     cfg = TrainerConfig(out=str(runs / "target_speed_no_prior_cpu"), task="target_speed", reward="none", num_envs=4,
-                        rollout_steps=8, iterations=1, threads=1, seed=5,
+                        rollout_steps=8, iterations=1, threads=1, seed=5, episode_seconds=2.0,
                         ppo=dict(actor_hidden=[16], critic_hidden=[16]))
     train(cfg)
-    ev = evaluate(cfg.out, episodes=4, max_steps=150)  # an untrained policy from the rest pose falls within ~2 s
+    ev = evaluate(cfg.out, episodes=4)  # 2 s episodes: each ends, by a fall or by time
     assert ev["reward"] == "none"
     train(TrainerConfig(**{**cfg.to_dict(), "out": str(runs / "target_speed_amp_cpu")}))
     text = mr.build_text(runs)
@@ -57,3 +57,20 @@ def test_baseline_runs_share_the_smp_runs_settings():
             # Both start from natural motion: SMP from its prior (GSI, dataset-free), the baselines
             # from the clips they read anyway (RSI); otherwise the same rule.
             assert c.state_init == smp.state_init or (smp.state_init, c.state_init) == ("gsi", "reference"), name
+
+
+def test_noise_check_reads_the_stand_still_runs(tmp_path):
+    mr = _make_results()
+    runs = tmp_path / "runs"
+    cfg = load_trainer_config(ROOT / "resources/experiments/stand_still_cpu.toml",
+                              [f"out={runs / 'stand_still_cpu'}", "iterations=1", "num_envs=4", "rollout_steps=8",
+                               "episode_seconds=2.0", "ppo.actor_hidden=[16]", "ppo.critic_hidden=[16]"])
+    train(cfg)
+    ev = evaluate(cfg.out, episodes=2)
+    text = mr.noise_check_section(runs)
+    row = next(line for line in text.splitlines() if "`stand_still_cpu`" in line)
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == str(cfg.ppo.action_std) and cells[2] == "1"
+    assert cells[4] == f"{ev['normalized_task_return']:.3f}" and cells[5] == f"{ev['episode_length']:.0f}"
+    missing = next(line for line in text.splitlines() if "`stand_still_std005_cpu`" in line)
+    assert "not run yet" in missing
