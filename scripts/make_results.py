@@ -110,8 +110,8 @@ NOISE_CHECK = ["stand_still_std005_cpu", "stand_still_cpu"]
 def noise_check_section(runs: Path, window: int = 20) -> str:
     """Stand-still runs side by side: action std, training episode length, evaluated return and falls."""
     lines = ["## Exploration noise: a balance check", "",
-             "Stand still (target speed 0 m/s, no prior, from the rest pose) with the CPU experiments' PPO "
-             "settings under two fixed action stds. Held without noise the rest pose stands; under exploration "
+             "Stand still (target speed 0 m/s, no prior, from the rest pose), the same PPO settings (Adam 3e-4) "
+             "under two fixed action stds. Held without noise the rest pose stands; under exploration "
              "noise it falls within seconds, so the policy has to learn to balance. "
              "The CPU experiments use the std under which it does.", "",
              "| run | action std | iterations | episode length while training (first -> last) | "
@@ -173,7 +173,8 @@ def progress_section(runs: Path, docs: Path, window: int = 20) -> str:
              "experiments trained with `ppo.actor_init = \"zero\"` (the reference initialization) and "
              "`default_init_target_speed_cpu` the target-speed run started from the rest pose instead of GSI states; "
              "runs prefixed `std005_` were trained with the reference action noise (std 0.05) before the CPU "
-             "experiments moved to 0.02 (see `stand_still_std005_cpu` beside `stand_still_cpu`); "
+             "experiments moved to 0.02 (see `stand_still_std005_cpu` beside `stand_still_cpu`), and runs prefixed "
+             "`lr3e4_` with std 0.02 but the actor at Adam 3e-4 before it moved to 1e-4; "
              "all kept for comparison. CPU hours include any time a run was paused mid-iteration (SIGSTOP) to "
              "free the machine for a benchmark.",
              "", "| run | iterations | samples | episode length (first -> last) | task reward | SMP reward | media |",
