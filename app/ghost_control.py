@@ -33,6 +33,7 @@ class GhostControl(QObject):
         self.dataset = ""  # the playing run's motion dataset, if it has one
         self.reference_entries: list[DatasetEntry] = []
         self._draws = 0
+        self._hide_when_made = False  # the ghost was turned off while its track was being made
         self.work = BackgroundWork(self)
         self.work.done.connect(self._track_made)
         self.work.failed.connect(lambda _label, reason: self.window.show_error(reason))
@@ -75,6 +76,10 @@ class GhostControl(QObject):
         return self.track is not None and self.toggle_action.isChecked()
 
     def _set_shown(self, on: bool) -> None:
+        if self.work.busy:  # the track being made shows when ready only if the ghost is still on then
+            self._hide_when_made = not on
+            if on and self.track is None:
+                return
         if on and self.track is None:
             if not self._make_default_track():
                 self.toggle_action.blockSignals(True)
@@ -114,10 +119,17 @@ class GhostControl(QObject):
         if not self.work.start(what, fn):
             self.window.statusBar().showMessage(f"Ghost: still preparing {self.work.label}", 5000)
             return False
+        self._hide_when_made = False
         self.window.statusBar().showMessage(f"Ghost: preparing {what}…")
         return True
 
     def _track_made(self, _label: str, track: GhostTrack) -> None:
+        if self._hide_when_made:  # turned off meanwhile: keep the track for the next toggle, stay off
+            self._hide_when_made = False
+            self.track = track
+            track.restart()
+            self.window.refresh_ghost()
+            return
         self.set_track(track)
 
     def sample(self) -> bool:

@@ -257,3 +257,38 @@ def test_studio_ghost_of_the_runs_reference_clip_and_of_prior_samples(qtbot, stu
     w.prior_editor.prior_edit.setText("")
     assert not w.ghost.sample() and "Cannot sample a prior" in w.last_error and "'prior'" in w.last_error
     dismiss_messages(w)
+
+
+@pytest.mark.gl
+def test_a_ghost_turned_off_while_it_is_prepared_stays_off(qtbot, studio, runs, monkeypatch):
+    """G starts loading the run's reference clip in the background; G again before it is ready turns
+    the ghost off, and the clip that arrives later must not turn it back on (it shows on the next G)."""
+    import threading
+
+    import app.ghost_control as ghost_control
+
+    run, _prior = runs
+    w = studio
+    with qtbot.waitExposed(w):
+        w.show()
+    assert w.play_checkpoint(str(run / "checkpoints" / "iter_000002.safetensors"))
+    gate = threading.Event()
+    dataset_clip = ghost_control.dataset_clip
+
+    def held(*a, **kw):
+        gate.wait(30)
+        return dataset_clip(*a, **kw)
+
+    monkeypatch.setattr(ghost_control, "dataset_clip", held)
+    w.ghost.toggle_action.trigger()  # G: the run's first reference clip, being loaded
+    assert w.ghost.work.busy and w.ghost.toggle_action.isChecked()
+    w.ghost.toggle_action.trigger()  # G again before it is ready: off
+    assert not w.ghost.toggle_action.isChecked()
+    gate.set()
+    qtbot.waitUntil(lambda: not w.ghost.work.busy, timeout=30000)
+    w.step(1)
+    assert not w.ghost.toggle_action.isChecked() and not w.ghost.shown(), "the ghost came back on by itself"
+    assert w.view.ghost_qpos() is None
+    w.ghost.toggle_action.trigger()  # on again: the clip prepared meanwhile shows at once
+    assert w.ghost.shown() and w.ghost.track.label == "slide"
+    w.stop_policy()
