@@ -70,7 +70,9 @@ class StudioWindow(QMainWindow):
         self.policy_paused = False
         self.markers: tuple = ()  # the playing policy's task markers after its last step
         self.compare_window = None  # app.compare_window.CompareWindow while open
-        self._loading: tuple | None = None  # ("play", path) or ("compare", a, b) while the loader runs
+        # ("play", path) or ("compare", a, b) while the loader runs; ("superseded", path) once a clip
+        # was chosen after the click, so the loaded checkpoint is closed instead of played
+        self._loading: tuple | None = None
 
         self.view = MujocoView()
         self.view.set_model(self.model, track_body=self.spec.body_names[0])
@@ -279,6 +281,8 @@ class StudioWindow(QMainWindow):
 
     # --- sources ------------------------------------------------------------------------
     def play_motion(self, motion: Motion, path: str = "") -> None:
+        if self._loading is not None and self._loading[0] == "play":
+            self._loading = ("superseded",) + self._loading[1:]  # the clip, chosen later, wins
         self.stop_policy()
         self.player.motion = motion
         self.player.time = 0.0
@@ -311,7 +315,7 @@ class StudioWindow(QMainWindow):
     def _checkpoints_loaded(self, _label: str, result) -> None:
         what, self._loading = self._loading, None
         players = result if isinstance(result, tuple) else (result,)
-        if not self.isVisible():  # closed while loading: nobody to play them for
+        if not self.isVisible() or what[0] == "superseded":  # closed, or a clip was chosen meanwhile
             for p in players:
                 p.close()
         elif what[0] == "play":
@@ -321,7 +325,7 @@ class StudioWindow(QMainWindow):
 
     def _checkpoints_failed(self, _label: str, reason: str) -> None:
         what, self._loading = self._loading, None
-        if what[0] == "play":
+        if what[0] in ("play", "superseded"):
             self.show_error(f"Cannot play {Path(what[1]).name}: {reason}")
         else:  # the reason names the checkpoint that failed
             self.show_error(f"Cannot compare {reason}")

@@ -228,12 +228,22 @@ class _GapProbe:
         return max(self.gaps[1:], default=0.0)
 
 
+def _shown_with_demo(qtbot, w) -> str:
+    """Show the studio ``w``; the embedded demo checkpoint's path."""
+    from app.studio import demo_checkpoint
+
+    with qtbot.waitExposed(w):
+        w.show()
+    demo = demo_checkpoint(w)
+    assert demo is not None
+    return demo
+
+
 @pytest.mark.gl
 def test_a_clicked_checkpoint_loads_off_the_gui_thread(qtbot, studio, monkeypatch, tmp_path):
     """Loading builds the env, the reward's prior and the first start state (seconds on a busy
     machine); a click starts it in the background and the GUI thread keeps running meanwhile."""
     from app.policy_player import PolicyPlayer
-    from app.studio import demo_checkpoint
 
     gui = threading.get_ident()
     loaded_on = []
@@ -246,10 +256,7 @@ def test_a_clicked_checkpoint_loads_off_the_gui_thread(qtbot, studio, monkeypatc
 
     monkeypatch.setattr(PolicyPlayer, "__init__", slow_init)
     w = studio
-    with qtbot.waitExposed(w):
-        w.show()
-    demo = demo_checkpoint(w)
-    assert demo is not None
+    demo = _shown_with_demo(qtbot, w)
     with _GapProbe() as probe:
         w.checkpoints.play_requested.emit(demo)  # what a double click or Play does
         assert w.policy is None and w.loader.busy and "Loading" in w.statusBar().currentMessage()
@@ -303,3 +310,42 @@ def test_compared_policies_step_off_the_gui_thread_in_lockstep(qtbot, studio, mo
     cw.step()
     assert a.steps == b.steps and not cw.playing
     cw.close()
+
+
+@pytest.mark.gl
+def test_a_clip_chosen_while_a_checkpoint_loads_is_not_replaced_by_it(qtbot, studio, monkeypatch):
+    """The user's last choice wins: a clip played while a clicked checkpoint still loads keeps
+    playing when the load finishes (the checkpoint's player is closed, not played)."""
+    from app.policy_player import PolicyPlayer
+
+    gate = threading.Event()
+    made = []
+    init, close = PolicyPlayer.__init__, PolicyPlayer.close
+
+    def held_init(self, *a, **kw):
+        gate.wait(30)
+        init(self, *a, **kw)
+        made.append(self)
+
+    closed = []
+
+    def noted_close(self):
+        closed.append(self)
+        close(self)
+
+    monkeypatch.setattr(PolicyPlayer, "__init__", held_init)
+    monkeypatch.setattr(PolicyPlayer, "close", noted_close)
+    w = studio
+    demo = _shown_with_demo(qtbot, w)
+    w.checkpoints.play_requested.emit(demo)
+    assert w.loader.busy
+    w.play_motion(rest_motion(frames=31, name="chosen later"))
+    gate.set()
+    qtbot.waitUntil(lambda: not w.loader.busy, timeout=60000)
+    qtbot.wait(50)
+    assert w.policy is None, "the checkpoint loaded in the background replaced the clip chosen after it"
+    assert w.player.motion.name == "chosen later" and w.player.playing
+    assert made and made[0] in closed, "the unused player was not closed"
+    # A later click plays as usual.
+    assert w.load_checkpoint(demo)
+    qtbot.waitUntil(lambda: w.policy is not None, timeout=60000)
