@@ -164,6 +164,8 @@ class CompareWindow(QWidget):
 
     def step(self) -> None:
         """One control step of both (pauses)."""
+        if self.failed:  # one side's stepper has ended: stepping the other alone would break lockstep
+            return
         if self.playing:
             self.toggle_play()
         self._show_each(lambda s: s.stepper.step_now())

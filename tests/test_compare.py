@@ -97,3 +97,32 @@ def test_a_broken_checkpoint_in_a_comparison_is_a_message(qtbot, studio, run, tm
     qtbot.waitUntil(lambda: "Cannot compare iter_000009.safetensors" in w.last_error, timeout=30000)
     assert w.compare_window is None
     dismiss_messages(w)
+
+
+def test_after_one_policy_fails_neither_steps_alone(qtbot, studio, run, monkeypatch):
+    """A step that raises stops both and disables the buttons; the Right-arrow shortcut (step) must
+    not then step the healthy side on its own, out of lockstep with the one shown stopped."""
+    from app.policy_player import PolicyPlayer
+
+    compute = PolicyPlayer.compute_step
+
+    def failing(self):
+        if self.path.name == "iter_000003.safetensors" and self._computed >= 3:
+            raise FloatingPointError("the simulation blew up")
+        return compute(self)
+
+    monkeypatch.setattr(PolicyPlayer, "compute_step", failing)
+    w = studio
+    with qtbot.waitExposed(w):
+        w.show()
+    ck = run / "checkpoints"
+    assert w.compare_checkpoints(str(ck / "iter_000001.safetensors"), str(ck / "iter_000003.safetensors"))
+    cw = w.compare_window
+    qtbot.waitUntil(lambda: bool(cw.failed), timeout=30000)
+    assert "blew up" in cw.start_note.text() and not cw.step_button.isEnabled()
+    a, b = cw.players
+    before = (a.steps, b.steps)
+    cw.step()  # what the Right-arrow shortcut calls
+    cw.restart()  # (R)
+    assert (a.steps, b.steps) == before, "a stopped comparison stepped one side alone"
+    cw.close()
