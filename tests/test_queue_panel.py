@@ -108,7 +108,7 @@ def test_job_dialog_builds_jobs_and_sweeps(qtbot):
         parse_seeds("a-b")
 
 
-def test_worker_priority_comes_from_the_studio_settings(tmp_path):
+def test_worker_priority_comes_from_the_studio_settings(tmp_path, monkeypatch):
     from PySide6.QtCore import QSettings
 
     import core.jobs.worker as worker
@@ -116,7 +116,9 @@ def test_worker_priority_comes_from_the_studio_settings(tmp_path):
 
     settings = QSettings(str(tmp_path / "settings.ini"), QSettings.Format.IniFormat)
     q = JobQueue(tmp_path / "queue.json")
-    default = worker.WORKER_NICE  # 10; tests set 0 (conftest)
+    # Not 0 (what conftest sets for studios made in tests): a runner left at 0 would pass then.
+    monkeypatch.setattr(worker, "WORKER_NICE", 7)
+    default = worker.WORKER_NICE
 
     def nice() -> int:
         return studio_runner(q, tmp_path / "runs", settings, ray_address="").by_kind["local"].nice
