@@ -40,7 +40,13 @@ class Recording:
         self.fps = float(fps)
         self.seconds = 0.0
         self.frames = 0  # frames due so far; each is written once its snapshot is drawn
-        self.writer.write(grab(snapshot()))  # the frame on screen when recording starts is frame 0 (waited for)
+        try:
+            self.writer.write(grab(snapshot()))  # the frame on screen when recording starts is frame 0 (waited for)
+        except Exception as exc:  # no recording: delete the temporary file the writer made, say why
+            self.writer.abort()
+            if isinstance(exc, SMPError):
+                raise
+            raise SMPError(f"{type(exc).__name__}: {exc}") from exc
         self.frames = 1
         self._cv = threading.Condition()
         self._pending: deque[list] = deque()  # [snapshot, copies] not yet drawn, oldest first

@@ -233,3 +233,19 @@ def test_a_policy_renders_headless_to_mp4(offscreen_gl, tmp_path):
     green = [((f[..., 1].astype(int) - f[..., 0] > 80) & (f[..., 1].astype(int) - f[..., 2] > 80)).sum() for f in frames]
     assert max(green) > 10, "the target-speed arrow (green) is not drawn"
     assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).mean() > 0.5, "the policy did not move"
+
+
+def test_a_first_frame_that_cannot_be_drawn_leaves_no_partial_file(tmp_path):
+    """Frame 0 is drawn as the recording starts; when that fails (the render thread timed out, the
+    viewer cannot draw) the error is an SMPError the window shows, and no hidden .part file stays."""
+    from app.recording import Recording
+    from core.errors import SMPError
+
+    require_ffmpeg()
+
+    def grab(_snapshot):
+        raise TimeoutError("no frame within 30 s")
+
+    with pytest.raises(SMPError, match="no frame within"):
+        Recording(tmp_path / "never.mp4", grab, fps=30.0)
+    assert list(tmp_path.iterdir()) == []
