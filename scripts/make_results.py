@@ -1,9 +1,9 @@
 """Write docs/results.md from run folders: our numbers beside the paper's, never typed by hand.
 
 For each experiment below it reads ``runs/train/<name>/`` (spec.json, metrics.jsonl,
-eval.json from ``python main.py eval RUN``) and reports the evaluated metric, samples,
-iterations, CPU hours (wall time of the training iterations x the CPU threads used) and
-the seed. A second table sets SMP beside AMP, AMP-frozen and no prior on target speed and
+eval.json from ``python main.py eval RUN``) and reports the evaluated metric with the
+iterations, samples and CPU hours (wall time of the training iterations x the CPU threads used)
+up to the evaluated checkpoint, and the seed. A second table sets SMP beside AMP, AMP-frozen and no prior on target speed and
 walk imitation. A third section follows every run folder present (also ones outside the
 experiment list, e.g. archived variants): episode length and per-step rewards at the start and
 the end of training, learning curves drawn into docs/learning_curves.png, and the policy's
@@ -63,6 +63,8 @@ def summarize(run: RunDir) -> dict | None:
     metrics = run.metrics()
     ev_path = run.path / "eval.json"
     ev = json.loads(ev_path.read_text()) if ev_path.exists() else {}
+    if isinstance(ev.get("iteration"), int):  # a run trains on after its evaluation: count up to the evaluated checkpoint
+        metrics = [m for m in metrics if m["iteration"] <= ev["iteration"]]
     wall = sum((m.get("time_rollout") or 0) + (m.get("time_reward") or 0) + (m.get("time_update") or 0)
                for m in metrics)
     cfg = spec.get("config", spec)  # spec.json holds the resolved config under "config"

@@ -39,6 +39,11 @@ def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
     # The detailed table gives the seed and iterations of the evaluated run.
     row = next(line for line in text.splitlines() if "`target_speed_no_prior_cpu`" in line and "| 1 |" in line)
     assert row.rstrip(" |").endswith("5")
+    # A run that trains on after its evaluation is reported at the evaluated checkpoint.
+    train(TrainerConfig(**{**cfg.to_dict(), "iterations": 2}))
+    again = mr.build_text(runs)
+    row = next(line for line in again.splitlines() if "`target_speed_no_prior_cpu`" in line)
+    assert "| 1 | 32 |" in row, row  # iteration 1, 4 envs x 8 steps
 
 
 def test_baseline_runs_share_the_smp_runs_settings():
