@@ -3,8 +3,8 @@
 For each experiment below it reads ``runs/train/<name>/`` (spec.json, metrics.jsonl,
 eval.json from ``python main.py eval RUN``) and reports the evaluated metric with the
 iterations, samples and CPU hours (wall time of the training iterations x the CPU threads used)
-up to the evaluated checkpoint, and the seed. A second table sets SMP beside AMP, AMP-frozen and no prior on target speed and
-walk imitation. A third section follows every run folder present (also ones outside the
+up to the evaluated checkpoint, and the seed. A second table sets SMP beside AMP, AMP-frozen and
+no prior on target speed and walk imitation. A third section follows every run folder present (also ones outside the
 experiment list, e.g. archived variants): episode length and per-step rewards at the start and
 the end of training, learning curves drawn into docs/learning_curves.png, and the policy's
 contact sheet and video when scripts/make_policy_media.py made them. Runs that do not exist yet
@@ -112,26 +112,27 @@ NOISE_CHECK = ["stand_still_std005_cpu", "stand_still_cpu"]
 def noise_check_section(runs: Path, window: int = 20) -> str:
     """Stand-still runs side by side: action std, training episode length, evaluated return and falls."""
     lines = ["## Exploration noise: a balance check", "",
-             "Stand still (target speed 0 m/s, no prior, from the rest pose), the same PPO settings (Adam 3e-4) "
+             "Stand still (target speed 0 m/s, no prior, from the rest pose), the same PPO settings "
              "under two fixed action stds. Held without noise the rest pose stands; under exploration "
              "noise it falls within seconds, so the policy has to learn to balance. "
              "The CPU experiments use the std under which it does.", "",
              "| run | action std | iterations | episode length while training (first -> last) | "
-             "normalized return (eval) | episode length (eval) | falls (eval) |", "|---|---|---|---|---|---|---|"]
+             "normalized return (eval) | episode length (eval) | falls (eval) | actor lr |", "|---|---|---|---|---|---|---|---|"]
     for name in NOISE_CHECK:
         s = summarize(RunDir(runs / name))
         if s is None:
-            lines.append(f"| `{name}` | | not run yet | | | | |")
+            lines.append(f"| `{name}` | | not run yet | | | | | |")
             continue
         rows = RunDir(runs / name).metrics()
         a, b = _window_mean(rows[:window], "episode_length"), _window_mean(rows[-window:], "episode_length")
         ev = s["eval"]
-        std = (s["spec"].get("ppo") or {}).get("action_std", "")
+        ppo = s["spec"].get("ppo") or {}
         length, falls = ev.get("episode_length"), ev.get("fall_rate")
-        evald = (f"{fmt(ev.get('normalized_task_return'), 'r')} | {'—' if length is None else f'{length:.0f}'} | "
+        evald = (f"{fmt(ev.get('normalized_task_return'), 'normalized_task_return')} | {'—' if length is None else f'{length:.0f}'} | "
                  f"{'—' if falls is None else f'{falls:.0%}'}") if ev else "not evaluated | | "
         pair = "—" if a is None or b is None else f"{a:.3g} -> {b:.3g}"
-        lines.append(f"| `{name}` | {std} | {s['iterations']} | {pair} | {evald} |")
+        lines.append(f"| `{name}` | {ppo.get('action_std', '')} | {s['iterations']} | {pair} | {evald} | "
+                     f"{ppo.get('actor_lr', '')} |")
     return "\n".join(lines) + "\n"
 
 
