@@ -3,6 +3,8 @@
 # every step resumes from its last checkpoint, so rerunning after an interruption continues
 # where it stopped. Logs go to each run folder.
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
+#          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
+#                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          scripts/long_runs.sh stand   # two 300-iteration balance checks (std 0.05 vs 0.02), minutes each
 #          scripts/long_runs.sh eval    # evaluate the newest checkpoint of each policy run so far,
 #                                       # then regenerate docs/results.md (safe while they train)
@@ -14,9 +16,9 @@ prior() {  # $1 = prior config name
     $py main.py prior train --config resources/priors/$1.toml --out runs/priors/$1 \
         --set progress_bar=false --set threads=1 >>runs/priors/$1/log.txt 2>&1
 }
-policy() {  # $1 = experiment name
+policy() {  # $1 = experiment name, then optional KEY=VALUE overrides for the trainer
     mkdir -p runs/train/$1
-    $py main.py train --config resources/experiments/$1.toml >>runs/train/$1/log.txt 2>&1 &&
+    $py main.py train --config resources/experiments/$1.toml "${@:2}" >>runs/train/$1/log.txt 2>&1 &&
         $py main.py eval runs/train/$1 >>runs/train/$1/log.txt 2>&1
 }
 evaluate() {  # the newest checkpoint of every policy run that has one
@@ -29,7 +31,9 @@ evaluate() {  # the newest checkpoint of every policy run that has one
 case "${1:-}" in
     speed) prior walk_jog_run_cpu && policy target_speed_cpu ;;
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
+    walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
+        policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|walk|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|walk|walk_baselines|stand|eval" >&2; exit 2 ;;
 esac
