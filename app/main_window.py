@@ -187,9 +187,9 @@ class StudioWindow(QMainWindow):
         self.markers_action.setChecked(True)
         self.markers_action.setToolTip("Draw the task's targets, ball and box while a policy plays")
         self.quality_action = self._action("High-quality rendering", self._set_high_quality, checkable=True)
-        self.quality_action.setToolTip("Shadows, reflections and multisampling. On software GL (no GPU) they "
-                                       "cost 3-6x per frame (see docs/benchmarks.md), so they are off there by "
-                                       "default; with a GPU they are on either way.")
+        self.quality_action.setToolTip("Shadows, reflections, multisampling and the full floor and sky. On "
+                                       "software GL (no GPU) they cost 3-6x per frame (see docs/benchmarks.md), so "
+                                       "they are off there by default; with a GPU they are on either way.")
         self.quality_action.setChecked(self.settings.value(HIGH_QUALITY_KEY, False, type=bool))
         self.rec = RecordingControl(self)
         self.reset_layout_action = self._action("Reset layout", self.reset_layout)
@@ -472,9 +472,11 @@ class StudioWindow(QMainWindow):
             self._refresh_controls(move_slider=False)
 
     def _set_high_quality(self, on: bool) -> None:
-        """Shadows, reflections and MSAA whatever the GL; off: the view chooses (none on software GL)."""
+        """Shadows, reflections, MSAA and the model's own floor and sky whatever the GL; off: the view
+        chooses (on software GL none of them, and the lite floor and sky)."""
         self.view.set_shadows(True if on else None)
         self.view.set_msaa(int(self.model.vis.quality.offsamples) if on else None)
+        self.view.set_lite_scene(False if on else None)
         self.settings.setValue(HIGH_QUALITY_KEY, bool(on))
 
     def _set_heat(self, on: bool) -> None:

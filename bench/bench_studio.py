@@ -113,14 +113,16 @@ def renderer_settings(model, seconds: float = 0.6, rounds: int = 3) -> list[tupl
         return FrameRequest(0, m, m.qpos0.copy(), cam, mujoco.MjvOption(), w, h, **kw)
 
     samples = int(model.vis.quality.offsamples)
-    cases = {  # name: (MuJoCo's own texture filtering?, request)
-        "viewer default": (False, req()),
+    cases = {  # name: (MuJoCo's own texture filtering?, request); "full": the model's own floor and sky
+        "viewer default (lite floor and sky)": (False, req()),
         "viewer default, 480x270": (False, req(w=SIZE[0] // 2, h=SIZE[1] // 2)),
-        "MuJoCo's texture filtering (the default before)": (True, req()),
-        "untextured floor (not used; for scale)": (False, req(bare_floor)),
-        "shadows and reflections": (False, req(shadows=True)),
-        f"MSAA {samples}": (False, req(samples=samples)),
-        f"high quality: shadows, reflections, MSAA {samples}": (False, req(shadows=True, samples=samples)),
+        "full floor and sky (the default before)": (False, req(lite=False)),
+        "full, MuJoCo's texture filtering (the default before that)": (True, req(lite=False)),
+        "full, untextured floor (not used; for scale)": (False, req(bare_floor, lite=False)),
+        "full, shadows and reflections": (False, req(shadows=True, lite=False)),
+        f"full, MSAA {samples}": (False, req(samples=samples, lite=False)),
+        f"high quality: full, shadows, reflections, MSAA {samples}": (False, req(shadows=True, samples=samples,
+                                                                              lite=False)),
     }
     wall: dict[str, list[float]] = {k: [] for k in cases}
     cpu: dict[str, list[float]] = {k: [] for k in cases}
@@ -213,7 +215,7 @@ def main() -> int:
     body = table(rows, ["condition", "frames", "viewer frames/s (960x540)", "mean rendered size",
                         "render ms (median)", "longest stall (ms)", "99th pct stall (ms)"])
     bare = {name: (w, c) for name, w, c in settings}
-    full, half = bare["viewer default"], bare["viewer default, 480x270"]
+    full, half = bare["viewer default (lite floor and sky)"], bare["viewer default, 480x270"]
     body += (f"\n\nCeiling, MuJoCo's renderer alone in the same run (render + read back, no Qt): "
              f"{full[0]:.1f} ms at 960x540 ({1000 / full[0]:.0f} frames/s), {half[0]:.1f} ms at 480x270 "
              f"({1000 / half[0]:.0f} frames/s), on {gl}. The viewer renders on its own thread and the GUI "
@@ -228,9 +230,11 @@ def main() -> int:
              "MuJoCo's renderer alone by setting (960x540 unless named; median of interleaved rounds). CPU ms is "
              "this process's CPU time per frame, rasterizer threads included: what a frame costs whatever else "
              "runs; wall ms falls below it when a second core is free. The floor does not reflect (reflectance "
-             "0), so reflections cost nothing in this scene; the sky and the floor's texture are most of a "
-             "default frame (the viewer samples them more cheaply on software GL: "
-             "viewers.frame_renderer.SceneRenderer._filter_textures).\n\n")
+             "0), so reflections cost nothing in this scene. On software GL the viewer draws a cheaper copy of the "
+             "scene (viewers/lite_scene.py: a finite floor with a 2x2 checker in fog, a painted sky; the model's "
+             "infinite floor is 40,000 lit quads, its skybox and 512x512 checker are sampled at every pixel); "
+             "View > High-quality rendering draws the full scene, whose textures are still sampled more cheaply "
+             "there (viewers.frame_renderer.SceneRenderer._filter_textures).\n\n")
     body += settings_table(settings)
     record("studio", "Studio responsiveness: viewer frame rate and event-loop stalls", body,
            'xvfb-run -a -s "-screen 0 1920x1080x24" python -m bench.bench_studio')

@@ -98,9 +98,11 @@ def test_high_quality_rendering_is_a_remembered_view_choice(qtbot, make):
     software = w.view.is_software_gl()
     assert not w.quality_action.isChecked()
     assert w.view.shadows_enabled() == (not software)
+    assert w.view.lite_scene_enabled() == software  # viewers.lite_scene's floor and sky
     plain = w.view.grab_rgb()
     w.quality_action.trigger()
     assert w.view.shadows_enabled() and w.view.msaa_samples() == int(w.model.vis.quality.offsamples) > 0
+    assert not w.view.lite_scene_enabled() and w.view.snapshot().lite is False  # the model's own floor and sky
     shaded = w.view.grab_rgb()
     assert shaded.shape == plain.shape
     if software:  # a GPU draws shadows either way; on software GL this choice adds them
@@ -110,9 +112,11 @@ def test_high_quality_rendering_is_a_remembered_view_choice(qtbot, make):
     w2.show()
     qtbot.waitUntil(lambda: bool(w2.view.gl_info), timeout=10000)
     assert w2.quality_action.isChecked() and w2.view.shadows_enabled()
+    assert not w2.view.lite_scene_enabled()
     w2.quality_action.trigger()
     assert w2.view.shadows_enabled() == (not software)
     assert w2.view.msaa_samples() == (0 if software else int(w2.model.vis.quality.offsamples))
+    assert w2.view.lite_scene_enabled() == software
 
 
 def test_bad_bvh_shows_the_reason_and_the_studio_goes_on(qtbot, make, tmp_path):

@@ -159,6 +159,93 @@ def test_scene_model_keeps_the_character_layout():
     assert m.vis.global_.offwidth >= 1920
 
 
+def test_lite_scene_is_a_cheaper_copy_and_leaves_the_model_alone():
+    import mujoco
+
+    from viewers.lite_scene import FLOOR_EXTENT, LiteScene
+    from viewers.offscreen import SKY_BOTTOM, SKY_TOP, scene_model
+
+    m = scene_model()
+    floor = m.geom("floor").id
+    tex = int(m.mat_texid[m.geom_matid[floor], mujoco.mjtTextureRole.mjTEXROLE_RGB])
+    lite = LiteScene(m)
+    c = lite.model
+    assert c is not m and (c.nq, c.nbody, c.ngeom) == (m.nq, m.nbody, m.ngeom)
+    assert (m.geom_size[floor, :2] == 0).all() and m.tex_width[tex] == 512  # the model keeps its own look
+    assert lite.floors == [floor] and lite.textures == [tex]
+    half = c.geom_size[floor, :2]  # finite, in whole checker periods (2 m at texrepeat 1): the squares stay put
+    assert (half >= FLOOR_EXTENT * m.stat.extent).all() and np.allclose(np.round(half / 2.0) * 2.0, half)
+    assert (c.tex_width[tex], c.tex_height[tex]) == (2, 2)
+    adr = int(c.tex_adr[tex])
+    assert set(map(tuple, c.tex_data[adr:adr + 12].reshape(4, 3))) == {(209, 214, 219), (178, 183, 191)}
+    assert np.allclose(c.vis.rgba.fog[:3], m.vis.rgba.haze[:3])  # the floor fades into the painted haze
+    up, level = lite.sky.lookup(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
+    assert np.allclose(up, SKY_TOP, atol=0.01)  # the skybox's colours, as GL samples its cube map
+    assert np.all(up < level) and np.all(level < np.array(SKY_BOTTOM) + 0.01)
+
+    bare = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='.1'/></worldbody></mujoco>")
+    assert LiteScene(bare).model is bare  # nothing to make cheaper: no copy
+
+
+def render_frames(requests) -> list:
+    """(frame, the model it was drawn from) for each request, from one SceneRenderer on its own thread."""
+    import threading
+
+    from viewers.frame_renderer import SceneRenderer
+
+    out, failed = [], []
+
+    def run():
+        r = SceneRenderer()
+        try:
+            for req in requests:
+                frame = r.render(req)
+                out.append((frame, r.drawing_model))
+        except Exception as exc:  # reported on the test's thread
+            failed.append(exc)
+        finally:
+            r.close()
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join(120)
+    if failed:
+        raise failed[0]
+    if out and out[0][0].error:
+        if in_ci():
+            pytest.fail(f"the viewer's renderer cannot draw under CI: {out[0][0].error}", pytrace=False)
+        pytest.skip(f"the viewer's renderer cannot draw here: {out[0][0].error}")
+    return out
+
+
+def test_lite_scene_is_drawn_on_software_gl_and_looks_like_the_full_one():
+    import mujoco
+
+    from viewers.frame_renderer import FrameRequest
+    from viewers.offscreen import TRACK, scene_model
+
+    m = scene_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    far = d.subtree_com[1] + np.array([37.3, -13.1, 0.0])  # away from the character: the floor follows
+
+    def req(lite, lookat=d.subtree_com[1]):
+        return FrameRequest(0, m, m.qpos0.copy(), TRACK.camera(lookat), mujoco.MjvOption(), 480, 270, lite=lite)
+
+    (auto, auto_model), (full, full_model), (lite, lite_model), (full_far, _), (lite_far, _) = render_frames(
+        [req(None), req(False), req(True), req(False, far), req(True, far)])
+    assert full_model is m and lite_model is not m  # False draws the model itself; True its lite copy
+    software = any(s in auto.gl_info.lower() for s in ("llvmpipe", "softpipe", "swrast", "software"))
+    assert (auto_model is lite_model) == software, auto.gl_info  # None: lite on software GL only
+    assert_shows_character(lite.rgb())
+    assert lite.rgb()[:20].mean() > 150, "no sky painted where the skybox pass was"
+    for a, b in ((full, lite), (full_far, lite_far)):
+        near = slice(170, 270)  # the floor in front of the camera: the same squares in the same places
+        assert np.abs(a.rgb()[near].astype(int) - b.rgb()[near].astype(int)).mean() < 3.0
+        assert np.abs(a.rgb()[:30].astype(int) - b.rgb()[:30].astype(int)).mean() < 3.0  # the sky's colours
+
+
 # --- the window -----------------------------------------------------------------------------------
 
 def test_clip_player_clock(walk):

@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from viewers.ghost import GhostPainter, ghost_instances
+from viewers.lite_scene import GL_SIGNATURES as _LITE_GL, LiteScene
 
 SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "software", "lavapipe")
 
@@ -72,6 +73,7 @@ class FrameRequest:
     shadows: bool | None = None  # None: off on software GL (about 4x there), on otherwise
     samples: int | None = None  # MSAA; None: none on software GL (about 2.5x faster), the model's otherwise
     full_size: bool = True  # False: a reduced-resolution frame drawn while the picture moves
+    lite: bool | None = None  # viewers.lite_scene's cheaper floor and sky; None: on software GL (about 1.7x there)
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,6 +132,7 @@ class _GL:
         "glBindBuffer": (None, [ctypes.c_uint, ctypes.c_uint]),
         "glBindTexture": (None, [ctypes.c_uint, ctypes.c_uint]),
         "glTexParameteri": (None, [ctypes.c_uint, ctypes.c_uint, ctypes.c_int]),
+        **_LITE_GL,
     }
 
     def __init__(self, platform: str) -> None:
@@ -179,7 +182,8 @@ class SceneRenderer:
     """MuJoCo's renderer and the ghost painter in a GL context owned by the thread that first renders.
 
     ``software_filtering`` (default on): on software GL, sample the skybox without mipmaps and 2D
-    textures from the nearest mipmap instead of blending two (see ``_filter_textures``).
+    textures from the nearest mipmap instead of blending two (see ``_filter_textures``). A request's
+    ``lite`` (by default on software GL) draws ``viewers.lite_scene``'s cheaper copy of its model instead.
     """
 
     def __init__(self, max_size: tuple[int, int] = (1920, 1080), software_filtering: bool = True) -> None:
@@ -197,6 +201,7 @@ class SceneRenderer:
         self._data: mujoco.MjData | None = None
         self._ghost_data: mujoco.MjData | None = None
         self._painter: GhostPainter | None = None
+        self._lite: LiteScene | None = None  # the cheaper copy of the last model drawn lite
         self._ghost_error = ""
         self._buf = np.empty((0, 0, 4), np.uint8)
 
@@ -216,6 +221,16 @@ class SceneRenderer:
     def is_software(self) -> bool:
         r = self.gl_info.lower()
         return any(s in r for s in SOFTWARE_RENDERERS)
+
+    @property
+    def drawing_model(self) -> mujoco.MjModel | None:
+        """The model the last frame was drawn from: the request's, or its lite copy."""
+        return self._model
+
+    def _lite_scene(self, model: mujoco.MjModel) -> LiteScene:
+        if self._lite is None or self._lite.source is not model:
+            self._lite = LiteScene(model)
+        return self._lite
 
     def _setup_model(self, model: mujoco.MjModel, samples: int) -> None:
         """(Re)make MuJoCo's GL resources for ``model`` with ``samples`` MSAA samples."""
@@ -240,6 +255,8 @@ class SceneRenderer:
         self._mjr_samples = samples
         if self._software_filtering and self.is_software():
             self._filter_textures()
+        if self._lite is not None and model is self._lite.model:
+            self._lite.filter_textures(self._gl, self._mjr)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
 
     def _filter_textures(self) -> None:
@@ -286,7 +303,8 @@ class SceneRenderer:
 
     def _draw(self, req: FrameRequest) -> np.ndarray:
         software = self.is_software()
-        m = req.model
+        lite = self._lite_scene(req.model) if (software if req.lite is None else req.lite) else None
+        m = req.model if lite is None else lite.model  # a new model gets a new MjvScene: no lite flags left
         samples = req.samples if req.samples is not None else (0 if software else int(m.vis.quality.offsamples))
         self._setup_model(m, int(samples))
         w, h = max(1, int(req.width)), max(1, int(req.height))
@@ -315,10 +333,14 @@ class SceneRenderer:
         shadows = (not software) if req.shadows is None else bool(req.shadows)
         scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
         scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = shadows
+        if lite is not None:
+            lite.prepare(self._gl, scn, cam)
 
         ctx = self._mjr
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, ctx)
         mujoco.mjr_render(mujoco.MjrRect(0, 0, w, h), scn, ctx)
+        if lite is not None:
+            lite.paint_sky(self._gl, scn, w, h)  # before the ghost, which blends over it
         if painter is not None:
             self._draw_ghost(painter, req, w, h)
         return self._read(w, h)

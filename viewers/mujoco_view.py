@@ -21,7 +21,7 @@ the current state and waits for it (screenshots, recordings, tests).
 
 GL (see DESIGN.md, "Rendering pitfalls seen here"): the worker's context is headless EGL (OSMesa
 where EGL is missing), so no Qt GL surface exists; MSAA and shadows are off on software GL unless
-asked for.
+asked for, and the floor and sky are viewers.lite_scene's cheaper ones there.
 """
 from __future__ import annotations
 
@@ -108,6 +108,7 @@ class MujocoView(QWidget):
         self._tracking = True
         self._shadows: bool | None = None  # None: on for hardware GL, off for software GL
         self._samples: int | None = None  # MSAA; None: off for software GL, the model's otherwise
+        self._lite: bool | None = None  # viewers.lite_scene's floor and sky; None: on for software GL only
         self._gl_info = ""
         self._ghost_error = ""
         self._error = ""
@@ -254,6 +255,18 @@ class MujocoView(QWidget):
         self._samples = samples
         self._changed()
 
+    def set_lite_scene(self, on: bool | None) -> None:
+        """Draw a cheaper copy of the model (viewers.lite_scene: a finite floor with a 2x2 checker in fog,
+        a painted sky); None chooses: on for software GL, where it takes a 960x540 frame from about
+        20 to 12 ms, off otherwise. The model itself is not changed."""
+        self._lite = on
+        self._changed()
+
+    def lite_scene_enabled(self) -> bool:
+        if self._lite is not None:
+            return self._lite
+        return self.is_software_gl()
+
     def set_render_scale(self, scale: float | None) -> None:
         """Linear size of frames drawn while the picture moves, relative to the widget; None
         (the default) adapts it to a 60 frames/s budget (at least half size). Still frames are full size."""
@@ -373,7 +386,7 @@ class MujocoView(QWidget):
             option=copy.copy(self._opt), width=w, height=h,
             ghost_qpos=None if self._ghost_qpos is None else self._ghost_qpos.copy(), ghost_rgba=self._ghost_rgba,
             geom_rgba=self._geom_rgba, decor=self._decor(), shadows=self._shadows, samples=self._samples,
-            full_size=full)
+            full_size=full, lite=self._lite)
 
     def _decor(self) -> tuple:
         """The overlays' geoms of this moment, as copies that can cross to the render thread."""
