@@ -13,8 +13,8 @@ Nothing slow runs on the GUI thread while something plays: the view renders on i
 ``app.policy_stepper.PolicyStepper`` thread; the timer only asks for a step when one is due and
 shows each finished sample on a later tick. Pausing, single steps and stopping wait for the step
 in flight, so the player's env is then in the state on screen. A checkpoint (or two to compare)
-chosen in the browser loads on a ``BackgroundWork`` and plays once loaded; recordings draw their
-frames on their own thread and the ghost makes its tracks in the background.
+chosen in the browser loads in the background (``app.checkpoint_loading``) and plays once loaded;
+recordings draw their frames on their own thread and the ghost makes its tracks in the background.
 The training queue's model and runner are handed in (so tests can point them at a temp folder),
 and window geometry, dock layout and panel settings live in the ``QSettings`` handed in.
 """
@@ -26,7 +26,7 @@ from PySide6.QtCore import QElapsedTimer, QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (QDockWidget, QFileDialog, QLabel, QMainWindow, QMessageBox, QSlider, QWidget)
 
-from app.background import BackgroundWork
+from app.checkpoint_loading import CheckpointLoading
 from app.ghost_control import GhostControl
 from app.motion_window import ClipPlayer
 from app.panels.checkpoints import CheckpointsPanel
@@ -35,7 +35,6 @@ from app.panels.plots import PlotsPanel
 from app.panels.queue import QueuePanel
 from app.recording_control import RecordingControl
 from core.character.humanoid import humanoid
-from core.errors import SMPError
 from core.jobs.local_runner import LocalRunner
 from core.jobs.queue import JobQueue
 from core.motion.motion import Motion
@@ -70,9 +69,6 @@ class StudioWindow(QMainWindow):
         self.policy_paused = False
         self.markers: tuple = ()  # the playing policy's task markers after its last step
         self.compare_window = None  # app.compare_window.CompareWindow while open
-        # ("play", path) or ("compare", a, b) while the loader runs; ("superseded", path) once a clip
-        # was chosen after the click, so the loaded checkpoint is closed instead of played
-        self._loading: tuple | None = None
 
         self.view = MujocoView()
         self.view.set_model(self.model, track_body=self.spec.body_names[0])
@@ -108,12 +104,8 @@ class StudioWindow(QMainWindow):
         self.motions.error.connect(self.show_error)
         self.queue_panel.error.connect(self.show_error)
         self.queue_panel.run_opened.connect(self.open_run)
-        # A click loads in the background: a checkpoint's env, the reward's prior and the first
-        # episode's start state take seconds on a busy machine (1.9 s for the demo, 2 s more for
-        # torch's first import), which on the GUI thread froze the window.
-        self.loader = BackgroundWork(self)
-        self.loader.done.connect(self._checkpoints_loaded)
-        self.loader.failed.connect(self._checkpoints_failed)
+        self.loading = CheckpointLoading(self)
+        self.loader = self.loading.work  # busy while a checkpoint loads
         self.checkpoints.play_requested.connect(self.load_checkpoint)
         self.checkpoints.run_opened.connect(self.open_run)
         self.checkpoints.compare_requested.connect(self.load_comparison)
@@ -281,8 +273,7 @@ class StudioWindow(QMainWindow):
 
     # --- sources ------------------------------------------------------------------------
     def play_motion(self, motion: Motion, path: str = "") -> None:
-        if self._loading is not None and self._loading[0] == "play":
-            self._loading = ("superseded",) + self._loading[1:]  # the clip, chosen later, wins
+        self.loading.clip_chosen()  # the clip, chosen later, wins over a checkpoint still loading
         self.stop_policy()
         self.player.motion = motion
         self.player.time = 0.0
@@ -294,59 +285,24 @@ class StudioWindow(QMainWindow):
         self._refresh_controls()
 
     def load_checkpoint(self, path: str) -> bool:
-        """Load a checkpoint off the GUI thread and play it once loaded (a click in the browser).
-        False, with a note, while another load is running."""
-        from app.policy_player import PolicyPlayer
-
-        return self._load_in_background(("play", path), lambda: PolicyPlayer(path))
+        """Load a checkpoint in the background and play it once loaded (a click in the browser)."""
+        return self.loading.load(path)
 
     def load_comparison(self, path_a: str, path_b: str) -> bool:
-        """``compare_checkpoints`` with the loading off the GUI thread (two checkpoints chosen in the browser)."""
-        return self._load_in_background(("compare", path_a, path_b), lambda: _load_players(path_a, path_b))
-
-    def _load_in_background(self, what: tuple, fn) -> bool:
-        if not self.loader.start(repr(what), fn):
-            self.statusBar().showMessage("Still loading the last checkpoint chosen; try again when it plays", 5000)
-            return False
-        self._loading = what
-        self.statusBar().showMessage(f"Loading {', '.join(Path(p).name for p in what[1:])}…")
-        return True
-
-    def _checkpoints_loaded(self, _label: str, result) -> None:
-        what, self._loading = self._loading, None
-        players = result if isinstance(result, tuple) else (result,)
-        if not self.isVisible() or what[0] == "superseded":  # closed, or a clip was chosen meanwhile
-            for p in players:
-                p.close()
-        elif what[0] == "play":
-            self._play_player(what[1], players[0])
-        else:
-            self._compare_players(players)
-
-    def _checkpoints_failed(self, _label: str, reason: str) -> None:
-        what, self._loading = self._loading, None
-        if what[0] in ("play", "superseded"):
-            self.show_error(f"Cannot play {Path(what[1]).name}: {reason}")
-        else:  # the reason names the checkpoint that failed
-            self.show_error(f"Cannot compare {reason}")
+        """Load two checkpoints in the background and compare them once loaded (chosen in the browser)."""
+        return self.loading.load_comparison(path_a, path_b)
 
     def play_checkpoint(self, path: str) -> bool:
-        """Play a policy checkpoint in a one-env simulation, loading it now (the caller waits); False
-        (and a message) if it cannot be loaded. A click in the browser uses ``load_checkpoint``."""
-        from app.policy_player import PolicyPlayer
+        """Load a checkpoint now (the caller waits) and play it; False (and a message) if it cannot be loaded."""
+        return self.loading.play_now(path)
 
-        self.setCursor(Qt.CursorShape.WaitCursor)
-        try:
-            player = PolicyPlayer(path)
-        except Exception as exc:  # a bad or foreign checkpoint must not take the studio down
-            self.show_error(f"Cannot play {Path(path).name}: {type(exc).__name__}: {exc}")
-            return False
-        finally:
-            self.unsetCursor()
-        self._play_player(path, player)
-        return True
+    def compare_checkpoints(self, path_a: str, path_b: str) -> bool:
+        """Load two checkpoints now (the caller waits) and play them side by side; False (and a message)
+        on failure."""
+        return self.loading.compare_now(path_a, path_b)
 
-    def _play_player(self, path: str, player) -> None:
+    def play_player(self, path: str, player) -> None:
+        """Play a loaded ``PolicyPlayer`` (of checkpoint ``path``) in the viewer, instead of what played."""
         self.stop_policy()
         from app.policy_stepper import PolicyStepper
 
@@ -385,21 +341,8 @@ class StudioWindow(QMainWindow):
             self.ghost.policy_started(None)
             self._refresh_controls()
 
-    def compare_checkpoints(self, path_a: str, path_b: str) -> bool:
-        """Play two checkpoints side by side from the same initial state, loading them now (the caller
-        waits); False (and a message) on failure."""
-        self.setCursor(Qt.CursorShape.WaitCursor)
-        try:
-            players = _load_players(path_a, path_b)
-        except SMPError as exc:
-            self.show_error(f"Cannot compare {exc}")
-            return False
-        finally:
-            self.unsetCursor()
-        self._compare_players(players)
-        return True
-
-    def _compare_players(self, players) -> None:
+    def compare_players(self, players) -> None:
+        """Play two loaded ``PolicyPlayer``s side by side in a ``CompareWindow``; the main view pauses."""
         from app.compare_window import CompareWindow
 
         if self.compare_window is not None:
@@ -574,19 +517,3 @@ class StudioWindow(QMainWindow):
             self.time_label.setText(f"{p.motion.name or 'clip'}  {p.phase() * p.duration:5.2f} / {p.duration:.2f} s"
                                     + (f"  ×{p.speed:g}" if p.slow else "")
                                     + f"  |  {self.view.frames_per_second():.0f} fps")
-
-
-def _load_players(path_a: str, path_b: str) -> tuple:
-    """Two ``PolicyPlayer``s, or an ``SMPError`` that begins with the name of the file that failed
-    (a first one loaded is closed again)."""
-    from app.policy_player import PolicyPlayer
-
-    players = []
-    try:
-        for path in (path_a, path_b):
-            players.append(PolicyPlayer(path))
-    except Exception as exc:  # a bad or foreign checkpoint must not take the studio down
-        for pl in players:
-            pl.close()
-        raise SMPError(f"{Path(path).name}: {type(exc).__name__}: {exc}") from exc
-    return tuple(players)
