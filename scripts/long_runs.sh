@@ -5,6 +5,7 @@
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
+#          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
 #          scripts/long_runs.sh stand   # two 300-iteration balance checks (std 0.05 vs 0.02), minutes each
 #          scripts/long_runs.sh eval    # evaluate the newest checkpoint of each policy run so far,
 #                                       # then regenerate docs/results.md (safe while they train)
@@ -33,7 +34,8 @@ case "${1:-}" in
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
+    prior_long) prior locomotion_holdout_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|walk|walk_baselines|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|walk|walk_baselines|prior_long|stand|eval" >&2; exit 2 ;;
 esac
