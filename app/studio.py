@@ -66,13 +66,22 @@ def studio_runner(queue, root: str | Path, settings: QSettings, ray_address: str
     return runners
 
 
-def remember_ray_address(panel, settings: QSettings) -> None:
-    """Save each Ray address the queue panel takes, for the next session."""
-    def save(address: str) -> None:
-        settings.setValue(RAY_ADDRESS_KEY, address)
+def _remember(signal, settings: QSettings, key: str) -> None:
+    def save(value) -> None:
+        settings.setValue(key, value)
         settings.sync()
 
-    panel.ray_address_changed.connect(save)
+    signal.connect(save)
+
+
+def remember_ray_address(panel, settings: QSettings) -> None:
+    """Save each Ray address the queue panel takes, for the next session."""
+    _remember(panel.ray_address_changed, settings, RAY_ADDRESS_KEY)
+
+
+def remember_worker_nice(panel, settings: QSettings) -> None:
+    """Save the workers' priority chosen in the queue panel, for the next session."""
+    _remember(panel.worker_nice_changed, settings, WORKER_NICE_KEY)
 
 
 def make_window(settings: QSettings | None = None, root: str | Path | None = None, max_concurrent: int = 1,
@@ -86,6 +95,7 @@ def make_window(settings: QSettings | None = None, root: str | Path | None = Non
     queue = JobQueue(root / "queue.json", max_concurrent=max_concurrent)
     window = StudioWindow(settings, queue, studio_runner(queue, root, settings, ray_address))
     remember_ray_address(window.queue_panel, settings)
+    remember_worker_nice(window.queue_panel, settings)
     return window
 
 

@@ -108,6 +108,49 @@ def test_job_dialog_builds_jobs_and_sweeps(qtbot):
         parse_seeds("a-b")
 
 
+def test_the_worker_nice_box_sets_the_next_workers_priority_and_is_remembered(qtbot, tmp_path, monkeypatch):
+    import subprocess
+
+    from PySide6.QtCore import QSettings
+
+    from app.panels.queue import QueuePanel
+    from app.studio import WORKER_NICE_KEY, remember_worker_nice, studio_runner
+
+    started = []  # the command lines of the processes started, workers among them
+    popen = subprocess.Popen
+
+    def noted_popen(cmd, *args, **kwargs):
+        started.append(list(cmd))
+        return popen(cmd, *args, **kwargs)
+
+    monkeypatch.setattr(subprocess, "Popen", noted_popen)
+    settings = QSettings(str(tmp_path / "settings.ini"), QSettings.Format.IniFormat)
+    settings.setValue(WORKER_NICE_KEY, 6)
+    q = JobQueue(tmp_path / "queue.json")
+    runner = studio_runner(q, tmp_path / "runs", settings, ray_address="")
+    p = QueuePanel(q, runner, poll_ms=50)
+    qtbot.addWidget(p)
+    remember_worker_nice(p, settings)
+
+    def next_worker() -> list:
+        job = p.add_job(smoke(1, dt=0.01))
+        qtbot.waitUntil(lambda: job.status == "finished", timeout=30000)
+        return [c for c in started if "core.jobs.worker" in c][-1]
+
+    try:
+        assert not p.worker_nice.isHidden() and p.worker_nice.value() == 6  # what the settings say
+        p.worker_nice.setValue(4)
+        cmd = next_worker()
+        assert cmd[cmd.index("--nice") + 1] == "4"
+        p.worker_nice.setValue(0)  # 0: the same priority as the studio
+        assert "--nice" not in next_worker()
+    finally:
+        p.shutdown()
+        runner.shutdown(stop_workers=True)
+    assert int(settings.value(WORKER_NICE_KEY)) == 0  # the next session starts with it
+    assert studio_runner(q, tmp_path / "runs", settings, ray_address="").by_kind["local"].nice == 0
+
+
 def test_worker_priority_comes_from_the_studio_settings(tmp_path, monkeypatch):
     from PySide6.QtCore import QSettings
 

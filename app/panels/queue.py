@@ -8,7 +8,9 @@ button goes through a queue or runner method. A timer calls ``runner.poll()`` (r
 dead workers, start queued jobs) and refreshes progress and the selected job's log from its
 run folder. Training never runs in this process, and neither does Ray: with ``Runners``, the
 Ray row sets the cluster address (``ray_address_changed`` tells whoever keeps settings), and
-connecting happens in a helper process, so the panel only ever shows how it goes.
+connecting happens in a helper process, so the panel only ever shows how it goes. The "nice" box
+sets how much lower than the studio the local runner starts its next workers
+(``worker_nice_changed`` tells whoever keeps settings; running workers keep their priority).
 """
 from __future__ import annotations
 
@@ -97,6 +99,7 @@ class QueuePanel(QWidget):
     run_opened = Signal(str)  # a job's run folder, double-clicked
     error = Signal(str)
     ray_address_changed = Signal(str)  # a Ray address the runner took ("" for none), to be remembered
+    worker_nice_changed = Signal(int)  # how much lower new local workers run, to be remembered
 
     def __init__(self, queue: JobQueue, runner: LocalRunner, parent=None, poll_ms: int = POLL_MS):
         super().__init__(parent)
@@ -125,6 +128,16 @@ class QueuePanel(QWidget):
         self.concurrency.setValue(queue.max_concurrent)
         self.concurrency.setPrefix("max ")
         self.concurrency.setSuffix(" at once")
+        self._local = runner.by_kind.get(LocalRunner.RUNNER) if hasattr(runner, "by_kind") else runner
+        self.worker_nice = QSpinBox()
+        self.worker_nice.setRange(0, 19)  # the most a nice value can be lowered
+        self.worker_nice.setPrefix("workers nice +")
+        self.worker_nice.setSpecialValueText("workers not niced")
+        self.worker_nice.setToolTip("How much lower than the studio new training workers run (nice; 0: the same "
+                                    "priority). Lower, the viewer stays smooth on a machine with few cores while "
+                                    "they train; workers already running keep theirs.")
+        self.worker_nice.setValue(int(getattr(self._local, "nice", 0)))
+        self.worker_nice.setVisible(hasattr(self._local, "nice"))  # no local runner: nothing to set
         self.pause_button = QPushButton("Pause")
         self.cancel_button = QPushButton("Cancel")
         self.retry_button = QPushButton("Retry")
@@ -132,8 +145,8 @@ class QueuePanel(QWidget):
         self.up_button = QPushButton("▲")
         self.down_button = QPushButton("▼")
         bar = QHBoxLayout()
-        for w in (self.add_button, self.run_box, self.concurrency, self.pause_button, self.cancel_button,
-                  self.retry_button, self.remove_button, self.up_button, self.down_button):
+        for w in (self.add_button, self.run_box, self.concurrency, self.worker_nice, self.pause_button,
+                  self.cancel_button, self.retry_button, self.remove_button, self.up_button, self.down_button):
             bar.addWidget(w)
         bar.addStretch(1)
         self.summary = QLabel()
@@ -169,6 +182,7 @@ class QueuePanel(QWidget):
         self.add_button.clicked.connect(self.open_dialog)
         self.run_box.toggled.connect(self.queue.set_running_allowed)
         self.concurrency.valueChanged.connect(self.queue.set_max_concurrent)
+        self.worker_nice.valueChanged.connect(self.set_worker_nice)
         self.pause_button.clicked.connect(self.toggle_pause_selected)
         self.ray_connect.clicked.connect(self.apply_ray_address)
         self.ray_address.returnPressed.connect(self.apply_ray_address)
@@ -220,7 +234,14 @@ class QueuePanel(QWidget):
         self.summary.setText(f"{counts['running']} running, {counts['queued']} queued, {counts['failed']} failed")
         self._update_ray_state()
 
-    # --- the Ray cluster ----------------------------------------------------------------
+    # --- workers' priority and the Ray cluster -------------------------------------------
+    def set_worker_nice(self, value: int) -> None:
+        """Start local workers from now on ``value`` lower than the studio (0: the same priority)."""
+        if not hasattr(self._local, "nice"):
+            return
+        self._local.nice = int(value)
+        self.worker_nice_changed.emit(int(value))
+
     def apply_ray_address(self) -> None:
         """Send "ray" jobs to the typed address (empty: none); connecting goes on in the background."""
         text = self.ray_address.text().strip()
