@@ -11,6 +11,9 @@ Parts (each records its own section of docs/benchmarks.md):
      contact sheet docs/prior_samples.png
   e  a style prior (styles_bandai.toml, CPU size, budget); per-style samples judged by the style
      classifier; contact sheet docs/prior_samples_styles.png
+  f  the full prior: a prior trained elsewhere, for as long as it takes (``--prior``, by default
+     runs/priors/locomotion_holdout_cpu from scripts/long_runs.sh prior_long), judged as c and d
+     judge theirs: held-out long_walk3 ROC-AUC and DDPM sample quality; no training here
 Parts c+d and e may run as two processes at once (``--parts cd`` and ``--parts e``).
 Contact sheets need an X display (run under ``xvfb-run -a``).
 """
@@ -40,6 +43,14 @@ def _f(x: float, d: int = 3) -> str:
 
 def _minutes(s: float) -> str:
     return f"{s / 60:.1f} min" if np.isfinite(s) else "an earlier run (--reuse)"
+
+
+def _shown(p: Path) -> str:
+    """A path as the command line would name it: relative to the repository when inside it."""
+    try:
+        return str(Path(p).resolve().relative_to(ROOT))
+    except ValueError:
+        return str(p)
 
 
 def _ratio(a: float, b: float) -> str:
@@ -182,13 +193,44 @@ def _reused(out: Path):
     return load_prior(out), curve, float("nan")
 
 
-def part_c(cmd: str, budget_s: float, threads: int, chunk: int = 100) -> dict:
-    import shutil
+MOVING = 0.8  # m/s: windows where the real clip moves this fast (a freeze or a 2x warp then changes it)
 
+
+def _held_out_judge(judged, donor, spec, moving: bool = False):
+    """``judge(prior) -> row``: long_walk3's eval loss and the ROC-AUC of real vs perturbed
+    long_walk3 windows (every second window, one fixed noise draw). With ``moving`` the row
+    also has each same-length perturbation's AUC over only the windows whose real root speed
+    is >= MOVING: the clip has standing and turning spells where a freeze is hardly a change."""
     from core.diffusion.sds import sds_losses
     from core.diffusion.train import eval_loss
     from core.eval.inspect_prior import perturbed_sets
     from core.motion.features import motion_windows
+
+    real_lw3 = motion_windows(judged, spec)
+    g = torch.Generator()
+
+    def judge(prior) -> dict:
+        sets = {k: v[::2] for k, v in perturbed_sets(judged, prior, donor_motion=donor, seed=0).items()}
+        g.manual_seed(0)
+        sc = {k: sds_losses(prior, prior.normalize(torch.as_tensor(v, dtype=torch.float32)),
+                            generator=g).mean(1).numpy() for k, v in sets.items()}
+        x = torch.as_tensor(prior.normalize(real_lw3), dtype=torch.float32)
+        row = {"long_walk3_loss": eval_loss(prior.denoiser, prior.schedule, x, None, "l1")}
+        row |= {f"auc[{k}]": auc(sc["real"], v) for k, v in sc.items() if k != "real"}
+        if moving:
+            rv = sets["real"][:, :, prior.layout.slice("root_vel")]
+            mv = np.linalg.norm(rv[..., :2], axis=-1).mean(1) >= MOVING
+            row["moving_fraction"] = float(mv.mean())
+            row |= {f"moving[{k}]": auc(sc["real"][mv], v[mv]) for k, v in sc.items()
+                    if k != "real" and len(v) == len(mv)}
+        return row
+
+    return judge
+
+
+def part_c(cmd: str, budget_s: float, threads: int, chunk: int = 100) -> dict:
+    import shutil
+
     from core.motion.library import load_library
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_prior_"))
@@ -199,19 +241,7 @@ def part_c(cmd: str, budget_s: float, threads: int, chunk: int = 100) -> dict:
     donor = next(c.motion for c in full.clips if "run" in c.source)
     out = WORK / "locomotion_cpu"
     shutil.rmtree(out, ignore_errors=True)
-    real_lw3 = motion_windows(judged, lib.spec)
-    g = torch.Generator()
-
-    def judge(prior) -> dict:
-        sets = perturbed_sets(judged, prior, donor_motion=donor, seed=0)
-        g.manual_seed(0)
-        sc = {k: sds_losses(prior, prior.normalize(torch.as_tensor(v[::2], dtype=torch.float32)),
-                            generator=g).mean(1).numpy() for k, v in sets.items()}
-        x = torch.as_tensor(prior.normalize(real_lw3), dtype=torch.float32)
-        row = {"long_walk3_loss": eval_loss(prior.denoiser, prior.schedule, x, None, "l1")}
-        row |= {f"auc[{k}]": auc(sc["real"], v) for k, v in sc.items() if k != "real"}
-        return row
-
+    judge = _held_out_judge(judged, donor, lib.spec)
     prior, curve, wall = _budget_train(_train_cfg(ds, out, threads), lib, budget_s, chunk, judge)
     keys = [k for k in curve[-1] if k.startswith("auc[")]
     rows = [[r["step"], f"{r['wall_s'] / 60:.1f}", f"{r['steps_per_s']:.1f}", _f(r["eval_loss"], 4),
@@ -344,18 +374,71 @@ def part_e(cmd: str, budget_s: float, threads: int, per_style: int = 64, reuse: 
     return {"mean_acc_w1": m1, "mean_acc_w2": m2, "real_val": mr}
 
 
+# --- f: the full prior ----------------------------------------------------------------------
+def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
+    from core.diffusion.checkpoint import load_prior
+    from core.diffusion.sampling import sample_windows
+    from core.eval.motion_quality import window_quality
+    from core.motion.library import load_library
+
+    prior = load_prior(prior_path)
+    sources = (prior.meta.get("data") or {}).get("sources") or []
+    if not sources:
+        raise SystemExit(f"{prior_path}: the checkpoint lists no training clips, so it cannot be judged held out")
+    if any("long_walk3" in src for src in sources):
+        raise SystemExit(f"{prior_path}: the prior was trained on long_walk3; part f judges a prior that never saw it "
+                         "(train resources/priors/locomotion_holdout_cpu.toml)")
+    full = load_library(DATASETS / "locomotion.toml")
+    judged = next(c.motion for c in full.clips if "long_walk3" in c.source)
+    donor = next(c.motion for c in full.clips if "run" in c.source)
+    row = _held_out_judge(judged, donor, full.spec, moving=True)(prior)
+    kinds = [k[4:-1] for k in row if k.startswith("auc[")]
+    auc_rows = [[k, _f(row[f"auc[{k}]"], 3), _f(row.get(f"moving[{k}]"), 3),
+                 "yes" if row[f"auc[{k}]"] >= 0.95 else "no"] for k in kinds]
+    tds = Path(tempfile.mkdtemp(prefix="bench_prior_")) / "locomotion_without_long_walk3.toml"
+    lib = load_library(_toml_without(DATASETS / "locomotion.toml", "long_walk3", tds))
+    x, _, _ = lib.windows()
+    qr = window_quality(x[:: max(1, len(x) // 2048)], lib.spec)
+    t0 = time.perf_counter()
+    samples = sample_windows(prior, n, "ddpm", 10, generator=torch.Generator().manual_seed(0)).numpy()
+    qs = window_quality(samples, lib.spec)
+    tc = prior.meta.get("train_config") or {}
+    size = f"{tc.get('width', '?')}x{tc.get('layers', '?')}"
+    body = (f"`{_shown(prior_path)}`: width x layers {size}, **step {prior.meta.get('step')}**, trained on "
+            f"{len(sources)} clips (incl. mirrors) without long_walk3, EMA decay {tc.get('ema_decay', '?')} every "
+            f"{tc.get('ema_every', '?')} steps. This part only judges it"
+            + (" (`scripts/long_runs.sh prior_long` trains it for as long as the sessions allow, resuming from its "
+               "checkpoint; part c's 20-minute prior is the budget case of the same model)"
+               if _shown(prior_path) == "runs/priors/locomotion_holdout_cpu" else "") + ".\n\n"
+            f"long_walk3 loss {_f(row['long_walk3_loss'], 4)} (part c's definition). ROC-AUC of the 3-timestep SDS "
+            "loss, real vs perturbed long_walk3 windows (goal >= 0.95). The second column is a diagnostic, not the "
+            f"goal: only the {row['moving_fraction']:.0%} of windows in which the real clip moves at >= {MOVING} m/s; "
+            "in the others the walker stands or turns on the spot, where five frozen frames change little.\n\n"
+            + table(auc_rows, ["perturbation", "AUC, all windows", f"AUC, windows moving >= {MOVING} m/s",
+                               ">= 0.95"])
+            + f"\n\n{n} DDPM samples (50 steps, {time.perf_counter() - t0:.1f} s) vs real training windows "
+            "(goal: each metric <= 2x real):\n\n"
+            + table(_quality_rows(qr, qs), ["metric", "real", "samples", "samples / real", "≤ 2x"]))
+    record("prior_full", "Motion prior: the full locomotion prior, held out and sampled", body, cmd)
+    return {"row": row, "quality": qs, "real": qr}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", default="abcde")
+    ap.add_argument("--parts", default="abcde", help="any of abcdef (f is not in the default: it judges a "
+                    "prior that scripts/long_runs.sh prior_long trains)")
     ap.add_argument("--budget-min", type=float, default=9.0, help="wall-clock training budget of part c")
     ap.add_argument("--style-budget-min", type=float, default=7.0, help="wall-clock training budget of part e")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reuse", action="store_true", help="part e: judge the style prior of an earlier run")
+    ap.add_argument("--prior", type=Path, default=ROOT / "runs" / "priors" / "locomotion_holdout_cpu",
+                    help="part f: the prior to judge (trained without long_walk3)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     WORK.mkdir(parents=True, exist_ok=True)
     cmd = f"python -m bench.bench_prior --parts {a.parts} --budget-min {a.budget_min:g} " \
-          f"--style-budget-min {a.style_budget_min:g} --threads {a.threads}" + (" --reuse" if a.reuse else "")
+          f"--style-budget-min {a.style_budget_min:g} --threads {a.threads}" + (" --reuse" if a.reuse else "") \
+          + (f" --prior {_shown(a.prior)}" if "f" in a.parts else "")
     if "a" in a.parts:
         print(part_a(cmd), flush=True)
     if "b" in a.parts:
@@ -371,6 +454,8 @@ def main() -> None:
         part_d(cmd, c)
     if "e" in a.parts:
         part_e(cmd, a.style_budget_min * 60, a.threads, reuse=a.reuse)
+    if "f" in a.parts:
+        part_f(cmd, a.prior)
 
 
 if __name__ == "__main__":
