@@ -96,6 +96,9 @@ def make_window(settings: QSettings | None = None, root: str | Path | None = Non
     window = StudioWindow(settings, queue, studio_runner(queue, root, settings, ray_address))
     remember_ray_address(window.queue_panel, settings)
     remember_worker_nice(window.queue_panel, settings)
+    from app.heap import settle
+
+    settle(collect=True)  # before the window shows, so the one full collection is not a visible stall
     return window
 
 

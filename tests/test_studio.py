@@ -172,6 +172,33 @@ def test_checkpoint_browser_plays_a_policy_with_live_rewards(qtbot, make, tiny_r
     assert str(run) in w.plots.runs() and "tiny" in w.plots.curves.curve_names()
 
 
+@pytest.fixture
+def thawed():
+    """Start from an unfrozen heap and leave one behind, whatever the test froze."""
+    import gc
+
+    gc.unfreeze()
+    yield gc
+    gc.unfreeze()
+
+
+def test_the_studio_keeps_full_collections_off_its_long_lived_objects(qtbot, make, tiny_run, thawed):
+    """A full garbage collection walks every tracked object (~100-280 ms with torch and Qt loaded):
+    the window freezes what lives for the session, at startup and after a checkpoint loads."""
+    gc = thawed
+    w = make()
+    frozen = gc.get_freeze_count()
+    assert frozen > len(gc.get_objects())  # most of the heap is now out of the collector's walk
+    assert not any(o is w for o in gc.get_objects())
+    w.show()
+    qtbot.waitExposed(w)
+    run, _ = tiny_run
+    assert w.play_checkpoint(str(run / "checkpoints" / "best.safetensors"))
+    assert gc.get_freeze_count() > frozen
+    assert not any(o is w.policy for o in gc.get_objects())  # the loaded player is frozen too
+    w.stop_policy_action.trigger()
+
+
 def test_a_broken_checkpoint_is_a_message_not_a_crash(qtbot, make, tmp_path):
     w = make()
     bad = tmp_path / "iter_000001.safetensors"
