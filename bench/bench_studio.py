@@ -11,6 +11,8 @@ demo policy playing (env, SMP reward, heat and live plots); with no workers and 
 ceiling: MuJoCo's renderer alone (render and read back, no Qt, no other work) at the same sizes,
 measured in the same run, and the stalls of the studio doing nothing (on this virtual machine even an
 idle Qt event loop is sometimes not scheduled for 50-200 ms, so that row is the floor of the stall column).
+Beside each row, a canary: a bare Python process (no Qt, no GL, nice 0) sleeping 5 ms at a time, whose
+lateness over the same seconds says how much of a stall the machine itself causes.
 Run: xvfb-run -a -s "-screen 0 1920x1080x24" python -m bench.bench_studio  (--renderer: only the renderer
 by setting, printed, nothing recorded)
 """
@@ -27,6 +29,38 @@ import numpy as np
 from bench.report import record, table
 
 SIZE = (960, 540)
+
+# A process that only sleeps 5 ms at a time and prints (monotonic time, lateness ms) whenever a
+# wake-up comes more than 2 ms late: the machine's own stalls, for comparison with the GUI's.
+CANARY = """
+import sys, time
+while True:
+    t = time.monotonic()
+    time.sleep(0.005)
+    late = (time.monotonic() - t - 0.005) * 1000
+    if late > 2:
+        print(f"{time.monotonic():.4f} {late:.1f}", flush=True)
+"""
+
+
+class Canary:
+    def __init__(self) -> None:
+        import subprocess
+
+        self.log = tempfile.NamedTemporaryFile("w+", suffix=".canary", delete=False)
+        self.proc = subprocess.Popen([sys.executable, "-c", CANARY], stdout=self.log)
+
+    def longest(self, t0: float, t1: float) -> float:
+        """The canary's longest lateness (ms) between monotonic times t0 and t1."""
+        self.log.flush()
+        late = [float(b) for a, b in (line.split() for line in open(self.log.name) if line.strip())
+                if t0 <= float(a) <= t1]
+        return max(late, default=0.0)
+
+    def stop(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+        os.unlink(self.log.name)
 
 
 def measure(app, window, seconds: float, frames: bool = True) -> dict:
@@ -64,6 +98,7 @@ def measure(app, window, seconds: float, frames: bool = True) -> dict:
     probe.start()
     if frames:
         view.request_frame()
+    m0 = time.monotonic()
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         app.processEvents()
@@ -74,6 +109,7 @@ def measure(app, window, seconds: float, frames: bool = True) -> dict:
     view.frame_drawn.disconnect(on_drawn)
     s = sorted(stalls[5:]) or [0.0]
     return {"fps": shown[0] / dt, "stall": s[-1], "p99": s[int(0.99 * (len(s) - 1))],
+            "window": (m0, time.monotonic()),
             "scale": float(np.mean(scales)) if scales else 0.0,
             "render_ms": float(np.median(render_ms)) if render_ms else 0.0}
 
@@ -172,7 +208,7 @@ def main() -> int:
     def run(label: str, seconds: float, policy: bool = False) -> None:
         if policy:
             if not demo or not window.play_checkpoint(demo):
-                rows.append([label, "not measured: the demo checkpoint did not load"] + [""] * 5)
+                rows.append([label, "not measured: the demo checkpoint did not load"] + [""] * 6)
                 return
             t0 = time.perf_counter()
             while time.perf_counter() - t0 < 1.0:  # the first steps warm torch up
@@ -182,17 +218,19 @@ def main() -> int:
             view.set_render_scale(scale)
             m = measure(app, window, seconds)
             rows.append([label, name, f"{m['fps']:.1f}", f"{m['scale'] * SIZE[0]:.0f}x{m['scale'] * SIZE[1]:.0f}",
-                         f"{m['render_ms']:.1f}", f"{m['stall']:.0f}", f"{m['p99']:.0f}"])
+                         f"{m['render_ms']:.1f}", f"{m['stall']:.0f}", f"{m['p99']:.0f}",
+                         f"{canary.longest(*m['window']):.0f}"])
         view.set_render_scale(None)
         if policy:
             window.stop_policy()
             load_default_clip(window)
 
+    canary = Canary()
     try:
         window.toggle_play()  # the clip paused: nothing moves, nothing is drawn
         idle = measure(app, window, 5.0, frames=False)
         rows.append(["nothing playing (this machine's floor)", "none", "0", "", "", f"{idle['stall']:.0f}",
-                     f"{idle['p99']:.0f}"])
+                     f"{idle['p99']:.0f}", f"{canary.longest(*idle['window']):.0f}"])
         window.toggle_play()
         run("clip, no workers", 5.0)
         run("demo policy, no workers", 5.0, policy=True)
@@ -208,12 +246,14 @@ def main() -> int:
         run(f"demo policy, two training workers ({running} running)", 6.0, policy=True)
     finally:  # workers run in their own sessions: a failed measurement must not leave them training
         window.queue_panel.runner.shutdown(stop_workers=True)
+        canary.stop()
     gl = view.gl_info
     worker_nice = window.queue_panel.runner.by_kind["local"].nice
     window.close()
     load_end = os.getloadavg()
     body = table(rows, ["condition", "frames", "viewer frames/s (960x540)", "mean rendered size",
-                        "render ms (median)", "longest stall (ms)", "99th pct stall (ms)"])
+                        "render ms (median)", "longest stall (ms)", "99th pct stall (ms)",
+                        "canary's longest (ms)"])
     bare = {name: (w, c) for name, w, c in settings}
     full, half = bare["viewer default (lite floor and sky)"], bare["viewer default, 480x270"]
     body += (f"\n\nCeiling, MuJoCo's renderer alone in the same run (render + read back, no Qt): "
@@ -226,7 +266,11 @@ def main() -> int:
              f"{worker_nice} (core.jobs.worker), below the studio. Load average (1 min) "
              f"{load_start[0]:.1f} at the start, {load_end[0]:.1f} at the end: other processes on the machine "
              "take CPU from software GL, and the virtual machine itself sometimes is not scheduled (see the "
-             "\"nothing playing\" row), so numbers vary from run to run.\n\n"
+             "\"nothing playing\" row), so numbers vary from run to run. The canary is a bare Python process "
+             "(no Qt, no GL, nice 0) that sleeps 5 ms at a time; its longest lateness in the same seconds is the "
+             "stall the machine gives any process, whatever the studio does. The studio freezes its long-lived "
+             "objects out of the garbage collector's full walks (app/heap.py: ~360k objects, 100-280 ms a walk)."
+             "\n\n"
              "MuJoCo's renderer alone by setting (960x540 unless named; median of interleaved rounds). CPU ms is "
              "this process's CPU time per frame, rasterizer threads included: what a frame costs whatever else "
              "runs; wall ms falls below it when a second core is free. The floor does not reflect (reflectance "
