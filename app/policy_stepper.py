@@ -15,6 +15,7 @@ from __future__ import annotations
 import threading
 
 from app.policy_player import PlaybackSample, PolicyPlayer
+from core.torch_cpu import configure as configure_torch
 
 
 class PolicyStepper:
@@ -97,6 +98,7 @@ class PolicyStepper:
             raise err
 
     def _run(self) -> None:
+        configure_torch()  # denormals flushed on this thread, where the policy and the reward run
         while True:
             with self._cv:
                 self._cv.wait_for(lambda: self._wanted or self._stopping)

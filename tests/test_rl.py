@@ -135,6 +135,31 @@ def test_stop_from_callback_writes_checkpoint(tmp_path):
     assert RunDir(cfg.out).latest_checkpoint().name == "iter_000001.safetensors"
 
 
+def _flushes_denormals() -> bool:
+    return (torch.tensor([1e-39]) * 1.0).item() == 0.0  # 1e-39 is a float32 denormal
+
+
+@pytest.fixture
+def denormals_kept():
+    torch.set_flush_denormal(False)
+    assert not _flushes_denormals()
+    yield
+    torch.set_flush_denormal(False)
+
+
+def test_training_and_evaluation_flush_denormals(tmp_path, denormals_kept):
+    """Denormal weights (dead units decaying under weight decay) made an AMP discriminator's forward
+    20x slower in a long run; the trainer's and the evaluator's threads flush them to zero."""
+    from core.rl.evaluate import evaluate
+
+    cfg = _cfg(tmp_path / "run", reward="none", iterations=1)
+    train(cfg)
+    assert _flushes_denormals()
+    torch.set_flush_denormal(False)
+    evaluate(cfg.out, "latest", episodes=2, max_steps=5, write=False)
+    assert _flushes_denormals()
+
+
 def test_random_single_timestep_ablation(tmp_path, tiny_prior):
     cfg = _cfg(tmp_path / "run", prior=tiny_prior, iterations=1, random_single_timestep=True)
     row = train(cfg).last_metrics

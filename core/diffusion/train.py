@@ -29,6 +29,7 @@ from core.diffusion.schedule import NoiseSchedule
 from core.errors import ConfigError, DataError
 from core.files import read_toml
 from core.motion.features import FeatureNormalizer, feature_layout
+from core.torch_cpu import configure as configure_torch
 
 
 @dataclass
@@ -161,7 +162,7 @@ def train_prior(cfg: TrainConfig, progress: Callable[[dict], bool | None] | None
 
 def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
     if cfg.threads:
-        torch.set_num_threads(cfg.threads)
+        configure_torch(cfg.threads)
     out = Path(cfg.out)
     ckpt = out / FILE_NAME
     lib, x, style, train_m, hold_m = prepare_windows(cfg, library)

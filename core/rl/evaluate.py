@@ -28,6 +28,7 @@ from core.jobs.run_dir import RunDir, dumps
 from core.rl.checkpoint import load_policy
 from core.rl.config import TrainerConfig
 from core.rl.dtw import tracking_error
+from core.torch_cpu import configure as configure_torch
 
 
 def resolve_checkpoint(run: RunDir, which: str = "best") -> Path:
@@ -68,7 +69,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     path = resolve_checkpoint(run, checkpoint)
     net, header = load_policy(path)
     cfg = TrainerConfig.from_dict(header["config"], str(path))
-    torch.set_num_threads(cfg.torch_threads)
+    configure_torch(cfg.torch_threads)
     n = int(num_envs or min(cfg.num_envs, episodes))
     env = build_env(cfg, num_envs=n, seed=seed)
     if cfg.state_init == "reference":

@@ -28,6 +28,7 @@ from core.rl import checkpoint as ckpt
 from core.rl.config import RESUME_SAFE, TrainerConfig
 from core.rl.ppo import PPO, Batch, compute_gae
 from core.rl.rewards import RewardModel, build_reward
+from core.torch_cpu import configure as configure_torch
 
 Callback = Callable[[dict], bool | None]
 
@@ -104,7 +105,7 @@ class EpisodeTracker:
 class Trainer:
     def __init__(self, cfg: TrainerConfig):
         self.cfg = cfg
-        torch.set_num_threads(cfg.torch_threads)
+        configure_torch(cfg.torch_threads)
         self.run = RunDir(cfg.out)
         self.env = build_env(cfg)
         self.reward_model: RewardModel = build_reward(cfg, self.env)
