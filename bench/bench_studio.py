@@ -65,7 +65,8 @@ class Canary:
 
 def measure(app, window, seconds: float, frames: bool = True) -> dict:
     """Frames painted per second, stalls (ms) and the mean render scale over ``seconds`` of real time
-    (``frames=False``: ask for no frames, to see the stalls of a studio doing nothing)."""
+    (``frames=False``: ask for no frames of its own, so the studio draws only what it asks for itself,
+    and nothing at all when nothing plays: the stalls of a studio doing nothing)."""
     from PySide6.QtCore import QElapsedTimer, QTimer
 
     view = window.view
@@ -205,7 +206,7 @@ def main() -> int:
     view = window.view
     rows = []
 
-    def run(label: str, seconds: float, policy: bool = False) -> None:
+    def run(label: str, seconds: float, policy: bool = False, paced: bool = False) -> None:
         if policy:
             if not demo or not window.play_checkpoint(demo):
                 rows.append([label, "not measured: the demo checkpoint did not load"] + [""] * 6)
@@ -214,9 +215,11 @@ def main() -> int:
             while time.perf_counter() - t0 < 1.0:  # the first steps warm torch up
                 app.processEvents()
                 time.sleep(0.001)
-        for scale, name in ((None, "adaptive"), (1.0, "full size")):
+        # paced: only the frames the studio asks for itself (its 15 ms tick), the load a person makes
+        modes = ((None, "adaptive, paced by the studio"),) if paced else ((None, "adaptive"), (1.0, "full size"))
+        for scale, name in modes:
             view.set_render_scale(scale)
-            m = measure(app, window, seconds)
+            m = measure(app, window, seconds, frames=not paced)
             rows.append([label, name, f"{m['fps']:.1f}", f"{m['scale'] * SIZE[0]:.0f}x{m['scale'] * SIZE[1]:.0f}",
                          f"{m['render_ms']:.1f}", f"{m['stall']:.0f}", f"{m['p99']:.0f}",
                          f"{canary.longest(*m['window']):.0f}"])
@@ -244,6 +247,8 @@ def main() -> int:
         running = sum(j.status == "running" for j in window.queue_panel.queue.jobs)
         run(f"clip, two training workers ({running} running)", 6.0)
         run(f"demo policy, two training workers ({running} running)", 6.0, policy=True)
+        run(f"clip, two training workers ({running} running)", 10.0, paced=True)
+        run(f"demo policy, two training workers ({running} running)", 10.0, policy=True, paced=True)
     finally:  # workers run in their own sessions: a failed measurement must not leave them training
         window.queue_panel.runner.shutdown(stop_workers=True)
         canary.stop()
@@ -260,7 +265,10 @@ def main() -> int:
              f"{full[0]:.1f} ms at 960x540 ({1000 / full[0]:.0f} frames/s), {half[0]:.1f} ms at 480x270 "
              f"({1000 / half[0]:.0f} frames/s), on {gl}. The viewer renders on its own thread and the GUI "
              "thread only paints finished images; a stall is the lateness of a 5 ms QTimer. Goals: >= 60 "
-             "frames/s, longest stall <= 50 ms with two workers. \"adaptive\" renders smaller while the picture "
+             "frames/s, longest stall <= 50 ms with two workers. Rows not marked paced ask for each frame as soon as "
+             "the one before arrives (the renderer's capacity, and a stress test: the rasterizer keeps both cores "
+             "busy); paced rows draw only what the studio asks for, as when a person uses it. "
+             "\"adaptive\" renders smaller while the picture "
              "moves (a 60 frames/s budget, at least half size) and scales the image up; a policy row shows "
              "what the policy's 30 Hz steps and the renderer give together. Training workers run at nice "
              f"{worker_nice} (core.jobs.worker), below the studio. Load average (1 min) "
