@@ -20,7 +20,7 @@ prior() {  # $1 = prior config name
 policy() {  # $1 = experiment name, then optional KEY=VALUE overrides for the trainer
     mkdir -p runs/train/$1
     $py main.py train --config resources/experiments/$1.toml "${@:2}" >>runs/train/$1/log.txt 2>&1 &&
-        $py main.py eval runs/train/$1 >>runs/train/$1/log.txt 2>&1
+        $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1
 }
 evaluate() {  # the newest checkpoint of every policy run that has one
     for run in runs/train/*/; do
