@@ -37,11 +37,9 @@ class PolicyPlayer:
     def __init__(self, checkpoint: str | Path, seed: int = 0, with_prior: bool = True, torch_threads: int = 1):
         import torch
 
-        from core.torch_cpu import configure as configure_torch
-
         # One env and one window per step: more threads only contend (5 ms vs 100+ ms a step on a
         # loaded 2-core machine). The GUI process never trains, so this process-wide setting is safe.
-        configure_torch(torch_threads)
+        torch.set_num_threads(torch_threads)
 
         from core.rl.checkpoint import load_checkpoint, load_policy
         from core.rl.config import TrainerConfig

@@ -15,7 +15,7 @@ from __future__ import annotations
 import threading
 
 from app.policy_player import PlaybackSample, PolicyPlayer
-from core.torch_cpu import configure as configure_torch
+from core.torch_cpu import denormals_flushed
 
 
 class PolicyStepper:
@@ -98,7 +98,10 @@ class PolicyStepper:
             raise err
 
     def _run(self) -> None:
-        configure_torch()  # denormals flushed on this thread, where the policy and the reward run
+        with denormals_flushed():  # this thread's own: where the policy and the reward run
+            self._loop()
+
+    def _loop(self) -> None:
         while True:
             with self._cv:
                 self._cv.wait_for(lambda: self._wanted or self._stopping)

@@ -1,20 +1,38 @@
-"""How the engine runs torch on a CPU: its thread count, and denormal floats flushed to zero.
+"""Denormal floats flushed to zero while the engine's torch math runs.
 
 Denormals (|x| < 1.2e-38 in float32) take a slow microcode path on x86 unless the FTZ/DAZ flags
 are set, and long trainings make them on their own: the AMP discriminator's dead ReLU units
 decay towards zero under weight decay. After ~400 iterations of walk imitation its second layer
 held ~5,800 denormal weights; a forward of 4096 windows through it took 857 ms instead of 44,
 and the run's update 0.7 -> 4.5 s an iteration. Flushing them changes values below 1.2e-38 to
-zero, nothing a network can tell apart. The flags belong to a thread: call ``configure`` on the
-thread that runs the math.
+zero, nothing a network can tell apart.
+
+The flags belong to a thread and are process state a caller may not expect changed (Hypothesis,
+for one, refuses to run with them set), so ``denormals_flushed`` sets them only for the duration
+of a training or evaluation call (a ``with`` block or a decorator) and clears them after; calls
+may nest.
 """
 from __future__ import annotations
 
+import threading
+from contextlib import contextmanager
+
 import torch
 
+_depth = threading.local()
 
-def configure(threads: int | None = None) -> None:
-    """``threads`` torch CPU threads (None or 0: leave as is); denormals flushed to zero on this thread."""
-    if threads:
-        torch.set_num_threads(int(threads))
-    torch.set_flush_denormal(True)
+
+@contextmanager
+def denormals_flushed():
+    """Denormals flushed to zero on this thread inside the block (and on again only when it ends
+    the outermost such block: the thread's default, off, comes back)."""
+    depth = getattr(_depth, "n", 0)
+    if depth == 0:
+        torch.set_flush_denormal(True)
+    _depth.n = depth + 1
+    try:
+        yield
+    finally:
+        _depth.n = depth
+        if depth == 0:
+            torch.set_flush_denormal(False)

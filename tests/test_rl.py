@@ -147,17 +147,36 @@ def denormals_kept():
     torch.set_flush_denormal(False)
 
 
-def test_training_and_evaluation_flush_denormals(tmp_path, denormals_kept):
+def test_training_and_evaluation_flush_denormals(tmp_path, denormals_kept, monkeypatch):
     """Denormal weights (dead units decaying under weight decay) made an AMP discriminator's forward
-    20x slower in a long run; the trainer's and the evaluator's threads flush them to zero."""
-    from core.rl.evaluate import evaluate
+    20x slower in a long run; training and evaluation flush them to zero while they run, and leave
+    the thread's default (off) behind, since a caller may depend on it (Hypothesis refuses to run)."""
+    import core.rl.evaluate as E
 
-    cfg = _cfg(tmp_path / "run", reward="none", iterations=1)
-    train(cfg)
-    assert _flushes_denormals()
-    torch.set_flush_denormal(False)
-    evaluate(cfg.out, "latest", episodes=2, max_steps=5, write=False)
-    assert _flushes_denormals()
+    cfg = _cfg(tmp_path / "run", reward="none", iterations=2)
+    seen = []
+    train(cfg, callback=lambda row: seen.append(_flushes_denormals()))
+    assert seen == [True, True]
+    assert not _flushes_denormals()
+    load_policy_seen = []
+    real_load = E.load_policy
+    monkeypatch.setattr(E, "load_policy", lambda p: (load_policy_seen.append(_flushes_denormals()), real_load(p))[1])
+    E.evaluate(cfg.out, "latest", episodes=2, max_steps=5, write=False)
+    assert load_policy_seen == [True] and not _flushes_denormals()
+
+
+def test_denormals_flushed_nests_and_restores(denormals_kept):
+    from core.torch_cpu import denormals_flushed
+
+    with denormals_flushed():
+        with denormals_flushed():
+            assert _flushes_denormals()
+        assert _flushes_denormals()  # the inner block's end does not turn it off under the outer one
+    assert not _flushes_denormals()
+    with pytest.raises(RuntimeError):
+        with denormals_flushed():
+            raise RuntimeError("a failed training")
+    assert not _flushes_denormals()
 
 
 def test_random_single_timestep_ablation(tmp_path, tiny_prior):

@@ -29,7 +29,7 @@ from core.diffusion.schedule import NoiseSchedule
 from core.errors import ConfigError, DataError
 from core.files import read_toml
 from core.motion.features import FeatureNormalizer, feature_layout
-from core.torch_cpu import configure as configure_torch
+from core.torch_cpu import denormals_flushed
 
 
 @dataclass
@@ -149,6 +149,7 @@ def eval_loss(net: Denoiser, schedule: NoiseSchedule, x0: torch.Tensor, styles: 
     return out
 
 
+@denormals_flushed()
 def train_prior(cfg: TrainConfig, progress: Callable[[dict], bool | None] | None = None,
                 library=None) -> TrainResult:
     """Train (or resume) the prior in ``cfg.out``; one process per output folder at a time."""
@@ -162,7 +163,7 @@ def train_prior(cfg: TrainConfig, progress: Callable[[dict], bool | None] | None
 
 def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
     if cfg.threads:
-        configure_torch(cfg.threads)
+        torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
     ckpt = out / FILE_NAME
     lib, x, style, train_m, hold_m = prepare_windows(cfg, library)

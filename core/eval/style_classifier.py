@@ -27,7 +27,7 @@ from safetensors.torch import save as st_save
 from core.errors import ConfigError, DataError
 from core.files import atomic_write_bytes
 from core.motion.features import FeatureNormalizer
-from core.torch_cpu import configure as configure_torch
+from core.torch_cpu import denormals_flushed
 
 FORMAT = "smp-style-classifier"
 FORMAT_VERSION = 1
@@ -177,6 +177,7 @@ class StyleClassifier:
         return cls(net, norm, list(h["styles"]), int(h["window"]), int(h["channels"]), cfg, h.get("metrics", {}))
 
 
+@denormals_flushed()
 def train_style_classifier(windows: np.ndarray, style_ids: np.ndarray, clip_ids: np.ndarray,
                            styles: list[str], cfg: ClassifierConfig | None = None) -> StyleClassifier:
     """Train on real labelled windows; ``metrics`` holds the held-out (time-tail) accuracies."""
@@ -193,7 +194,7 @@ def train_style_classifier(windows: np.ndarray, style_ids: np.ndarray, clip_ids:
         raise DataError(None, f"{int(((y < 0) | (y >= len(styles))).sum())} window(s) have no style label "
                               f"in 0..{len(styles) - 1}; every clip needs a 'style' for classifier training")
     if cfg.threads:
-        configure_torch(cfg.threads)
+        torch.set_num_threads(cfg.threads)
     tr, va = split_by_time(np.asarray(clip_ids), cfg.holdout, x.shape[1])
     norm = FeatureNormalizer.fit(x[tr])
     xn = torch.as_tensor(norm.normalize(x), dtype=torch.float32).flatten(1)

@@ -28,7 +28,7 @@ from core.jobs.run_dir import RunDir, dumps
 from core.rl.checkpoint import load_policy
 from core.rl.config import TrainerConfig
 from core.rl.dtw import tracking_error
-from core.torch_cpu import configure as configure_torch
+from core.torch_cpu import denormals_flushed
 
 
 def resolve_checkpoint(run: RunDir, which: str = "best") -> Path:
@@ -61,6 +61,7 @@ def gsi_init(cfg: TrainerConfig, env, seed: int, size: int = 256):
     return GSIBuffer.for_env(prior, env, eps_fn=smp_eps_fn(cfg, prior, env), size=size, seed=seed)
 
 
+@denormals_flushed()
 def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, num_envs: int | None = None,
              seed: int = 12345, max_steps: int | None = None, dtw_envs: int = 4, write: bool = True) -> dict:
     from core.rl.trainer import build_env, reference_init
@@ -69,7 +70,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     path = resolve_checkpoint(run, checkpoint)
     net, header = load_policy(path)
     cfg = TrainerConfig.from_dict(header["config"], str(path))
-    configure_torch(cfg.torch_threads)
+    torch.set_num_threads(cfg.torch_threads)
     n = int(num_envs or min(cfg.num_envs, episodes))
     env = build_env(cfg, num_envs=n, seed=seed)
     if cfg.state_init == "reference":

@@ -28,7 +28,7 @@ from core.rl import checkpoint as ckpt
 from core.rl.config import RESUME_SAFE, TrainerConfig
 from core.rl.ppo import PPO, Batch, compute_gae
 from core.rl.rewards import RewardModel, build_reward
-from core.torch_cpu import configure as configure_torch
+from core.torch_cpu import denormals_flushed
 
 Callback = Callable[[dict], bool | None]
 
@@ -105,7 +105,7 @@ class EpisodeTracker:
 class Trainer:
     def __init__(self, cfg: TrainerConfig):
         self.cfg = cfg
-        configure_torch(cfg.torch_threads)
+        torch.set_num_threads(cfg.torch_threads)
         self.run = RunDir(cfg.out)
         self.env = build_env(cfg)
         self.reward_model: RewardModel = build_reward(cfg, self.env)
@@ -344,5 +344,5 @@ def train(cfg: TrainerConfig, callback: Callback | None = None) -> TrainResult:
     """
     from core.files import folder_lock
 
-    with folder_lock(cfg.out, "a policy training"):
+    with folder_lock(cfg.out, "a policy training"), denormals_flushed():
         return Trainer(cfg).run_loop(callback)
