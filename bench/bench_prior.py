@@ -13,7 +13,8 @@ Parts (each records its own section of docs/benchmarks.md):
      classifier; contact sheet docs/prior_samples_styles.png
   f  the full prior: a prior trained elsewhere, for as long as it takes (``--prior``, by default
      runs/priors/locomotion_holdout_cpu from scripts/long_runs.sh prior_long), judged as c and d
-     judge theirs: held-out long_walk3 ROC-AUC and DDPM sample quality; no training here
+     judge theirs: held-out long_walk3 ROC-AUC, DDPM sample quality, contact sheet
+     docs/prior_samples_full.png; no training here
 Parts c+d and e may run as two processes at once (``--parts cd`` and ``--parts e``).
 Contact sheets need an X display (run under ``xvfb-run -a``).
 """
@@ -402,6 +403,9 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     t0 = time.perf_counter()
     samples = sample_windows(prior, n, "ddpm", 10, generator=torch.Generator().manual_seed(0)).numpy()
     qs = window_quality(samples, lib.spec)
+    real = x[:: max(1, len(x) // 2048)]
+    sheet = _sheet([(f"real {i}", real[i * len(real) // 3], lib.spec) for i in range(2)]
+                   + [(f"DDPM sample {i}", samples[i], lib.spec) for i in range(4)], DOCS / "prior_samples_full.png")
     tc = prior.meta.get("train_config") or {}
     size = f"{tc.get('width', '?')}x{tc.get('layers', '?')}"
     body = (f"`{_shown(prior_path)}`: width x layers {size}, **step {prior.meta.get('step')}**, trained on "
@@ -418,7 +422,8 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
                                ">= 0.95"])
             + f"\n\n{n} DDPM samples (50 steps, {time.perf_counter() - t0:.1f} s) vs real training windows "
             "(goal: each metric <= 2x real):\n\n"
-            + table(_quality_rows(qr, qs), ["metric", "real", "samples", "samples / real", "≤ 2x"]))
+            + table(_quality_rows(qr, qs), ["metric", "real", "samples", "samples / real", "≤ 2x"])
+            + f"\n\nContact sheet: {sheet} (2 real rows, 4 DDPM samples).")
     record("prior_full", "Motion prior: the full locomotion prior, held out and sampled", body, cmd)
     return {"row": row, "quality": qs, "real": qr}
 
