@@ -17,7 +17,6 @@ from pathlib import Path
 from PySide6.QtCore import QObject, Qt
 
 from app.background import BackgroundWork
-from app.heap import settle
 from core.errors import SMPError
 
 
@@ -61,7 +60,6 @@ class CheckpointLoading(QObject):
             return False
         finally:
             w.unsetCursor()
-        settle()
         w.play_player(path, player)
         return True
 
@@ -77,7 +75,6 @@ class CheckpointLoading(QObject):
             return False
         finally:
             w.unsetCursor()
-        settle()
         w.compare_players(players)
         return True
 
@@ -93,7 +90,6 @@ class CheckpointLoading(QObject):
     def _loaded(self, _label: str, result) -> None:
         what, self._loading = self._loading, None
         players = result if isinstance(result, tuple) else (result,)
-        settle()  # the policy, its env and torch (imported by the first load) live on: keep collections off them
         if not self.window.isVisible() or what[0] == "superseded":  # closed, or a clip was chosen meanwhile
             for p in players:
                 p.close()

@@ -98,7 +98,7 @@ def make_window(settings: QSettings | None = None, root: str | Path | None = Non
     remember_worker_nice(window.queue_panel, settings)
     from app.heap import settle
 
-    settle(collect=True)  # before the window shows, so the one full collection is not a visible stall
+    settle()  # before the window shows, so the one full collection is not a visible stall
     return window
 
 

@@ -184,19 +184,28 @@ def thawed():
 
 def test_the_studio_keeps_full_collections_off_its_long_lived_objects(qtbot, make, tiny_run, thawed):
     """A full garbage collection walks every tracked object (~100-280 ms with torch and Qt loaded):
-    the window freezes what lives for the session, at startup and after a checkpoint loads."""
+    the window freezes its long-lived objects and the modules a policy load needs at startup, but
+    never a player, which sits in reference cycles and must be freed once stopped."""
+    import weakref
+
+    import app.policy_player
+
     gc = thawed
     w = make()
     frozen = gc.get_freeze_count()
     assert frozen > len(gc.get_objects())  # most of the heap is now out of the collector's walk
     assert not any(o is w for o in gc.get_objects())
+    assert not any(o is app.policy_player.PolicyPlayer for o in gc.get_objects())  # imported before the freeze
     w.show()
     qtbot.waitExposed(w)
     run, _ = tiny_run
     assert w.play_checkpoint(str(run / "checkpoints" / "best.safetensors"))
-    assert gc.get_freeze_count() > frozen
-    assert not any(o is w.policy for o in gc.get_objects())  # the loaded player is frozen too
+    player = weakref.ref(w.policy)
+    assert any(o is w.policy for o in gc.get_objects())  # a player stays collectable
     w.stop_policy_action.trigger()
+    qtbot.waitUntil(lambda: w.policy is None, timeout=5000)
+    gc.collect()
+    assert player() is None  # a stopped player is freed, not kept by a freeze
 
 
 def test_a_broken_checkpoint_is_a_message_not_a_crash(qtbot, make, tmp_path):
