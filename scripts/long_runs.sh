@@ -3,6 +3,7 @@
 # every step resumes from its last checkpoint, so rerunning after an interruption continues
 # where it stopped. Logs go to each run folder.
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
+#          nohup scripts/long_runs.sh speed_kl &     # target speed with an adaptive-KL actor rate
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
@@ -31,11 +32,12 @@ evaluate() {  # the newest checkpoint of every policy run that has one
 }
 case "${1:-}" in
     speed) prior walk_jog_run_cpu && policy target_speed_cpu ;;
+    speed_kl) prior walk_jog_run_cpu && policy target_speed_kl_cpu ;;
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     prior_long) prior locomotion_holdout_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|walk|walk_baselines|prior_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|walk|walk_baselines|prior_long|stand|eval" >&2; exit 2 ;;
 esac
