@@ -15,6 +15,7 @@ from __future__ import annotations
 import threading
 
 from app.policy_player import PlaybackSample, PolicyPlayer
+from core.thread_priority import lower_current_thread
 from core.torch_cpu import denormals_flushed
 
 
@@ -27,6 +28,7 @@ class PolicyStepper:
         self._result: PlaybackSample | None = None
         self._error: BaseException | None = None
         self._stopping = False
+        self.native_id: int | None = None  # the OS thread's id, once it runs
         self._thread = threading.Thread(target=self._run, name="policy-stepper", daemon=True)
         self._thread.start()
 
@@ -98,6 +100,8 @@ class PolicyStepper:
             raise err
 
     def _run(self) -> None:
+        self.native_id = threading.get_native_id()
+        lower_current_thread()  # the GUI thread, which shows the steps, comes first
         with denormals_flushed():  # this thread's own: where the policy and the reward run
             self._loop()
 

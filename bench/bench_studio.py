@@ -50,12 +50,18 @@ class Canary:
         self.log = tempfile.NamedTemporaryFile("w+", suffix=".canary", delete=False)
         self.proc = subprocess.Popen([sys.executable, "-c", CANARY], stdout=self.log)
 
+    def _records(self, t0: float, t1: float) -> list[tuple[float, float]]:
+        self.log.flush()
+        return [(float(a), float(b)) for a, b in (line.split() for line in open(self.log.name) if line.strip())
+                if t0 <= float(a) <= t1 + 1.0]
+
     def longest(self, t0: float, t1: float) -> float:
         """The canary's longest lateness (ms) between monotonic times t0 and t1."""
-        self.log.flush()
-        late = [float(b) for a, b in (line.split() for line in open(self.log.name) if line.strip())
-                if t0 <= float(a) <= t1]
-        return max(late, default=0.0)
+        return max((late for end, late in self._records(t0, t1) if end <= t1), default=0.0)
+
+    def late_intervals(self, t0: float, t1: float) -> list[tuple[float, float]]:
+        """Monotonic (start, end) of each span in which the canary was not running when it should have."""
+        return [(end - late / 1000.0, end) for end, late in self._records(t0, t1)]
 
     def stop(self) -> None:
         self.proc.kill()
@@ -63,22 +69,78 @@ class Canary:
         os.unlink(self.log.name)
 
 
-def measure(app, window, seconds: float, frames: bool = True) -> dict:
+def own_stalls(stalls: list[tuple[float, float]], machine: list[tuple[float, float]]) -> list[float]:
+    """Each stall (monotonic start, end) less its overlap with spans in which the machine stalled a
+    bare process too (the canary), in ms: the part of each stall the studio itself is to blame for."""
+    out = []
+    for s0, s1 in stalls:
+        covered, cursor = 0.0, s0
+        for m0, m1 in sorted(machine):
+            a, b = max(m0, cursor), min(m1, s1)
+            if b > a:
+                covered += b - a
+                cursor = b
+        out.append(max(0.0, (s1 - s0) - covered) * 1000.0)
+    return out
+
+
+class StallSampler:
+    """A watchdog thread that, while the GUI thread's heartbeat is late by more than ``after_ms``,
+    samples the GUI thread's Python stack every few ms: where a stall was spent (``--why``).
+    It needs the GIL to look, so a stall inside C code that holds the GIL is seen at its end."""
+
+    def __init__(self, after_ms: float = 25.0) -> None:
+        import threading
+
+        self.after = after_ms / 1000.0
+        self.beat = time.monotonic()
+        self.samples: list[tuple[float, tuple[str, ...]]] = []
+        self._main = threading.main_thread().ident
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stall-sampler", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import traceback
+
+        while not self._stop.wait(0.004):
+            now = time.monotonic()
+            if now - self.beat > self.after:
+                frame = sys._current_frames().get(self._main)
+                if frame is not None:
+                    stack = tuple(f"{os.path.relpath(fs.filename)}:{fs.lineno} {fs.name}"
+                                  for fs in traceback.extract_stack(frame)[-6:])
+                    self.samples.append((now, stack))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+    def where(self, t0: float, t1: float) -> list[tuple[str, ...]]:
+        return [st for t, st in self.samples if t0 <= t <= t1]
+
+
+def measure(app, window, seconds: float, frames: bool = True, sampler: StallSampler | None = None) -> dict:
     """Frames painted per second, stalls (ms) and the mean render scale over ``seconds`` of real time
     (``frames=False``: ask for no frames of its own, so the studio draws only what it asks for itself,
-    and nothing at all when nothing plays: the stalls of a studio doing nothing)."""
-    from PySide6.QtCore import QElapsedTimer, QTimer
+    and nothing at all when nothing plays: the stalls of a studio doing nothing). ``intervals`` are
+    the (monotonic start, end) of each stall over 10 ms, for comparison with the canary's."""
+    from PySide6.QtCore import QTimer
 
     view = window.view
     stalls: list[float] = []
-    clock = QElapsedTimer()
-    clock.start()
-    last = [clock.nsecsElapsed()]
+    intervals: list[tuple[float, float]] = []
+    last = [time.monotonic()]
 
     def tick():
-        now = clock.nsecsElapsed()
-        stalls.append(max(0.0, (now - last[0]) / 1e6 - 5.0))
+        now = time.monotonic()
+        late = max(0.0, (now - last[0]) * 1000.0 - 5.0)
+        stalls.append(late)
+        if late > 10.0 and len(stalls) > 5:
+            intervals.append((now - late / 1000.0, now))
         last[0] = now
+        if sampler is not None:
+            sampler.beat = now
 
     probe = QTimer()
     probe.setInterval(5)
@@ -103,6 +165,8 @@ def measure(app, window, seconds: float, frames: bool = True) -> dict:
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         app.processEvents()
+        if sampler is not None:
+            sampler.beat = time.monotonic()  # the loop came back: the GUI thread is alive
         time.sleep(0.0005)  # a real event loop sleeps when idle; this one must not spin the core
     dt = time.perf_counter() - t0
     probe.stop()
@@ -110,7 +174,7 @@ def measure(app, window, seconds: float, frames: bool = True) -> dict:
     view.frame_drawn.disconnect(on_drawn)
     s = sorted(stalls[5:]) or [0.0]
     return {"fps": shown[0] / dt, "stall": s[-1], "p99": s[int(0.99 * (len(s) - 1))],
-            "window": (m0, time.monotonic()),
+            "window": (m0, time.monotonic()), "intervals": intervals,
             "scale": float(np.mean(scales)) if scales else 0.0,
             "render_ms": float(np.median(render_ms)) if render_ms else 0.0}
 
@@ -182,7 +246,7 @@ def settings_table(settings: list[tuple[str, float, float]]) -> str:
                  ["renderer setting", "wall ms / frame", "CPU ms / frame"])
 
 
-def main() -> int:
+def main(why: bool = False) -> int:
     from PySide6.QtWidgets import QApplication
 
     app = QApplication.instance() or QApplication(sys.argv[:1])
@@ -209,7 +273,7 @@ def main() -> int:
     def run(label: str, seconds: float, policy: bool = False, paced: bool = False) -> None:
         if policy:
             if not demo or not window.play_checkpoint(demo):
-                rows.append([label, "not measured: the demo checkpoint did not load"] + [""] * 6)
+                rows.append([label, "not measured: the demo checkpoint did not load"] + [""] * 7)
                 return
             t0 = time.perf_counter()
             while time.perf_counter() - t0 < 1.0:  # the first steps warm torch up
@@ -219,21 +283,38 @@ def main() -> int:
         modes = ((None, "adaptive, paced by the studio"),) if paced else ((None, "adaptive"), (1.0, "full size"))
         for scale, name in modes:
             view.set_render_scale(scale)
-            m = measure(app, window, seconds, frames=not paced)
+            m = measure(app, window, seconds, frames=not paced, sampler=sampler)
             rows.append([label, name, f"{m['fps']:.1f}", f"{m['scale'] * SIZE[0]:.0f}x{m['scale'] * SIZE[1]:.0f}",
                          f"{m['render_ms']:.1f}", f"{m['stall']:.0f}", f"{m['p99']:.0f}",
-                         f"{canary.longest(*m['window']):.0f}"])
+                         f"{canary.longest(*m['window']):.0f}", f"{own(m, f'{label}, {name}'):.0f}"])
         view.set_render_scale(None)
         if policy:
             window.stop_policy()
             load_default_clip(window)
 
+    def own(m: dict, what: str) -> float:
+        """The studio's own longest stall in a measurement; with --why, where the worst were spent."""
+        mine = own_stalls(m["intervals"], canary.late_intervals(*m["window"]))
+        if why:
+            for (s0, s1), ms in sorted(zip(m["intervals"], mine), key=lambda p: -p[1])[:3]:
+                if ms < 20:
+                    break
+                print(f"[{what}] stall {1000 * (s1 - s0):.0f} ms, {ms:.0f} ms of it the studio's own; GUI thread:")
+                seen: dict = {}
+                for st in sampler.where(s0, s1 + 0.01):
+                    seen[st] = seen.get(st, 0) + 1
+                for st, n in sorted(seen.items(), key=lambda p: -p[1])[:2]:
+                    print(f"  {n} sample(s):\n    " + "\n    ".join(st))
+        return max(mine, default=0.0)
+
     canary = Canary()
+    sampler = StallSampler() if why else None
     try:
         window.toggle_play()  # the clip paused: nothing moves, nothing is drawn
-        idle = measure(app, window, 5.0, frames=False)
+        idle = measure(app, window, 5.0, frames=False, sampler=sampler)
         rows.append(["nothing playing (this machine's floor)", "none", "0", "", "", f"{idle['stall']:.0f}",
-                     f"{idle['p99']:.0f}", f"{canary.longest(*idle['window']):.0f}"])
+                     f"{idle['p99']:.0f}", f"{canary.longest(*idle['window']):.0f}",
+                     f"{own(idle, 'nothing playing'):.0f}"])
         window.toggle_play()
         run("clip, no workers", 5.0)
         run("demo policy, no workers", 5.0, policy=True)
@@ -252,13 +333,15 @@ def main() -> int:
     finally:  # workers run in their own sessions: a failed measurement must not leave them training
         window.queue_panel.runner.shutdown(stop_workers=True)
         canary.stop()
+        if sampler is not None:
+            sampler.stop()
     gl = view.gl_info
     worker_nice = window.queue_panel.runner.by_kind["local"].nice
     window.close()
     load_end = os.getloadavg()
     body = table(rows, ["condition", "frames", "viewer frames/s (960x540)", "mean rendered size",
                         "render ms (median)", "longest stall (ms)", "99th pct stall (ms)",
-                        "canary's longest (ms)"])
+                        "canary's longest (ms)", "studio's own longest (ms)"])
     bare = {name: (w, c) for name, w, c in settings}
     full, half = bare["viewer default (lite floor and sky)"], bare["viewer default, 480x270"]
     body += (f"\n\nCeiling, MuJoCo's renderer alone in the same run (render + read back, no Qt): "
@@ -276,7 +359,10 @@ def main() -> int:
              "take CPU from software GL, and the virtual machine itself sometimes is not scheduled (see the "
              "\"nothing playing\" row), so numbers vary from run to run. The canary is a bare Python process "
              "(no Qt, no GL, nice 0) that sleeps 5 ms at a time; its longest lateness in the same seconds is the "
-             "stall the machine gives any process, whatever the studio does. The studio freezes its long-lived "
+             "stall the machine gives any process, whatever the studio does. The studio's own longest stall is each "
+             "stall less the time in it during which the canary was not running either (bench.bench_studio.own_stalls): "
+             "the part no process on this machine would have escaped is taken out, what is left the studio caused. "
+             "The studio freezes its long-lived "
              "objects out of the garbage collector's full walks (app/heap.py: ~360k objects, 100-280 ms a walk)."
              "\n\n"
              "MuJoCo's renderer alone by setting (960x540 unless named; median of interleaved rounds). CPU ms is "
@@ -302,5 +388,16 @@ def print_renderer_settings() -> int:
     return 0
 
 
+def cli(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m bench.bench_studio", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--renderer", action="store_true", help="only the renderer-by-setting table, printed")
+    ap.add_argument("--why", action="store_true",
+                    help="sample the GUI thread's stack during stalls and print where the worst were spent")
+    args = ap.parse_args(argv)
+    return print_renderer_settings() if args.renderer else main(why=args.why)
+
+
 if __name__ == "__main__":
-    sys.exit(print_renderer_settings() if "--renderer" in sys.argv[1:] else main())
+    sys.exit(cli())

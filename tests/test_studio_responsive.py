@@ -8,8 +8,10 @@ itself (193-343 ms stalls measured at 960x540 on this 2-core machine under load)
 """
 from __future__ import annotations
 
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,9 +96,51 @@ def test_policy_stepper_runs_steps_off_the_calling_thread(run):
         assert stepper.step_now().step == 3
         assert ran_on and threading.get_ident() not in ran_on
         assert s1.losses is not None and s1.body_heat is not None  # reward and heat were computed there
+        if sys.platform.startswith("linux"):  # the stepping thread yields to the one that shows the steps
+            from core.thread_priority import HELPER_THREAD_NICE, thread_nice
+
+            assert thread_nice(stepper.native_id) == min(19, thread_nice() + HELPER_THREAD_NICE)
     finally:
         stepper.stop()
         player.close()
+
+
+def test_a_stall_is_blamed_on_the_studio_only_for_the_time_a_bare_process_ran():
+    from bench.bench_studio import own_stalls
+
+    machine = [(1.00, 1.03), (1.02, 1.05), (2.0, 2.1)]  # overlapping spans count once
+    stalls = [(0.99, 1.06), (1.5, 1.56), (2.02, 2.08), (3.0, 3.0)]
+    np.testing.assert_allclose(own_stalls(stalls, machine), [20.0, 60.0, 0.0, 0.0], atol=1e-9)
+    assert own_stalls(stalls, []) == pytest.approx([70.0, 60.0, 60.0, 0.0])
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice values are Linux's")
+def test_the_render_thread_and_its_rasterizer_threads_run_below_the_caller():
+    import mujoco
+
+    from core.thread_priority import HELPER_THREAD_NICE, thread_nice
+    from viewers.frame_renderer import FrameRequest
+    from viewers.offscreen import TRACK, scene_model
+    from viewers.render_thread import RenderThread
+
+    def tasks() -> dict[int, str]:
+        return {int(t.name): (t / "comm").read_text().strip() for t in Path("/proc/self/task").iterdir()}
+
+    before = set(tasks())
+    m = scene_model()
+    rt = RenderThread(lambda frame: None)
+    try:
+        req = FrameRequest(0, m, m.qpos0.copy(), TRACK.camera(np.zeros(3)), mujoco.MjvOption(), 160, 90)
+        frame = rt.render_now(req)
+        assert frame.pixels is not None, frame.error
+        lowered = min(19, thread_nice() + HELPER_THREAD_NICE)
+        assert thread_nice(rt.native_id) == lowered
+        made = {tid: name for tid, name in tasks().items() if tid not in before}
+        assert rt.native_id in made and len(made) > 1, made  # its GL context made worker threads of its own
+        # every thread the renderer made runs lowered (Mesa puts its shader-cache thread lower still, 19)
+        assert {name: thread_nice(tid) >= lowered for tid, name in made.items()} == {n: True for n in made.values()}
+    finally:
+        rt.stop()
 
 
 # --- GL -----------------------------------------------------------------------------------------

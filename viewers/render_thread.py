@@ -15,6 +15,7 @@ import threading
 import weakref
 from typing import Callable
 
+from core.thread_priority import lower_current_thread
 from viewers.frame_renderer import Frame, FrameRequest, SceneRenderer
 
 _live: "weakref.WeakSet[RenderThread]" = weakref.WeakSet()
@@ -55,6 +56,7 @@ class RenderThread:
         self._urgent: list[_Waiter] = []
         self._stopping = False
         self._busy = False
+        self.native_id: int | None = None  # the OS thread's id, once it runs
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         _live.add(self)
         self._thread.start()
@@ -92,6 +94,8 @@ class RenderThread:
             self._thread.join(timeout)
 
     def _run(self) -> None:
+        self.native_id = threading.get_native_id()
+        lower_current_thread()  # before the GL context exists: its rasterizer threads inherit this
         renderer = SceneRenderer()
         registered = False
         try:
