@@ -7,6 +7,7 @@
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
+#          nohup scripts/long_runs.sh style_long &   # the style prior bench part e judges with --style-prior
 #          scripts/long_runs.sh stand   # two 300-iteration balance checks (std 0.05 vs 0.02), minutes each
 #          scripts/long_runs.sh eval    # evaluate the newest checkpoint of each policy run so far,
 #                                       # then regenerate docs/results.md (safe while they train)
@@ -37,7 +38,8 @@ case "${1:-}" in
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     prior_long) prior locomotion_holdout_cpu ;;
+    style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|walk|walk_baselines|prior_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|walk|walk_baselines|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
