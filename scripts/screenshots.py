@@ -4,9 +4,9 @@
 Shots: the first run (a fresh window playing the embedded demo policy, chosen in the checkpoint
 browser, with live SDS plots); the prior editor composing the demo prior's styles by body group
 with preview samples; the main window playing DeepMimic's walk; the training queue with finished, running and
-failed jobs (smoke workers, real processes); a tiny trained policy played with live reward plots,
-heat colouring and its task marker; the same policy with the ghost of its run's reference clip
-(the walk); that policy and one trained for steering side by side. Everything is written to a temporary runs
+failed jobs (smoke workers, real processes); the embedded walk-imitation policy played with live
+reward plots and heat colouring; the same policy with the ghost of its reference clip (the walk);
+two tiny runs (target speed, steering) side by side. Everything is written to a temporary runs
 folder and settings file, never the user's.
 """
 from __future__ import annotations
@@ -148,8 +148,11 @@ def main() -> int:
     w.checkpoints.set_root(run.parent)
     w.docks["Checkpoints"].raise_()
     w.checkpoints.tree.expandAll()
-    w.play_checkpoint(str(ckpt / "iter_000006.safetensors"))
-    wait(app, 4.0)
+    from core.jobs.run_dir import RunDir
+
+    walk = str(RunDir(DEMO_RUNS / "imitation_walk").latest_checkpoint())  # a trained policy: heat means something
+    w.play_checkpoint(walk)
+    wait(app, 5.0)
     w.plots.loss_plot.redraw()
     w.plots.reward_plot.redraw()
     wait(app, 0.3)
@@ -157,7 +160,7 @@ def main() -> int:
 
     # --- the ghost of the run's reference clip, from the episode's start --------------------------
     w.ghost.toggle_action.trigger()  # with a policy playing: the run's first reference clip
-    w.play_checkpoint(str(ckpt / "iter_000006.safetensors"))
+    w.play_checkpoint(walk)
     wait(app, 1.2)
     w.toggle_play()
     w.plots.loss_plot.redraw()

@@ -41,6 +41,28 @@ def test_demo_policy_plays_with_the_demo_prior_from_any_folder(tmp_path, monkeyp
     assert all(s.r_smp is not None and 0 < s.r_smp <= 1 for s in samples[-3:])
 
 
+def test_walk_demo_walks_from_its_embedded_reference_clip(tmp_path, monkeypatch):
+    """The first demo a fresh studio plays is the walk imitation policy, started from reference
+    states of the walk clip that ships in the pybullet wheel, so it plays without the shared
+    corpus; it walks forward and stays up."""
+    from app.policy_player import PolicyPlayer
+    from core.jobs.run_dir import RunDir
+
+    monkeypatch.setenv("SMP_DATA_DIR", str(tmp_path / "no-corpus"))
+    monkeypatch.chdir(tmp_path)
+    player = PolicyPlayer(RunDir(DEMO / "runs" / "imitation_walk").latest_checkpoint())
+    try:
+        assert player.task == "imitation" and player.reward is not None, player.note
+        start = player.qpos()[:3].copy()
+        samples = [player.step() for _ in range(90)]  # 3 s
+        end = player.qpos()[:3]
+        assert min(float(s.qpos[2]) for s in samples) > 0.6  # the pelvis never drops: no fall
+        assert np.linalg.norm(end[:2] - start[:2]) > 1.5  # walked (~0.9 m/s), not stood
+        assert all(s.r_smp is not None and 0 < s.r_smp <= 1 for s in samples[-5:])
+    finally:
+        player.close()
+
+
 def test_readme_and_guide_commands_work_as_written():
     """Every ```sh command of the README and the user guide, run in a scratch copy of the project
     as a user without the shared corpus would (scripts/check_docs.py); long ones must be running
@@ -62,7 +84,7 @@ def test_fresh_studio_offers_the_demo_and_plays_it_on_one_click(qtbot, tmp_path)
     qtbot.addWidget(w)
     w.checkpoints.set_root(tmp_path / "runs")
     top = w.checkpoints.tree.topLevelItem(0)
-    assert top.text(0) == "demo/target_speed" and top.isExpanded()
+    assert top.text(0) == "demo/imitation_walk" and top.isExpanded()  # the walking one comes first
     assert w.checkpoints.tree.currentItem() is top.child(0)
     w.resize(1200, 800)
     w.show()
@@ -95,7 +117,7 @@ def test_run_command_opens_the_studio_playing_the_demo(tmp_path):
     r = subprocess.run([str(ROOT / "scripts" / "run"), "studio", "--play", "demo", "--quit-after", "8",
                         "--screenshot", str(shot)], capture_output=True, text=True, timeout=240, cwd=tmp_path, env=env)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert "playing" in r.stdout and "demo/runs/target_speed" in r.stdout and "error" not in r.stderr.lower()
+    assert "playing" in r.stdout and "demo/runs/imitation_walk" in r.stdout and "error" not in r.stderr.lower()
     img = np.asarray(Image.open(shot).convert("RGB"), dtype=float)
     assert img.shape[0] > 400 and img.shape[1] > 600 and img.std() > 20  # a drawn window, not a blank one
 

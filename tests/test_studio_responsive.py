@@ -59,6 +59,18 @@ def test_stream_plot_pages_its_x_window_and_keeps_its_y_range(qtbot):
     assert p.getPlotItem().viewRange()[1][1] > 5.0
 
 
+def test_stream_plot_labels_small_values_as_they_are(qtbot):
+    """Rewards of ~1e-3 are labelled in their own units, not rescaled under a "(x0.001)" axis title."""
+    from viewers.plots import StreamPlot
+
+    p = StreamPlot("t", capacity=50, y_label="reward", redraw_ms=0)
+    qtbot.addWidget(p)
+    for i in range(50):
+        p.append(step=i, r=1e-3 * (1 + np.sin(i / 4.0)))
+    left = p.getPlotItem().getAxis("left")
+    assert left.autoSIPrefixScale == 1.0 and "x0.001" not in left.labelString()
+
+
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("stepper_run")
@@ -136,8 +148,9 @@ def test_the_render_thread_and_its_rasterizer_threads_run_below_the_caller():
         lowered = min(19, thread_nice() + HELPER_THREAD_NICE)
         assert thread_nice(rt.native_id) == lowered
         made = {tid: name for tid, name in tasks().items() if tid not in before}
-        assert rt.native_id in made and len(made) > 1, made  # its GL context made worker threads of its own
-        # every thread the renderer made runs lowered (Mesa puts its shader-cache thread lower still, 19)
+        assert rt.native_id in made, made
+        # Every thread the renderer made runs lowered: the rasterizer's workers, when its context is the
+        # process's first (Mesa makes them once), and Mesa's shader-cache thread (which it puts at 19 itself).
         assert {name: thread_nice(tid) >= lowered for tid, name in made.items()} == {n: True for n in made.values()}
     finally:
         rt.stop()

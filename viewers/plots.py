@@ -109,6 +109,7 @@ class StreamPlot(pg.PlotWidget):
         self.legend = item.addLegend(offset=(-10, 10), labelTextColor="#333")
         for side in ("left", "bottom"):  # repainted from a pixmap until their ticks change
             item.getAxis(side).setCacheMode(QGraphicsItem.CacheMode.DeviceCoordinateCache)
+            item.getAxis(side).enableAutoSIPrefix(False)  # a reward of 0.6 reads 0.6, not "600 (x0.001)"
         item.enableAutoRange(x=False, y=False)
         self._x0: float | None = None  # left end of the shown x window (capacity steps wide)
         self._y: tuple[float, float] | None = None  # the shown y range
