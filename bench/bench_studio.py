@@ -84,10 +84,17 @@ def own_stalls(stalls: list[tuple[float, float]], machine: list[tuple[float, flo
     return out
 
 
+def threading_main() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
 class StallSampler:
     """A watchdog thread that, while the GUI thread's heartbeat is late by more than ``after_ms``,
     samples the GUI thread's Python stack every few ms: where a stall was spent (``--why``).
-    It needs the GIL to look, so a stall inside C code that holds the GIL is seen at its end."""
+    It needs the GIL to look, so a stall inside C code that holds the GIL is seen at its end.
+    It also times the GUI thread's garbage collections (``gc.callbacks``)."""
 
     def __init__(self, after_ms: float = 25.0) -> None:
         import threading
@@ -95,7 +102,12 @@ class StallSampler:
         self.after = after_ms / 1000.0
         self.beat = time.monotonic()
         self.samples: list[tuple[float, tuple[str, ...]]] = []
+        self.collections: list[tuple[float, float, int, int]] = []  # (start, end, generation, collected)
+        self._gc_t0 = 0.0
         self._main = threading.main_thread().ident
+        import gc
+
+        gc.callbacks.append(self._on_gc)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="stall-sampler", daemon=True)
         self._thread.start()
@@ -115,6 +127,22 @@ class StallSampler:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(1.0)
+        import gc
+
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._gc_t0 = time.monotonic()
+        elif threading_main() and info.get("generation") is not None:
+            t1 = time.monotonic()
+            if t1 - self._gc_t0 > 0.005:
+                self.collections.append((self._gc_t0, t1, int(info["generation"]), int(info.get("collected", 0))))
+
+    def gc_in(self, t0: float, t1: float) -> list[tuple[float, int]]:
+        """(ms, generation) of each garbage collection over 5 ms on the GUI thread between t0 and t1."""
+        return [((b - a) * 1000.0, g) for a, b, g, _ in self.collections if b >= t0 and a <= t1]
 
     def where(self, t0: float, t1: float) -> list[tuple[str, ...]]:
         return [st for t, st in self.samples if t0 <= t <= t1]
@@ -299,7 +327,9 @@ def main(why: bool = False) -> int:
             for (s0, s1), ms in sorted(zip(m["intervals"], mine), key=lambda p: -p[1])[:3]:
                 if ms < 20:
                     break
-                print(f"[{what}] stall {1000 * (s1 - s0):.0f} ms, {ms:.0f} ms of it the studio's own; GUI thread:")
+                gcs = ", ".join(f"gen {g} {d:.0f} ms" for d, g in sampler.gc_in(s0, s1))
+                print(f"[{what}] stall {1000 * (s1 - s0):.0f} ms, {ms:.0f} ms of it the studio's own"
+                      + (f"; garbage collections in it: {gcs}" if gcs else "") + "; GUI thread:")
                 seen: dict = {}
                 for st in sampler.where(s0, s1 + 0.01):
                     seen[st] = seen.get(st, 0) + 1
