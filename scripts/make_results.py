@@ -28,8 +28,10 @@ from core.jobs.run_dir import RunDir  # noqa: E402
 # (run name, what it is, metric key in eval.json, paper value, goal for this project)
 EXPERIMENTS = [
     ("target_speed_cpu", "Target speed, walk-jog-run prior (SMP)", "normalized_task_return", 0.918, ">= 0.85"),
+    ("target_speed_kl_cpu", "Target speed, SMP, adaptive-KL actor rate", "normalized_task_return", 0.918, ""),
     ("target_speed_no_prior", "Target speed, no prior", "normalized_task_return", 0.905, ""),
     ("imitation_walk_cpu", "Walk imitation, clip prior (SMP)", "dtw_position_error", 0.030, "<= 0.05 m"),
+    ("imitation_run_cpu", "Run imitation, clip prior (SMP)", "dtw_position_error", 0.067, ""),
     ("imitation_run", "Run imitation (SMP)", "dtw_position_error", 0.067, ""),
     ("ablation_run_single_timestep", "Run imitation, single random timestep", "dtw_position_error", 0.062, ""),
     ("steering", "Steering, locomotion prior (SMP)", "normalized_task_return", 0.914, ""),
