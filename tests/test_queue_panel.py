@@ -36,6 +36,9 @@ def cell(panel, row, col):
 def test_job_runs_with_progress_and_log(qtbot, panel):
     job = panel.add_job(smoke(8))
     assert cell(panel, 0, 1) == "queued" and panel.selected_job() is job
+    qtbot.waitUntil(lambda: "nothing logged yet" in panel.log.placeholderText() or bool(panel.log.toPlainText()),
+                    timeout=5000)
+    assert "Select a job" not in panel.log.placeholderText()  # a selected job's empty log says so
     qtbot.waitUntil(lambda: job.status == "running", timeout=10000)
     qtbot.waitUntil(lambda: panel.runner.progress(job).iteration >= 2, timeout=20000)
     assert "/8" in cell(panel, 0, 2)
@@ -43,6 +46,8 @@ def test_job_runs_with_progress_and_log(qtbot, panel):
     assert cell(panel, 0, 2) == "8/8 (100%)"
     qtbot.waitUntil(lambda: "iteration 8" in panel.log.toPlainText(), timeout=5000)
     assert panel.retry_button.isEnabled() and not panel.pause_button.isEnabled()
+    panel.table.clearSelection()
+    qtbot.waitUntil(lambda: panel.log.placeholderText() == "Select a job to follow its log", timeout=5000)
 
 
 def test_killed_worker_shows_failed_and_the_gui_answers(qtbot, panel):

@@ -26,6 +26,7 @@ from core.jobs.local_runner import LocalRunner
 from core.jobs.queue import ACTIVE, DONE, Job, JobQueue, JobSpec
 
 POLL_MS = 500
+NO_JOB_HINT = "Select a job to follow its log"
 COLUMNS = ("Job", "Status", "Progress", "ETA", "Message", "Runner")
 MESSAGE_COLUMN, RUNNER_COLUMN = 4, 5
 
@@ -117,7 +118,7 @@ class QueuePanel(QWidget):
         self.log = QPlainTextEdit()
         self.log.setReadOnly(True)
         self.log.setFont(QFont("monospace", 8))
-        self.log.setPlaceholderText("Select a job to follow its log")
+        self.log.setPlaceholderText(NO_JOB_HINT)
 
         self.add_button = QPushButton("Add job…")
         self.run_box = QCheckBox("Run queue")
@@ -271,6 +272,11 @@ class QueuePanel(QWidget):
         text = self.runner.log_text(job) if job is not None else ""
         if job is not None and job.message and job.status == "failed":
             text = (text + "\n\n" if text else "") + "FAILED: " + job.message
+        hint = (NO_JOB_HINT if job is None else
+                f"{job.spec.label()}: {job.status}, nothing logged yet" if job.status in ("running", "queued", "paused")
+                else f"{job.spec.label()}: {job.status}, no log")
+        if hint != self.log.placeholderText():
+            self.log.setPlaceholderText(hint)  # an empty log of a selected job says so, not "select a job"
         if text != self.log.toPlainText():
             self.log.setPlainText(text)
             self.log.verticalScrollBar().setValue(self.log.verticalScrollBar().maximum())
