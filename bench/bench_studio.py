@@ -32,8 +32,12 @@ SIZE = (960, 540)
 
 # A process that only sleeps 5 ms at a time and prints (monotonic time, lateness ms) whenever a
 # wake-up comes more than 2 ms late: the machine's own stalls, for comparison with the GUI's.
+# With a CPU number as its argument it stays on that CPU: a virtual machine can stall one virtual
+# CPU while the other runs, and a stall of the GUI thread is the machine's only if its own CPU stalled.
 CANARY = """
-import sys, time
+import os, sys, time
+if len(sys.argv) > 1:
+    os.sched_setaffinity(0, {int(sys.argv[1])})
 while True:
     t = time.monotonic()
     time.sleep(0.005)
@@ -43,30 +47,56 @@ while True:
 """
 
 
-class Canary:
-    def __init__(self) -> None:
+class _CanaryProcess:
+    def __init__(self, cpu: int | None) -> None:
         import subprocess
 
         self.log = tempfile.NamedTemporaryFile("w+", suffix=".canary", delete=False)
-        self.proc = subprocess.Popen([sys.executable, "-c", CANARY], stdout=self.log)
+        self.proc = subprocess.Popen([sys.executable, "-c", CANARY] + ([str(cpu)] if cpu is not None else []),
+                                     stdout=self.log)
 
-    def _records(self, t0: float, t1: float) -> list[tuple[float, float]]:
+    def records(self, t0: float, t1: float) -> list[tuple[float, float]]:
         self.log.flush()
         return [(float(a), float(b)) for a, b in (line.split() for line in open(self.log.name) if line.strip())
                 if t0 <= float(a) <= t1 + 1.0]
-
-    def longest(self, t0: float, t1: float) -> float:
-        """The canary's longest lateness (ms) between monotonic times t0 and t1."""
-        return max((late for end, late in self._records(t0, t1) if end <= t1), default=0.0)
-
-    def late_intervals(self, t0: float, t1: float) -> list[tuple[float, float]]:
-        """Monotonic (start, end) of each span in which the canary was not running when it should have."""
-        return [(end - late / 1000.0, end) for end, late in self._records(t0, t1)]
 
     def stop(self) -> None:
         self.proc.kill()
         self.proc.wait()
         os.unlink(self.log.name)
+
+
+class Canary:
+    """One free canary process (its lateness is the table's canary column) and, where the CPUs can
+    be named (Linux), one pinned to each CPU this process may run on."""
+
+    def __init__(self) -> None:
+        self.free = _CanaryProcess(None)
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        self.pinned = {cpu: _CanaryProcess(cpu) for cpu in cpus} if len(cpus) > 1 else {}
+
+    def longest(self, t0: float, t1: float) -> float:
+        """The free canary's longest lateness (ms) between monotonic times t0 and t1."""
+        return max((late for end, late in self.free.records(t0, t1) if end <= t1), default=0.0)
+
+    def late_intervals(self, t0: float, t1: float, cpu: int | None = None) -> list[tuple[float, float]]:
+        """Monotonic (start, end) of each span in which a canary was not running when it should have:
+        the one pinned to ``cpu``, else the free one."""
+        c = self.pinned.get(cpu, self.free) if cpu is not None else self.free
+        return [(end - late / 1000.0, end) for end, late in c.records(t0, t1)]
+
+    def stop(self) -> None:
+        for c in (self.free, *self.pinned.values()):
+            c.stop()
+
+
+def current_cpu() -> int | None:
+    """The CPU the calling thread last ran on (Linux: /proc/thread-self/stat), else None."""
+    try:
+        with open("/proc/thread-self/stat") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[36])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def own_stalls(stalls: list[tuple[float, float]], machine: list[tuple[float, float]]) -> list[float]:
@@ -152,21 +182,24 @@ def measure(app, window, seconds: float, frames: bool = True, sampler: StallSamp
     """Frames painted per second, stalls (ms) and the mean render scale over ``seconds`` of real time
     (``frames=False``: ask for no frames of its own, so the studio draws only what it asks for itself,
     and nothing at all when nothing plays: the stalls of a studio doing nothing). ``intervals`` are
-    the (monotonic start, end) of each stall over 10 ms, for comparison with the canary's."""
+    the (monotonic start, end, CPU the GUI thread was last seen on) of each stall over 10 ms, for
+    comparison with the canaries'."""
     from PySide6.QtCore import QTimer
 
     view = window.view
     stalls: list[float] = []
-    intervals: list[tuple[float, float]] = []
+    intervals: list[tuple[float, float, int | None]] = []
     last = [time.monotonic()]
+    cpu = [current_cpu()]
 
     def tick():
         now = time.monotonic()
         late = max(0.0, (now - last[0]) * 1000.0 - 5.0)
         stalls.append(late)
         if late > 10.0 and len(stalls) > 5:
-            intervals.append((now - late / 1000.0, now))
+            intervals.append((now - late / 1000.0, now, cpu[0]))  # the CPU it was on when it stopped
         last[0] = now
+        cpu[0] = current_cpu()
         if sampler is not None:
             sampler.beat = now
 
@@ -322,9 +355,9 @@ def main(why: bool = False) -> int:
 
     def own(m: dict, what: str) -> float:
         """The studio's own longest stall in a measurement; with --why, where the worst were spent."""
-        mine = own_stalls(m["intervals"], canary.late_intervals(*m["window"]))
+        mine = [own_stalls([(s0, s1)], canary.late_intervals(*m["window"], cpu=c))[0] for s0, s1, c in m["intervals"]]
         if why:
-            for (s0, s1), ms in sorted(zip(m["intervals"], mine), key=lambda p: -p[1])[:3]:
+            for (s0, s1, _), ms in sorted(zip(m["intervals"], mine), key=lambda p: -p[1])[:3]:
                 if ms < 20:
                     break
                 gcs = ", ".join(f"gen {g} {d:.0f} ms" for d, g in sampler.gc_in(s0, s1))
@@ -390,8 +423,10 @@ def main(why: bool = False) -> int:
              "\"nothing playing\" row), so numbers vary from run to run. The canary is a bare Python process "
              "(no Qt, no GL, nice 0) that sleeps 5 ms at a time; its longest lateness in the same seconds is the "
              "stall the machine gives any process, whatever the studio does. The studio's own longest stall is each "
-             "stall less the time in it during which the canary was not running either (bench.bench_studio.own_stalls): "
-             "the part no process on this machine would have escaped is taken out, what is left the studio caused. "
+             "stall less the time in it during which a canary pinned to the CPU the GUI thread was on was not "
+             "running either (bench.bench_studio.own_stalls; the virtual machine sometimes stalls one of its CPUs "
+             "alone): the part no process on that CPU would have escaped is taken out, what is left the studio "
+             "caused. "
              "The studio freezes its long-lived "
              "objects out of the garbage collector's full walks (app/heap.py: ~360k objects, 100-280 ms a walk)."
              "\n\n"
