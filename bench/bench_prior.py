@@ -267,11 +267,17 @@ QUALITY_KEYS = ("skate_speed", "contact_fraction", "foot_pen_mean", "foot_pen_ma
                 "body_pen_max", "limit_violation_fraction", "limit_excess_mean")
 
 
+# Below this a measured value is treated as this (m): the goal is samples <= 2x max(real, floor). Clips
+# retargeted with their feet put on the floor penetrate ~1e-8 m on average, and a ratio to that says nothing.
+QUALITY_FLOORS = {"foot_pen_mean": 1e-3, "body_pen_mean": 1e-3}
+
+
 def _quality_rows(real: dict, samp: dict) -> list[list[str]]:
     goal = {"contact_fraction": "—", "foot_pen_max": "—", "body_pen_max": "—"}
     rows = []
     for k in QUALITY_KEYS:
-        r = samp[k] / real[k] if real[k] > 0 else (1.0 if samp[k] == 0 else float("inf"))
+        ref = max(real[k], QUALITY_FLOORS.get(k, 0.0))
+        r = samp[k] / ref if ref > 0 else (1.0 if samp[k] == 0 else float("inf"))
         ok = goal.get(k) or ("yes" if r <= 2.0 else "no")
         rows.append([k, _f(real[k], 4), _f(samp[k], 4), f"{r:.2f}x" if np.isfinite(r) else "∞", ok])
     return rows
@@ -321,7 +327,11 @@ def part_d(cmd: str, c: dict, n: int = 256) -> dict:
 
 
 # --- e: the style prior ---------------------------------------------------------------------
-def part_e(cmd: str, budget_s: float, threads: int, per_style: int = 64, reuse: bool = False) -> dict:
+def part_e(cmd: str, budget_s: float, threads: int, per_style: int = 64, reuse: bool = False,
+           style_prior: Path | None = None) -> dict:
+    """Style control and sample quality of a style prior: trained here for ``budget_s`` (the 20-minute
+    case), or, with ``style_prior``, one trained elsewhere for longer (scripts/long_runs.sh style_long),
+    recorded beside it."""
     import shutil
 
     from core.diffusion.sampling import sample_windows
@@ -334,7 +344,9 @@ def part_e(cmd: str, budget_s: float, threads: int, per_style: int = 64, reuse: 
     clf = train_from_dataset(ds, ClassifierConfig(threads=threads), library=lib)
     clf.save(WORK / "style_classifier.safetensors")
     out = WORK / "style_cpu"
-    if reuse:
+    if style_prior is not None:
+        prior, curve, wall = _reused(style_prior)
+    elif reuse:
         prior, curve, wall = _reused(out)
     else:
         shutil.rmtree(out, ignore_errors=True)
@@ -359,9 +371,12 @@ def part_e(cmd: str, budget_s: float, threads: int, per_style: int = 64, reuse: 
     qr, qs = window_quality(x[:: max(1, len(x) // 2048)], lib.spec), window_quality(allsamp, lib.spec)
     pick = lib.styles[:: max(1, len(lib.styles) // 6)][:6]
     sheet = _sheet([(f"{s} (classified {clf.classify(samples[s][:1])[0][0]})", samples[s][0], lib.spec) for s in pick],
-                   DOCS / "prior_samples_styles.png")
+                   DOCS / ("prior_samples_styles.png" if style_prior is None else "prior_samples_styles_long.png"))
+    trained = (f"{threads} thread(s), **{curve[-1]['step']} steps in {_minutes(wall)}**" if style_prior is None else
+               f"`{_shown(style_prior)}` (scripts/long_runs.sh style_long, resumed across sessions), "
+               f"**step {curve[-1]['step']}**")
     body = (f"Style-conditioned prior, CPU size (128x1), on styles_bandai.toml ({len(lib.clips)} clips, 15 styles), "
-            f"{threads} thread(s), **{curve[-1]['step']} steps in {_minutes(wall)}** (final held-out eval loss "
+            f"{trained} (final held-out eval loss "
             f"{_f(curve[-1]['eval_loss'], 4)}, first chunk {_f(curve[0]['eval_loss'], 4)}). {per_style} DDPM samples "
             "per style, judged by the style classifier (MLP, trained in the same run on real windows, validated on "
             "the time tail of every clip). Goal: mean accuracy ≥ 0.80 at CFG weight 1. "
@@ -370,8 +385,13 @@ def part_e(cmd: str, budget_s: float, threads: int, per_style: int = 64, reuse: 
             + table(rows, ["style", "real held-out acc.", "DDPM w=1", "DDPM w=2", "DDIM-10 w=1"])
             + "\n\nSample quality over all w=1 samples vs real Bandai windows:\n\n"
             + table(_quality_rows(qr, qs), ["metric", "real", "samples", "samples / real", "≤ 2x"])
-            + f"\n\nContact sheet: {sheet}.")
-    record("prior_style", "Motion prior: style control (Bandai, 15 styles)", body, cmd)
+            + f"\n\nMean penetrations are compared with max(real, {QUALITY_FLOORS['foot_pen_mean'] * 1000:g} mm): "
+            "the retargeted clips have their feet put on the floor and penetrate ~1e-8 m, so a ratio to that is "
+            f"meaningless.\n\nContact sheet: {sheet}.")
+    if style_prior is None:
+        record("prior_style", "Motion prior: style control (Bandai, 15 styles)", body, cmd)
+    else:
+        record("prior_style_long", "Motion prior: the long-trained style prior (Bandai, 15 styles)", body, cmd)
     return {"mean_acc_w1": m1, "mean_acc_w2": m2, "real_val": mr}
 
 
@@ -436,6 +456,8 @@ def main() -> None:
     ap.add_argument("--style-budget-min", type=float, default=7.0, help="wall-clock training budget of part e")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reuse", action="store_true", help="part e: judge the style prior of an earlier run")
+    ap.add_argument("--style-prior", type=Path, default=None,
+                    help="part e: judge this style prior (e.g. runs/priors/styles_bandai_cpu) instead of training one")
     ap.add_argument("--prior", type=Path, default=ROOT / "runs" / "priors" / "locomotion_holdout_cpu",
                     help="part f: the prior to judge (trained without long_walk3)")
     a = ap.parse_args()
@@ -443,7 +465,8 @@ def main() -> None:
     WORK.mkdir(parents=True, exist_ok=True)
     cmd = f"python -m bench.bench_prior --parts {a.parts} --budget-min {a.budget_min:g} " \
           f"--style-budget-min {a.style_budget_min:g} --threads {a.threads}" + (" --reuse" if a.reuse else "") \
-          + (f" --prior {_shown(a.prior)}" if "f" in a.parts else "")
+          + (f" --prior {_shown(a.prior)}" if "f" in a.parts else "") \
+          + (f" --style-prior {_shown(a.style_prior)}" if a.style_prior is not None and "e" in a.parts else "")
     if "a" in a.parts:
         print(part_a(cmd), flush=True)
     if "b" in a.parts:
@@ -458,7 +481,7 @@ def main() -> None:
     if "d" in a.parts:
         part_d(cmd, c)
     if "e" in a.parts:
-        part_e(cmd, a.style_budget_min * 60, a.threads, reuse=a.reuse)
+        part_e(cmd, a.style_budget_min * 60, a.threads, reuse=a.reuse, style_prior=a.style_prior)
     if "f" in a.parts:
         part_f(cmd, a.prior)
 
