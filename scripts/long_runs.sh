@@ -5,6 +5,7 @@
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
 #          nohup scripts/long_runs.sh speed_kl &     # target speed with an adaptive-KL actor rate
 #          nohup scripts/long_runs.sh run &      # run imitation, to the walk run's evaluated budget (1500 iterations)
+#          nohup scripts/long_runs.sh run_single &   # (g): the same with one random timestep per window
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
@@ -37,11 +38,12 @@ case "${1:-}" in
     speed_kl) prior walk_jog_run_cpu && policy target_speed_kl_cpu ;;
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
     run) prior clip_run_cpu && policy imitation_run_cpu iterations=1500 ;;
+    run_single) prior clip_run_cpu && policy imitation_run_single_cpu iterations=1500 ;;
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     prior_long) prior locomotion_holdout_cpu ;;
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|walk|run|walk_baselines|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|walk|run|run_single|walk_baselines|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
