@@ -178,19 +178,15 @@ class StallSampler:
         return [st for t, st in self.samples if t0 <= t <= t1]
 
 
-def measure(app, window, seconds: float, frames: bool = True, sampler: StallSampler | None = None) -> dict:
-    """Frames painted per second, stalls (ms) and the mean render scale over ``seconds`` of real time
-    (``frames=False``: ask for no frames of its own, so the studio draws only what it asks for itself,
-    and nothing at all when nothing plays: the stalls of a studio doing nothing). ``intervals`` are
-    the (monotonic start, end, CPU the GUI thread was last seen on) of each stall over 10 ms, for
-    comparison with the canaries'."""
+def probe_stalls(app, seconds: float, sampler: StallSampler | None = None) -> dict:
+    """Run the event loop for ``seconds`` with a 5 ms QTimer on it: its lateness is a stall (ms).
+    ``intervals`` are the (monotonic start, end, CPU the GUI thread was last seen on) of each stall
+    over 10 ms, for comparison with the canaries'."""
     from PySide6.QtCore import QTimer
 
-    view = window.view
     stalls: list[float] = []
     intervals: list[tuple[float, float, int | None]] = []
-    last = [time.monotonic()]
-    cpu = [current_cpu()]
+    last, cpu = [time.monotonic()], [current_cpu()]
 
     def tick():
         now = time.monotonic()
@@ -206,6 +202,26 @@ def measure(app, window, seconds: float, frames: bool = True, sampler: StallSamp
     probe = QTimer()
     probe.setInterval(5)
     probe.timeout.connect(tick)
+    probe.start()
+    m0, t0 = time.monotonic(), time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        app.processEvents()
+        if sampler is not None:
+            sampler.beat = time.monotonic()  # the loop came back: the GUI thread is alive
+        time.sleep(0.0005)  # a real event loop sleeps when idle; this one must not spin the core
+    dt = time.perf_counter() - t0
+    probe.stop()
+    s = sorted(stalls[5:]) or [0.0]
+    return {"stall": s[-1], "p99": s[int(0.99 * (len(s) - 1))], "window": (m0, time.monotonic()),
+            "intervals": intervals, "seconds": dt}
+
+
+def measure(app, window, seconds: float, frames: bool = True, sampler: StallSampler | None = None) -> dict:
+    """Frames painted per second, stalls (:func:`probe_stalls`) and the mean render scale over
+    ``seconds`` of real time (``frames=False``: ask for no frames of its own, so the studio draws
+    only what it asks for itself, and nothing at all when nothing plays: the stalls of a studio
+    doing nothing)."""
+    view = window.view
     shown, scales, render_ms = [0], [], []
 
     def on_shown():
@@ -219,25 +235,13 @@ def measure(app, window, seconds: float, frames: bool = True, sampler: StallSamp
 
     view.frame_shown.connect(on_shown)
     view.frame_drawn.connect(on_drawn)
-    probe.start()
     if frames:
         view.request_frame()
-    m0 = time.monotonic()
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        app.processEvents()
-        if sampler is not None:
-            sampler.beat = time.monotonic()  # the loop came back: the GUI thread is alive
-        time.sleep(0.0005)  # a real event loop sleeps when idle; this one must not spin the core
-    dt = time.perf_counter() - t0
-    probe.stop()
+    m = probe_stalls(app, seconds, sampler)
     view.frame_shown.disconnect(on_shown)
     view.frame_drawn.disconnect(on_drawn)
-    s = sorted(stalls[5:]) or [0.0]
-    return {"fps": shown[0] / dt, "stall": s[-1], "p99": s[int(0.99 * (len(s) - 1))],
-            "window": (m0, time.monotonic()), "intervals": intervals,
-            "scale": float(np.mean(scales)) if scales else 0.0,
-            "render_ms": float(np.median(render_ms)) if render_ms else 0.0}
+    return m | {"fps": shown[0] / m["seconds"], "scale": float(np.mean(scales)) if scales else 0.0,
+                "render_ms": float(np.median(render_ms)) if render_ms else 0.0}
 
 
 def _frame_costs(renderer, req, seconds: float) -> tuple[float, float]:
@@ -302,6 +306,55 @@ def renderer_settings(model, seconds: float = 0.6, rounds: int = 3) -> list[tupl
     return [(k, float(np.median(wall[k])), float(np.median(cpu[k]))) for k in cases]
 
 
+def bare_qt_baseline(seconds: float = 10.0) -> dict:
+    """The same stall probe in a separate, bare Qt process: one 1400x900 label window repainted
+    every 16 ms (a playing view's rate), nothing else: what Qt alone gets from this machine."""
+    import json
+    import subprocess
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, "-m", "bench.bench_studio", "--bare-qt", str(seconds)], cwd=root, env=env,
+                         capture_output=True, text=True, timeout=seconds + 120)
+    if out.returncode != 0:
+        raise RuntimeError(f"the bare Qt baseline failed: {out.stderr[-500:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _bare_qt(seconds: float) -> int:
+    """``--bare-qt SECONDS`` (internal): run the bare-window baseline and print its row as JSON."""
+    import json
+
+    from PySide6.QtCore import QTimer
+    from PySide6.QtWidgets import QApplication, QLabel
+
+    app = QApplication(sys.argv[:1])
+    label = QLabel("bare")
+    label.resize(1400, 900)
+    label.show()
+    frames = [0]
+
+    def repaint():
+        frames[0] += 1
+        label.setText(f"frame {frames[0]}")
+
+    timer = QTimer()
+    timer.setInterval(16)
+    timer.timeout.connect(repaint)
+    timer.start()
+
+    canary = Canary()
+    try:
+        time.sleep(0.5)
+        m = probe_stalls(app, seconds)
+        mine = [own_stalls([(s0, s1)], canary.late_intervals(*m["window"], cpu=c))[0] for s0, s1, c in m["intervals"]]
+        print(json.dumps({"stall": m["stall"], "p99": m["p99"], "canary": canary.longest(*m["window"]),
+                          "own": max(mine, default=0.0), "fps": frames[0] / seconds}))
+    finally:
+        canary.stop()
+    return 0
+
+
 def settings_table(settings: list[tuple[str, float, float]]) -> str:
     return table([[name, f"{w:.1f}", f"{c:.1f}"] for name, w, c in settings],
                  ["renderer setting", "wall ms / frame", "CPU ms / frame"])
@@ -315,6 +368,7 @@ def main(why: bool = False) -> int:
     from core.jobs.queue import JobSpec
 
     load_start = os.getloadavg()
+    bare = bare_qt_baseline()  # first, before the studio's own threads exist
     root = tempfile.mkdtemp(prefix="smp-bench-studio-")
     window = make_window(root=root, max_concurrent=2)
     window.resize(1400, 900)
@@ -375,6 +429,9 @@ def main(why: bool = False) -> int:
     try:
         window.toggle_play()  # the clip paused: nothing moves, nothing is drawn
         idle = measure(app, window, 5.0, frames=False, sampler=sampler)
+        rows.append(["baseline: a bare Qt label window repainted at 60 Hz (another process, no studio)", "none",
+                     "0", "", "", f"{bare['stall']:.0f}", f"{bare['p99']:.0f}", f"{bare['canary']:.0f}",
+                     f"{bare['own']:.0f}"])
         rows.append(["nothing playing (this machine's floor)", "none", "0", "", "", f"{idle['stall']:.0f}",
                      f"{idle['p99']:.0f}", f"{canary.longest(*idle['window']):.0f}",
                      f"{own(idle, 'nothing playing'):.0f}"])
@@ -411,7 +468,9 @@ def main(why: bool = False) -> int:
              f"{full[0]:.1f} ms at 960x540 ({1000 / full[0]:.0f} frames/s), {half[0]:.1f} ms at 480x270 "
              f"({1000 / half[0]:.0f} frames/s), on {gl}. The viewer renders on its own thread and the GUI "
              "thread only paints finished images; a stall is the lateness of a 5 ms QTimer. Goals: >= 60 "
-             "frames/s, longest stall <= 50 ms with two workers. Rows not marked paced ask for each frame as soon as "
+             "frames/s, longest stall <= 50 ms with two workers. The first row is the baseline measured in the same "
+             "run: the same probe in a separate bare Qt process whose one window (a label) is repainted every 16 ms, "
+             "no studio, no GL, no torch: the stalls any Qt window gets from this machine. Rows not marked paced ask for each frame as soon as "
              "the one before arrives (the renderer's capacity, and a stress test: the rasterizer keeps both cores "
              "busy); paced rows draw only what the studio asks for, as when a person uses it. "
              "\"adaptive\" renders smaller while the picture "
@@ -458,9 +517,12 @@ def cli(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m bench.bench_studio", description=__doc__.split("\n\n")[0])
     ap.add_argument("--renderer", action="store_true", help="only the renderer-by-setting table, printed")
+    ap.add_argument("--bare-qt", type=float, metavar="SECONDS", help=argparse.SUPPRESS)
     ap.add_argument("--why", action="store_true",
                     help="sample the GUI thread's stack during stalls and print where the worst were spent")
     args = ap.parse_args(argv)
+    if args.bare_qt:
+        return _bare_qt(args.bare_qt)
     return print_renderer_settings() if args.renderer else main(why=args.why)
 
 
