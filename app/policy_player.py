@@ -158,11 +158,13 @@ class PolicyPlayer:
         self.episode_steps = 0 if done else self.episode_steps + 1
         losses, r_smp, heat = None, None, None
         if self.reward is not None:
-            out = self.reward(info["windows"], update=False)
+            w = info["windows"]
+            res = self.reward.residuals(w) if self.heat else None  # one denoiser pass for reward and heat
+            out = self.reward(w, update=False, losses=None if res is None else res.mean(axis=(2, 3)))
             losses = tuple(float(v) for v in out.losses[0])
             r_smp = float(out.rewards[0])
-            if self.heat:
-                heat = self.reward.body_heat(info["windows"], self.env.spec)[0]
+            if res is not None:
+                heat = self.reward.body_heat(w, self.env.spec, residuals=res)[0]
         r_task = float(r[0])
         total = self.cfg.prior_weight * (r_smp or 0.0) + self.cfg.task_weight * r_task
         return PlaybackSample(self._computed, self.env.qpos(0), losses, r_smp, r_task, float(total), done, heat,

@@ -28,6 +28,32 @@ def test_residuals_average_to_the_losses():
     torch.testing.assert_close(res.mean(dim=(2, 3)), L, rtol=1e-5, atol=1e-6)
 
 
+def test_one_residual_pass_gives_the_reward_and_the_heat_of_two():
+    """Playback scores each step once: the residuals of one pass give the same reward as the
+    reward's own pass and the same heat as body_heat's own pass, on the same noise draw."""
+    spec = humanoid()
+    p = _prior()
+    calls = [0]
+    eps = p.eps_fn()
+
+    def counted(x_t, t):
+        calls[0] += 1
+        return eps(x_t, t)
+
+    x = np.random.default_rng(0).normal(size=(4, 10, 114))
+    one, two = SMPReward(p, eps_fn=counted, seed=3), SMPReward(p, eps_fn=counted, seed=3)
+    res = one.residuals(x)
+    assert calls[0] == 1 and res.shape == (4, 3, 10, 114)
+    r1 = one(x, update=False, losses=res.mean(axis=(2, 3)))
+    h1 = one.body_heat(x, spec, residuals=res)
+    assert calls[0] == 1  # neither needed another pass
+    r2 = two(x, update=False)
+    np.testing.assert_allclose(r1.losses, r2.losses, rtol=1e-5)
+    np.testing.assert_allclose(r1.rewards, r2.rewards, rtol=1e-5)
+    two.generator.manual_seed(3)  # body_heat's own pass on the same draw
+    np.testing.assert_allclose(h1, two.body_heat(x, spec), rtol=1e-5)
+
+
 def test_body_heat_points_at_the_disturbed_body():
     """With the exact denoiser of a point-mass prior at 0 (eps_hat = x_t / sqrt(1 - abar)),
     the residual is sqrt(abar / (1 - abar)) * x0 channel by channel, so only a disturbed

@@ -90,6 +90,14 @@ def test_policy_stepper_runs_steps_off_the_calling_thread(run):
         return compute()
 
     player.compute_step = recording_compute  # the real step, noting which thread ran it
+    passes = [0]
+    eps = player.reward.eps_fn
+
+    def counted_eps(x_t, t):
+        passes[0] += 1
+        return eps(x_t, t)
+
+    player.reward.eps_fn = counted_eps
     stepper = PolicyStepper(player)
     try:
         assert stepper.poll() is None and not stepper.busy  # nothing asked for yet
@@ -108,6 +116,7 @@ def test_policy_stepper_runs_steps_off_the_calling_thread(run):
         assert stepper.step_now().step == 3
         assert ran_on and threading.get_ident() not in ran_on
         assert s1.losses is not None and s1.body_heat is not None  # reward and heat were computed there
+        assert passes[0] == player._computed == 3  # one denoiser pass a step gives both
         if sys.platform.startswith("linux"):  # the stepping thread yields to the one that shows the steps
             from core.thread_priority import HELPER_THREAD_NICE, thread_nice
 

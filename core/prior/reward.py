@@ -86,14 +86,21 @@ class SMPReward:
             self.record(L[finite])
         return RewardOutput(rewards=r, losses=L, normalized=norm)
 
-    def body_heat(self, windows, spec) -> np.ndarray:
-        """Per-body disagreement of the prior, ``(B, num_bodies)``: each body's channels' squared
-        ε error over the window and the ensemble timesteps, divided by the running mean loss of
-        each timestep. About 1 where the body moves as the prior expects, higher where not."""
+    def residuals(self, windows) -> np.ndarray:
+        """Squared ε error per timestep and channel, ``(B, K, W, C)``, one denoiser pass (fp32): its
+        mean over the last two axes is :meth:`losses`, so one pass can give the reward (``losses=``)
+        and :meth:`body_heat` (``residuals=``) together."""
         from core.diffusion.sds import sds_residuals
 
         x = self.prior.normalize(self._check(windows))
-        res = sds_residuals(self.prior, x, self.timesteps, eps_fn=self.eps_fn, generator=self.generator).numpy()
+        return sds_residuals(self.prior, x, self.timesteps, eps_fn=self.eps_fn, generator=self.generator).numpy()
+
+    def body_heat(self, windows, spec, residuals: np.ndarray | None = None) -> np.ndarray:
+        """Per-body disagreement of the prior, ``(B, num_bodies)``: each body's channels' squared
+        ε error over the window and the ensemble timesteps, divided by the running mean loss of
+        each timestep. About 1 where the body moves as the prior expects, higher where not.
+        ``residuals`` (from :meth:`residuals` of the same windows) skips the denoiser pass."""
+        res = self.residuals(windows) if residuals is None else np.asarray(residuals)
         res = res / np.maximum(self.mu, 1e-4)[None, :, None, None]
         per_channel = res.mean(axis=(1, 2))  # (B, C)
         return np.stack([per_channel[:, idx].mean(axis=1) for idx in self.prior.layout.body_channels(spec)], axis=1)
