@@ -9,12 +9,13 @@ the default adaptive resolution (frames rendered smaller while the picture moves
 full-size frame when it stops) and frames always at full size; a clip playing, and the embedded
 demo policy playing (env, SMP reward, heat and live plots); with no workers and with two. The
 ceiling: MuJoCo's renderer alone (render and read back, no Qt, no other work) at the same sizes,
-measured in the same run, and the stalls of the studio doing nothing (on this virtual machine even an
-idle Qt event loop is sometimes not scheduled for 50-200 ms, so that row is the floor of the stall column).
-Beside each row, a canary: a bare Python process (no Qt, no GL, nice 0) sleeping 5 ms at a time, whose
-lateness over the same seconds says how much of a stall the machine itself causes.
+measured in the same run, and two stall baselines: a separate bare Qt process repainting one label
+window at 60 Hz (what any Qt window gets from this machine) and the studio doing nothing. Beside each
+row, canaries: bare Python processes (no Qt, no GL, nice 0; one free, one pinned to each CPU) sleeping
+5 ms at a time; the free one's lateness says how much of a stall the machine itself causes, and the
+one on the GUI thread's CPU is taken out of each stall to give the studio's own share.
 Run: xvfb-run -a -s "-screen 0 1920x1080x24" python -m bench.bench_studio  (--renderer: only the renderer
-by setting, printed, nothing recorded)
+by setting, printed, nothing recorded; --why: where the worst stalls were spent)
 """
 from __future__ import annotations
 
@@ -84,6 +85,17 @@ class Canary:
         the one pinned to ``cpu``, else the free one."""
         c = self.pinned.get(cpu, self.free) if cpu is not None else self.free
         return [(end - late / 1000.0, end) for end, late in c.records(t0, t1)]
+
+    def own_stalls(self, m: dict) -> list[float]:
+        """For each stall of a measurement (``probe_stalls``), the ms of it the studio is to blame for:
+        the stall less the time the canary on the GUI thread's CPU was stalled too (each log read once)."""
+        by_cpu: dict = {}
+        out = []
+        for s0, s1, cpu in m["intervals"]:
+            if cpu not in by_cpu:
+                by_cpu[cpu] = self.late_intervals(*m["window"], cpu=cpu)
+            out.append(own_stalls([(s0, s1)], by_cpu[cpu])[0])
+        return out
 
     def stop(self) -> None:
         for c in (self.free, *self.pinned.values()):
@@ -347,7 +359,7 @@ def _bare_qt(seconds: float) -> int:
     try:
         time.sleep(0.5)
         m = probe_stalls(app, seconds)
-        mine = [own_stalls([(s0, s1)], canary.late_intervals(*m["window"], cpu=c))[0] for s0, s1, c in m["intervals"]]
+        mine = canary.own_stalls(m)
         print(json.dumps({"stall": m["stall"], "p99": m["p99"], "canary": canary.longest(*m["window"]),
                           "own": max(mine, default=0.0), "fps": frames[0] / seconds}))
     finally:
@@ -409,7 +421,7 @@ def main(why: bool = False) -> int:
 
     def own(m: dict, what: str) -> float:
         """The studio's own longest stall in a measurement; with --why, where the worst were spent."""
-        mine = [own_stalls([(s0, s1)], canary.late_intervals(*m["window"], cpu=c))[0] for s0, s1, c in m["intervals"]]
+        mine = canary.own_stalls(m)
         if why:
             for (s0, s1, _), ms in sorted(zip(m["intervals"], mine), key=lambda p: -p[1])[:3]:
                 if ms < 20:
