@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from bench.report import record, table
+from core.eval.separation import roc_auc as auc
 
 ROOT = Path(__file__).resolve().parent.parent
 DATASETS = ROOT / "resources" / "datasets"
@@ -143,14 +144,6 @@ def _toml_without(src: Path, drop: str, dst: Path) -> Path:
         lines.append("")
     dst.write_text("\n".join(lines))
     return dst
-
-
-def auc(neg: np.ndarray, pos: np.ndarray) -> float:
-    """ROC-AUC of scores where ``pos`` should be higher than ``neg`` (Mann-Whitney, ties count half)."""
-    neg, pos = np.sort(np.asarray(neg)), np.asarray(pos)
-    lo = np.searchsorted(neg, pos, "left")
-    hi = np.searchsorted(neg, pos, "right")
-    return float((lo + 0.5 * (hi - lo)).mean() / len(neg))
 
 
 def _budget_train(cfg, lib, budget_s: float, chunk: int, judge=None) -> tuple[object, list[dict], float]:
@@ -396,6 +389,18 @@ def part_e(cmd: str, budget_s: float, threads: int, per_style: int = 64, reuse: 
 
 
 # --- f: the full prior ----------------------------------------------------------------------
+def _block_table(prior, judged, donor) -> str:
+    from core.eval.inspect_prior import perturbed_sets
+    from core.eval.separation import BLOCKS, block_aucs, channel_share
+
+    sets = {k: v[::2] for k, v in perturbed_sets(judged, prior, donor_motion=donor, seed=0).items()}
+    real = sets.pop("real")
+    by_kind = block_aucs(prior, real, sets)
+    share = channel_share(prior)
+    head = ["perturbation"] + [f"{b} ({share[b]:.0%})" for b in BLOCKS] + ["all"]
+    return table([[k] + [_f(v[b], 2) for b in (*BLOCKS, "all")] for k, v in by_kind.items()], head)
+
+
 def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     from core.diffusion.checkpoint import load_prior
     from core.diffusion.sampling import sample_windows
@@ -416,6 +421,7 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     kinds = [k[4:-1] for k in row if k.startswith("auc[")]
     auc_rows = [[k, _f(row[f"auc[{k}]"], 3), _f(row.get(f"moving[{k}]"), 3),
                  "yes" if row[f"auc[{k}]"] >= 0.95 else "no"] for k in kinds]
+    block_table = _block_table(prior, judged, donor)
     tds = Path(tempfile.mkdtemp(prefix="bench_prior_")) / "locomotion_without_long_walk3.toml"
     lib = load_library(_toml_without(DATASETS / "locomotion.toml", "long_walk3", tds))
     x, _, _ = lib.windows()
@@ -440,6 +446,10 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
             "in the others the walker stands or turns on the spot, where five frozen frames change little.\n\n"
             + table(auc_rows, ["perturbation", "AUC, all windows", f"AUC, windows moving >= {MOVING} m/s",
                                ">= 0.95"])
+            + "\n\nWhere the loss sees each perturbation: the AUC of each feature block's own share of the "
+            "ensemble loss (its channels only; the header gives its share of a frame's channels, i.e. its weight "
+            "in the loss). 'all' is the ensemble loss (on another noise draw, so it can differ from the table "
+            "above in the third digit).\n\n" + block_table
             + f"\n\n{n} DDPM samples (50 steps, {time.perf_counter() - t0:.1f} s) vs real training windows "
             "(goal: each metric <= 2x real):\n\n"
             + table(_quality_rows(qr, qs), ["metric", "real", "samples", "samples / real", "≤ 2x"])

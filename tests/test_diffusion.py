@@ -19,6 +19,7 @@ from core.diffusion.schedule import NoiseSchedule
 from core.diffusion.sds import sds_losses
 from core.diffusion.train import TrainConfig, prepare_windows, train_prior
 from core.errors import ConfigError, DataError, MismatchError
+from core.eval.separation import roc_auc
 from core.files import SaveError
 
 torch.set_num_threads(2)
@@ -215,23 +216,42 @@ def test_sds_losses_shape_and_determinism(tiny):
 
 
 # --- the learning test ----------------------------------------------------------------------
-def roc_auc(pos: np.ndarray, neg: np.ndarray) -> float:
-    """P(a negative scores higher than a positive), ties counted half (Mann-Whitney U)."""
-    s = np.concatenate([pos, neg])
-    order = s.argsort(kind="mergesort")
-    ranks = np.empty(len(s))
-    ranks[order] = np.arange(1, len(s) + 1)
-    for v in np.unique(s):  # average ranks of ties
-        m = s == v
-        if m.sum() > 1:
-            ranks[m] = ranks[m].mean()
-    return float((ranks[len(pos):].sum() - len(neg) * (len(neg) + 1) / 2) / (len(pos) * len(neg)))
-
-
 def test_roc_auc():
     assert roc_auc(np.array([0.0, 1.0]), np.array([2.0, 3.0])) == 1.0
     assert roc_auc(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == 0.0
     assert roc_auc(np.array([1.0]), np.array([1.0])) == 0.5
+    # Against the pairwise definition, with ties (rounded scores).
+    rng = np.random.default_rng(3)
+    neg, pos = rng.normal(size=40).round(1), (rng.normal(size=30) + 0.7).round(1)
+    pairs = (pos[:, None] > neg[None]).mean() + 0.5 * (pos[:, None] == neg[None]).mean()
+    assert roc_auc(neg, pos) == pytest.approx(pairs, abs=1e-12)
+    with pytest.raises(ValueError, match="both sides"):
+        roc_auc(np.array([]), pos)
+
+
+def test_block_losses_partition_the_ensemble_loss():
+    """The feature blocks tile a frame's channels, so their losses weighted by their channel share
+    add up to the ensemble loss, which is the SDS loss of the same noise draw."""
+    from core.diffusion.prior import Prior
+    from core.diffusion.sds import sds_residuals
+    from core.eval.separation import BLOCKS, block_losses, channel_share
+    from core.character.humanoid import humanoid
+    from core.motion.features import FeatureNormalizer, feature_layout
+
+    layout = feature_layout(humanoid())
+    torch.manual_seed(0)
+    net = Denoiser(DenoiserConfig(width=32, layers=1, heads=2, channels=layout.per_frame)).eval()
+    prior = Prior(net, FeatureNormalizer(np.zeros(layout.per_frame), np.ones(layout.per_frame)), layout,
+                  NoiseSchedule(50))
+    x = np.random.default_rng(0).normal(size=(20, layout.window, layout.per_frame)).astype(np.float32)
+    got = block_losses(prior, x, seed=5)
+    share = channel_share(prior)
+    assert sum(share.values()) == pytest.approx(1.0)
+    np.testing.assert_allclose(sum(share[b] * got[b] for b in BLOCKS), got["all"], rtol=1e-5)
+    ref = sds_residuals(prior, torch.as_tensor(x), generator=torch.Generator().manual_seed(5))
+    np.testing.assert_allclose(got["all"], ref.mean(dim=(1, 2, 3)).numpy(), rtol=1e-5)
+    chunked = block_losses(prior, x, seed=5, chunk=7)  # chunks that do not divide the batch: other draws
+    assert chunked["all"].shape == (20,) and np.isfinite(chunked["all"]).all()
 
 
 LEARN_DATASET = """name = "walk_run_long12"
@@ -316,6 +336,13 @@ def test_small_prior_separates_real_from_perturbed(tmp_path, shared_data):
         assert aucs[k] >= 0.95, (k, aucs)
     # Timing errors need a longer-trained prior; this one must at least not prefer them to real motion.
     assert aucs["fast3x"] > 0.6, aucs
+    # The per-block breakdown: the freeze stops the root, and the root's own channels see it better
+    # than the whole loss, in which the frozen joints (easy to denoise) outweigh them.
+    from core.eval.separation import block_aucs
+    blocks = block_aucs(prior, real, {"other_root": fakes["other_root"], "frozen5": fakes["frozen5"]})
+    print("block AUC", {k: {b: round(a, 2) for b, a in v.items()} for k, v in blocks.items()})
+    assert blocks["other_root"]["all"] >= 0.95, blocks  # the same loss as above, another noise draw
+    assert blocks["frozen5"]["root_pos"] > blocks["frozen5"]["all"] + 0.1, blocks
 
     # The SMP reward on features read back from MuJoCo set to the clip's poses ranks real
     # motion above its perturbations just as well (the reward issue's check).
