@@ -4,8 +4,9 @@
 # where it stopped. Logs go to each run folder.
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
 #          nohup scripts/long_runs.sh speed_kl &     # target speed with an adaptive-KL actor rate
-#          nohup scripts/long_runs.sh speed_no_prior &   # (f): target speed without a prior, capped at the
-#                                       # SMP run's evaluated budget (2540 iterations)
+#          nohup scripts/long_runs.sh speed_baselines &   # (f): target speed without a prior, with AMP, then
+#                                       # AMP-frozen on its discriminator, each capped at the SMP run's evaluated
+#                                       # budget (2540 iterations)
 #          nohup scripts/long_runs.sh run &      # run imitation, to the walk run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh run_single &   # (g): the same with one random timestep per window
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
@@ -41,12 +42,14 @@ case "${1:-}" in
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
     run) prior clip_run_cpu && policy imitation_run_cpu iterations=1500 ;;
     run_single) prior clip_run_cpu && policy imitation_run_single_cpu iterations=1500 ;;
-    speed_no_prior) policy target_speed_no_prior_cpu iterations=2540 ;;
+    speed_baselines) policy target_speed_no_prior_cpu iterations=2540 &&
+        policy target_speed_amp_cpu iterations=2540 &&
+        policy target_speed_amp_frozen_cpu iterations=2540 ;;
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     prior_long) prior locomotion_holdout_cpu ;;
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_no_prior|walk|run|run_single|walk_baselines|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|run_single|walk_baselines|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
