@@ -11,6 +11,7 @@
 #          nohup scripts/long_runs.sh run_single &   # (g): the same with one random timestep per window
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
+#          nohup scripts/long_runs.sh steer &    # (b) steering with the locomotion prior, CPU sizes
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
 #          nohup scripts/long_runs.sh style_long &   # the style prior bench part e judges with --style-prior
 #          scripts/long_runs.sh stand   # two 300-iteration balance checks (std 0.05 vs 0.02), minutes each
@@ -47,9 +48,10 @@ case "${1:-}" in
         policy target_speed_amp_frozen_cpu iterations=2540 ;;
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
+    steer) prior locomotion_cpu && policy steering_cpu ;;
     prior_long) prior locomotion_holdout_cpu ;;
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|run_single|walk_baselines|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|run_single|walk_baselines|steer|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac

@@ -35,6 +35,7 @@ EXPERIMENTS = [
     ("imitation_run_single_cpu", "Run imitation, single random timestep (ablation g)", "dtw_position_error", 0.062, ""),
     ("imitation_run", "Run imitation (SMP)", "dtw_position_error", 0.067, ""),
     ("ablation_run_single_timestep", "Run imitation, single random timestep", "dtw_position_error", 0.062, ""),
+    ("steering_cpu", "Steering, locomotion prior (SMP, CPU sizes)", "normalized_task_return", 0.914, ""),
     ("steering", "Steering, locomotion prior (SMP)", "normalized_task_return", 0.914, ""),
     ("location", "Target location, locomotion prior (SMP)", "normalized_task_return", 0.793, ""),
     ("dodgeball", "Dodgeball, locomotion prior (SMP)", "normalized_task_return", 0.733, ""),
