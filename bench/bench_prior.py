@@ -418,9 +418,12 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     judged = next(c.motion for c in full.clips if "long_walk3" in c.source)
     donor = next(c.motion for c in full.clips if "run" in c.source)
     row = _held_out_judge(judged, donor, full.spec, moving=True)(prior)
+    # The same perturbations of a clip the prior was trained on: what it tells apart where it knows the motion.
+    seen = next(c.motion for c in full.clips if "long_walk1" in c.source)
+    seen_row = _held_out_judge(seen, donor, full.spec)(prior)
     kinds = [k[4:-1] for k in row if k.startswith("auc[")]
     auc_rows = [[k, _f(row[f"auc[{k}]"], 3), _f(row.get(f"moving[{k}]"), 3),
-                 "yes" if row[f"auc[{k}]"] >= 0.95 else "no"] for k in kinds]
+                 "yes" if row[f"auc[{k}]"] >= 0.95 else "no", _f(seen_row[f"auc[{k}]"], 3)] for k in kinds]
     block_table = _block_table(prior, judged, donor)
     tds = Path(tempfile.mkdtemp(prefix="bench_prior_")) / "locomotion_without_long_walk3.toml"
     lib = load_library(_toml_without(DATASETS / "locomotion.toml", "long_walk3", tds))
@@ -445,7 +448,14 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
             f"goal: only the {row['moving_fraction']:.0%} of windows in which the real clip moves at >= {MOVING} m/s; "
             "in the others the walker stands or turns on the spot, where five frozen frames change little.\n\n"
             + table(auc_rows, ["perturbation", "AUC, all windows", f"AUC, windows moving >= {MOVING} m/s",
-                               ">= 0.95"])
+                               ">= 0.95", "AUC on long_walk1 (a training clip)"])
+            + f"\n\nThe last column is the same test on long_walk1, which the prior was trained on. Real long_walk3 "
+            f"windows score {_f(row['long_walk3_loss'], 4)} (part c's loss), real long_walk1 windows "
+            f"{_f(seen_row['long_walk3_loss'], 4)}: to this prior an unseen walk is "
+            f"{row['long_walk3_loss'] / max(seen_row['long_walk3_loss'], 1e-9):.1f}x as far off as a seen one, and a "
+            "perturbation has to stand out from that. The prior tells perturbed from real where it knows the motion; "
+            f"what fails held out is how far it generalizes from {len(lib.clips)} clips "
+            f"({sum(c.motion.duration for c in lib.clips):.0f} s of walking, jogging and running, mirrors included)."
             + "\n\nWhere the loss sees each perturbation: the AUC of each feature block's own share of the "
             "ensemble loss (its channels only; the header gives its share of a frame's channels, i.e. its weight "
             "in the loss). 'all' is the ensemble loss (on another noise draw, so it can differ from the table "
