@@ -232,10 +232,10 @@ def test_roc_auc():
 def test_block_losses_partition_the_ensemble_loss():
     """The feature blocks tile a frame's channels, so their losses weighted by their channel share
     add up to the ensemble loss, which is the SDS loss of the same noise draw."""
+    from core.character.humanoid import humanoid
     from core.diffusion.prior import Prior
     from core.diffusion.sds import sds_residuals
     from core.eval.separation import BLOCKS, block_losses, channel_share
-    from core.character.humanoid import humanoid
     from core.motion.features import FeatureNormalizer, feature_layout
 
     layout = feature_layout(humanoid())
