@@ -79,6 +79,17 @@ def _prior_inspect(args: argparse.Namespace) -> int:
     return inspect_cmd(args.prior, args.motion, args.out, args.donor)
 
 
+def _prior_classifier(args: argparse.Namespace) -> int:
+    from core.eval.style_classifier import train_from_dataset
+
+    clf = train_from_dataset(args.dataset)
+    clf.save(args.out)
+    acc = clf.metrics.get("val_accuracy")
+    print(f"style classifier over {len(clf.styles)} styles ({', '.join(clf.styles)}) -> {args.out}"
+          + (f"; held-out accuracy {acc:.3f}" if isinstance(acc, float) else ""))
+    return 0
+
+
 def _train(args: argparse.Namespace) -> int:
     from core.rl.cli import train_main
 
@@ -88,7 +99,8 @@ def _train(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     from core.rl.cli import eval_main
 
-    return eval_main(args.run, checkpoint=args.checkpoint, episodes=args.episodes)
+    return eval_main(args.run, checkpoint=args.checkpoint, episodes=args.episodes,
+                     style_classifier=args.style_classifier, style=args.style)
 
 
 def _queue(args: argparse.Namespace) -> int:
@@ -174,6 +186,11 @@ def build_parser() -> argparse.ArgumentParser:
     ins.add_argument("--donor", help="another clip whose root motion is pasted in as one perturbation")
     ins.add_argument("--out", help="folder for the JSON and PNG (default: here)")
     ins.set_defaults(func=_prior_inspect)
+    cl = psub.add_parser("classifier", help="train a style classifier on a style-labelled dataset (judges style "
+                         "prior samples and styled policies: `eval --style-classifier`)")
+    cl.add_argument("--dataset", required=True, help="dataset file whose clips have 'style' labels")
+    cl.add_argument("--out", required=True, help="classifier file to write (.safetensors)")
+    cl.set_defaults(func=_prior_classifier)
     ex = psub.add_parser("export", help="a frozen copy for sharing: EMA weights only, no optimizer state")
     ex.add_argument("prior", help="prior checkpoint (folder or prior.safetensors)")
     ex.add_argument("--out", required=True, help="destination file or folder")
@@ -187,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("run", help="run folder")
     ev.add_argument("--checkpoint", default="best", help="'best', 'latest' or a checkpoint file")
     ev.add_argument("--episodes", type=int, default=32)
+    ev.add_argument("--style-classifier", metavar="FILE",
+                    help="a style classifier (`prior classifier`): also report the policy's style accuracy")
+    ev.add_argument("--style", help="the style to judge (default: the run's style, or its recipe's one style)")
     ev.set_defaults(func=_eval)
 
     studio = sub.add_parser("studio", help="open the studio window (the same as no command)")

@@ -126,3 +126,24 @@ def test_embedded_clips_are_named_without_a_path():
     assert "name        walk" in r.stdout and "smp_humanoid_v1" in r.stdout
     r = run("motion", "info", "embedded:humanoid3d_nope.txt")
     assert r.returncode != 0 and "humanoid3d_nope.txt" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_prior_classifier_trains_a_style_classifier_and_refuses_an_unlabelled_dataset(tmp_path):
+    """`prior classifier` writes the file `eval --style-classifier` reads; clips without styles: one line."""
+    ds = tmp_path / "styled.toml"
+    ds.write_text('name = "two styles"\n'
+                  '[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\nstyle = "strolling"\n'
+                  '[[clips]]\nfile = "embedded:humanoid3d_run.txt"\nstyle = "hurrying"\n')
+    out = tmp_path / "clf.safetensors"
+    r = run("prior", "classifier", "--dataset", str(ds), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "2 styles" in r.stdout and str(out) in r.stdout
+    from core.eval.style_classifier import StyleClassifier
+    assert sorted(StyleClassifier.load(out).styles) == ["hurrying", "strolling"]
+
+    plain = tmp_path / "plain.toml"
+    plain.write_text('name = "no styles"\n[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\n')
+    r = run("prior", "classifier", "--dataset", str(plain), "--out", str(tmp_path / "other.safetensors"))
+    assert r.returncode == 2 and r.stderr.startswith("error: ") and "plain.toml" in r.stderr
+    assert "style" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "other.safetensors").exists()

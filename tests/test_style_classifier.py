@@ -69,6 +69,23 @@ def test_classify_and_file_round_trip(clf, bandai, tmp_path):
     assert clf.accuracy(x[:20], s) == clf.accuracy(x[:20], [s] * 20)
 
 
+def test_style_report_reads_one_style(clf, bandai):
+    """The report a styled policy's evaluation writes: real windows of one style read as that style."""
+    lib, x, _, style = bandai
+    sad = x[style == lib.styles.index("sad")][::5]
+    rep = clf.style_report(sad, "sad")
+    assert rep["style"] == "sad" and rep["style_windows"] == len(sad)
+    assert rep["style_accuracy"] == pytest.approx(clf.accuracy(sad, "sad"))
+    assert rep["style_accuracy"] >= 0.9, rep
+    assert sum(rep["style_distribution"].values()) == pytest.approx(1.0)
+    assert rep["style_distribution"]["sad"] == rep["style_accuracy"]
+    assert clf.style_report(sad, "happy")["style_accuracy"] < 0.1  # the same windows judged as another style
+    with pytest.raises(ConfigError, match="unknown style 'zombie'"):
+        clf.style_report(sad, "zombie")
+    with pytest.raises(ValueError, match="no windows"):
+        clf.style_report(sad[:0], "sad")
+
+
 def test_bad_input_gives_clear_errors(clf, bandai, tmp_path):
     _, x, clip, style = bandai
     with pytest.raises(ValueError, match=r"\(N, 10, 114\).*\(4, 9, 114\)"):

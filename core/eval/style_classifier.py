@@ -140,6 +140,18 @@ class StyleClassifier:
         _, p = self.classify(w)
         return float((p.argmax(axis=1) == want).mean()) if len(w) else float("nan")
 
+    def style_report(self, windows, expected: str) -> dict:
+        """How a set of windows (e.g. a policy's motion) reads as ``expected``: the fraction classified
+        as it (``style_accuracy``), the fraction classified as each style and the number of windows."""
+        want = self.style_index(expected)
+        w = self._check(windows)
+        if len(w) == 0:
+            raise ValueError("no windows to classify")
+        _, p = self.classify(w)
+        counts = np.bincount(p.argmax(axis=1), minlength=len(self.styles)) / len(w)
+        return {"style": self.styles[want], "style_accuracy": float(counts[want]),
+                "style_distribution": {s: float(c) for s, c in zip(self.styles, counts)}, "style_windows": len(w)}
+
     # --- files ---------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
         path = Path(path)

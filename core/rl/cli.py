@@ -52,11 +52,13 @@ def train_main(config_path: str | Path | None, overrides: list[str] | dict | Non
     return 0
 
 
-def eval_main(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32) -> int:
+def eval_main(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32,
+              style_classifier: str | None = None, style: str | None = None) -> int:
     from core.rl.evaluate import evaluate
 
     try:
-        out = evaluate(run_dir, checkpoint=checkpoint, episodes=episodes)
+        out = evaluate(run_dir, checkpoint=checkpoint, episodes=episodes, style_classifier=style_classifier,
+                       style=style)
     except SMPError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

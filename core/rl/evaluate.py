@@ -10,7 +10,10 @@ fall earns nothing for the time it did not live. (The per-step mean over the ste
 does not punish falling, is reported beside it as ``task_reward_per_step``.) For tasks
 with a success test (getup, carry) it reports the fraction of episodes that end in success
 and the fraction that ever succeed. For imitation with a reference clip it reports the
-DTW-aligned body-position error (``core.rl.dtw``) of each env's first episode. Results go
+DTW-aligned body-position error (``core.rl.dtw``) of each env's first episode. Given a style
+classifier (``core.eval.style_classifier``), it reports the style accuracy: the fraction of the
+policy's feature windows (the windows the SMP reward scores, every ``STYLE_STRIDE`` steps, none
+that reaches back past a reset) that the classifier labels with the run's style. Results go
 to ``<run>/eval.json`` (atomic write).
 """
 from __future__ import annotations
@@ -22,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from core.errors import DataError
+from core.errors import ConfigError, DataError
 from core.files import atomic_write_text
 from core.jobs.run_dir import RunDir, dumps
 from core.rl.checkpoint import load_policy
@@ -41,6 +44,37 @@ def resolve_checkpoint(run: RunDir, which: str = "best") -> Path:
     if last is None:
         raise DataError(run.path, "the run has no checkpoints yet")
     return last
+
+
+STYLE_STRIDE = 3  # steps between the windows a style classifier judges (neighbours share 9 of 10 frames)
+
+
+def run_style(cfg: TrainerConfig) -> str | None:
+    """The style a run was trained towards: its ``style``, or the one style its recipe names; None
+    when it has none or its recipe names several (a composition has no single style to judge)."""
+    if cfg.style:
+        return cfg.style
+    if cfg.recipe:
+        from core.prior.recipe import Recipe, recipe_styles
+
+        styles = recipe_styles(Recipe.load(cfg.recipe).root)
+        return next(iter(styles)) if len(styles) == 1 else None
+    return None
+
+
+def _style_judge(cfg: TrainerConfig, classifier_path, style: str | None):
+    """The loaded classifier and the style to judge, checked before any episode runs."""
+    from core.eval.style_classifier import StyleClassifier
+
+    clf = StyleClassifier.load(classifier_path)
+    want = style or run_style(cfg)
+    if want is None:
+        raise ConfigError("the run was not trained towards one style (no 'style', and no recipe that names exactly "
+                          "one); pass the style to judge (--style)")
+    if want not in clf.styles:
+        raise DataError(classifier_path, f"the classifier does not know the style {want!r}; it knows: "
+                        f"{', '.join(clf.styles)}")
+    return clf, want
 
 
 def _reference_clip(cfg: TrainerConfig, spec):
@@ -63,13 +97,18 @@ def gsi_init(cfg: TrainerConfig, env, seed: int, size: int = 256):
 
 @denormals_flushed()
 def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, num_envs: int | None = None,
-             seed: int = 12345, max_steps: int | None = None, dtw_envs: int = 4, write: bool = True) -> dict:
+             seed: int = 12345, max_steps: int | None = None, dtw_envs: int = 4, write: bool = True,
+             style_classifier: str | Path | None = None, style: str | None = None) -> dict:
+    """Evaluate a run's checkpoint (see the module docstring); ``style_classifier`` (a saved
+    ``StyleClassifier``) adds the style accuracy for ``style`` (default: the run's own style)."""
     from core.rl.trainer import build_env, reference_init
 
     run = RunDir(run_dir)
     path = resolve_checkpoint(run, checkpoint)
     net, header = load_policy(path)
     cfg = TrainerConfig.from_dict(header["config"], str(path))
+    judge = _style_judge(cfg, style_classifier, style) if style_classifier is not None else None
+    styled: list[np.ndarray] = []
     torch.set_num_threads(cfg.torch_threads)
     n = int(num_envs or min(cfg.num_envs, episodes))
     env = build_env(cfg, num_envs=n, seed=seed)
@@ -91,7 +130,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     ep_return, ep_step_mean, ep_len, ep_success, ep_ever, ep_fall = [], [], [], [], [], []
     obs, _ = env.reset(seed=seed)
     try:
-        for _ in range(limit):
+        for step in range(limit):
             if (count >= per_env).all():
                 break
             with torch.no_grad():
@@ -99,6 +138,9 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
             obs, r, term, trunc, info = env.step(a)
             task_sum += r
             length += 1
+            if judge is not None and step % STYLE_STRIDE == 0:
+                full = (length >= env.history.window) & (count < per_env)  # windows within one episode
+                styled.append(info["windows"][full])
             ever |= info["success"]
             done = term | trunc
             for e in range(k_dtw):  # the first episode of the first envs (the last frame is lost to the reset)
@@ -136,6 +178,15 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
                 errs.append(tracking_error(np.stack(traj_pos[e]), np.stack(traj_rot[e]), *ref))
         out["dtw_position_error"] = float(np.mean(errs)) if errs else None
         out["dtw_position_error_per_env"] = errs
+    if judge is not None:
+        clf, want = judge
+        windows = np.concatenate(styled) if styled else np.zeros((0, clf.window, clf.channels), np.float32)
+        windows = windows[np.isfinite(windows).all(axis=(1, 2))]  # a blown-up simulation step has no style
+        if len(windows) == 0:
+            raise DataError(run.path, f"no episode lasted {env.history.window} steps, so there is no window "
+                            "of the policy's motion to judge its style by")
+        out |= clf.style_report(windows, want)
+        out["style_classifier"] = str(style_classifier)
     if write:
         atomic_write_text(run.path / "eval.json", json.dumps(json.loads(dumps(out)), indent=2))
     return out
