@@ -12,6 +12,8 @@
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh steer &    # (b) steering with the locomotion prior, CPU sizes
+#          nohup scripts/long_runs.sh style_walk &   # (e) a walk in the 'old' style by CFG on the style prior,
+#                                       # to the walk imitation's budget (2580 iterations), with its style accuracy
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
 #          nohup scripts/long_runs.sh style_long &   # the style prior bench part e judges with --style-prior
 #          scripts/long_runs.sh stand   # two 300-iteration balance checks (std 0.05 vs 0.02), minutes each
@@ -30,10 +32,21 @@ policy() {  # $1 = experiment name, then optional KEY=VALUE overrides for the tr
     $py main.py train --config resources/experiments/$1.toml "${@:2}" >>runs/train/$1/log.txt 2>&1 &&
         $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1
 }
+CLF=runs/classifiers/styles_bandai.safetensors   # judges the styled runs (runs/train/style_*)
+classifier() {  # the Bandai style classifier, once
+    [ -f $CLF ] || { mkdir -p "$(dirname $CLF)" &&
+        $py main.py prior classifier --dataset resources/datasets/styles_bandai.toml --out $CLF; }
+}
+styled_eval() {  # $1 = a styled run folder: its newest checkpoint with the style accuracy
+    classifier && $py main.py eval "$1" --checkpoint latest --style-classifier $CLF >>"$1/log.txt" 2>&1
+}
 evaluate() {  # the newest checkpoint of every policy run that has one
     for run in runs/train/*/; do
         [ -d "$run/checkpoints" ] || continue
-        $py main.py eval "$run" --checkpoint latest >>"$run/log.txt" 2>&1 && echo "evaluated $run"
+        case "$(basename "$run")" in
+            style_*) styled_eval "$run" && echo "evaluated $run (with style accuracy)" ;;
+            *) $py main.py eval "$run" --checkpoint latest >>"$run/log.txt" 2>&1 && echo "evaluated $run" ;;
+        esac
     done
     $py scripts/make_results.py
 }
@@ -49,9 +62,11 @@ case "${1:-}" in
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     steer) prior locomotion_cpu && policy steering_cpu ;;
+    style_walk) prior styles_bandai_cpu && policy style_old_walk_cpu iterations=2580 &&
+        styled_eval runs/train/style_old_walk_cpu ;;
     prior_long) prior locomotion_holdout_cpu ;;
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|run_single|walk_baselines|steer|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|run_single|walk_baselines|steer|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac

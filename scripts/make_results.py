@@ -36,6 +36,8 @@ EXPERIMENTS = [
     ("imitation_run", "Run imitation (SMP)", "dtw_position_error", 0.067, ""),
     ("ablation_run_single_timestep", "Run imitation, single random timestep", "dtw_position_error", 0.062, ""),
     ("steering_cpu", "Steering, locomotion prior (SMP, CPU sizes)", "normalized_task_return", 0.914, ""),
+    ("style_old_walk_cpu", "Walk in the 'old' style, CFG on the Bandai style prior (e; paper: 12 100STYLE "
+     "styles on target location)", "style_accuracy", 0.962, ""),
     ("steering", "Steering, locomotion prior (SMP)", "normalized_task_return", 0.914, ""),
     ("location", "Target location, locomotion prior (SMP)", "normalized_task_return", 0.793, ""),
     ("dodgeball", "Dodgeball, locomotion prior (SMP)", "normalized_task_return", 0.733, ""),
