@@ -109,24 +109,39 @@ def part_b(cmd: str) -> dict:
     rows, out = [], {}
     for name, (w, L) in SIZES.items():
         torch.manual_seed(0)
-        prior = Prior(Denoiser(DenoiserConfig(width=w, layers=L)).eval(), None, None, NoiseSchedule(50))
+        net = Denoiser(DenoiserConfig(width=w, layers=L)).eval()
+        prior = Prior(net, None, None, NoiseSchedule(50))
+        paths = {"network": lambda x, t: net(x, t, None), "folded": prior.eps_fn()}  # eps_fn folds
+        variants = [(path, bf16, chunk) for chunk in (4096, 256) for path in paths for bf16 in (False, True)]
+        for path, bf16, chunk in variants:  # warm-up
+            sds_losses(prior, xs[:512], eps_fn=paths[path], bf16=bf16, chunk=chunk)
         res = {}
-        for bf16 in (False, True):
-            sds_losses(prior, xs[:256], bf16=bf16)
-        for _ in range(2):
-            for bf16 in (False, True):
+        for _ in range(2):  # interleaved rounds, best of each
+            for v in variants:
+                path, bf16, chunk = v
                 t0 = time.perf_counter()
-                sds_losses(prior, xs, bf16=bf16)
-                res[bf16] = max(res.get(bf16, 0.0), 4096 / (time.perf_counter() - t0))
-        l32 = sds_losses(prior, xs, generator=torch.Generator().manual_seed(1))
-        l16 = sds_losses(prior, xs, generator=torch.Generator().manual_seed(1), bf16=True)
-        rel = float(((l16 - l32).abs() / l32.abs().clamp(min=1e-9)).mean())
-        out[name] = {"fp32": res[False], "bf16": res[True], "bf16_rel_err": rel}
-        rows.append([name, "fp32", f"{res[False]:,.0f}", "1.00x", "—"])
-        rows.append([name, "bf16 autocast", f"{res[True]:,.0f}", _ratio(res[True], res[False]), f"{rel:.1e}"])
-    body = table(rows, ["denoiser", "precision", "windows/s (4096 x 3 timesteps)", "vs fp32", "mean rel. loss diff"]) + \
-        "\n\nOne call = 4096 windows at timesteps (22, 15, 8) stacked into one 12,288-row forward; best of 2."
-    record("prior_sds_speed", "Motion prior: SDS inference, fp32 vs bf16", body, cmd)
+                sds_losses(prior, xs, eps_fn=paths[path], bf16=bf16, chunk=chunk)
+                res[v] = max(res.get(v, 0.0), 4096 / (time.perf_counter() - t0))
+        ref = sds_losses(prior, xs, eps_fn=paths["network"], generator=torch.Generator().manual_seed(1))
+        base = res[("network", False, 4096)]
+        out[name] = {}
+        for v in variants:
+            path, bf16, chunk = v
+            got = sds_losses(prior, xs, eps_fn=paths[path], bf16=bf16, chunk=chunk,
+                             generator=torch.Generator().manual_seed(1)) if chunk == 4096 else None
+            rel = float(((got - ref).abs() / ref.abs().clamp(min=1e-9)).mean()) if got is not None else None
+            out[name][f"{path} {'bf16' if bf16 else 'fp32'} {chunk}"] = res[v]
+            rows.append([name, path, "bf16 autocast" if bf16 else "fp32", f"{chunk:,}", f"{res[v]:,.0f}",
+                         _ratio(res[v], base), "—" if rel is None else ("0" if rel == 0 else f"{rel:.1e}")])
+    body = (table(rows, ["denoiser", "path", "precision", "chunk (windows)", "windows/s (4096 x 3 timesteps)",
+                         "vs the network, fp32, chunk 4,096", "mean rel. loss diff"])
+            + "\n\nOne call = 4096 windows at timesteps (22, 15, 8); a chunk's timesteps run stacked in one forward "
+            "(4,096: the reference's chunk; 256: the trainer's reward_chunk). 'network' calls the denoiser module; "
+            "'folded' is the inference path every prior uses without gradients (core/diffusion/folded.py: the "
+            "timestep's adaLN modulation, gates and 1x1 mixes folded into the linear weights, bf16 weights cast "
+            "once). Loss differences against the network in fp32 on the same noise (chunk 4,096). Untrained "
+            "weights, best of 2 interleaved rounds.")
+    record("prior_sds_speed", "Motion prior: SDS inference, the network vs the folded path, fp32 vs bf16", body, cmd)
     return out
 
 
@@ -420,7 +435,7 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     row = _held_out_judge(judged, donor, full.spec, moving=True)(prior)
     # The same perturbations of a clip the prior was trained on: what it tells apart where it knows the motion.
     seen = next(c.motion for c in full.clips if "long_walk1" in c.source)
-    seen_row = _held_out_judge(seen, donor, full.spec)(prior)
+    seen_row = _held_out_judge(seen, donor, full.spec)(prior)  # its "long_walk3_loss" is long_walk1's
     kinds = [k[4:-1] for k in row if k.startswith("auc[")]
     auc_rows = [[k, _f(row[f"auc[{k}]"], 3), _f(row.get(f"moving[{k}]"), 3),
                  "yes" if row[f"auc[{k}]"] >= 0.95 else "no", _f(seen_row[f"auc[{k}]"], 3)] for k in kinds]
@@ -451,8 +466,8 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
                                ">= 0.95", "AUC on long_walk1 (a training clip)"])
             + f"\n\nThe last column is the same test on long_walk1, which the prior was trained on. Real long_walk3 "
             f"windows score {_f(row['long_walk3_loss'], 4)} (part c's loss), real long_walk1 windows "
-            f"{_f(seen_row['long_walk3_loss'], 4)}: to this prior an unseen walk is "
-            f"{row['long_walk3_loss'] / max(seen_row['long_walk3_loss'], 1e-9):.1f}x as far off as a seen one, and a "
+            f"{_f(seen_row['long_walk3_loss'], 4)}: of two long walks from the same source, the unseen one scores "
+            f"{row['long_walk3_loss'] / max(seen_row['long_walk3_loss'], 1e-9):.1f}x the seen one, and a "
             "perturbation has to stand out from that. The prior tells perturbed from real where it knows the motion; "
             f"what fails held out is how far it generalizes from {len(lib.clips)} clips "
             f"({sum(c.motion.duration for c in lib.clips):.0f} s of walking, jogging and running, mirrors included)."

@@ -379,3 +379,37 @@ def test_shipped_prior_and_dataset_configs_parse():
         assert Path(c.dataset).is_file(), (p, c.dataset)
         load_dataset_file(c.dataset)
     assert len(load_dataset_file(DATASETS / "styles_bandai.toml")["clips"]) == 45
+
+
+def test_folded_inference_matches_the_network():
+    """The folded inference path (conditioning folded into the weights) is the same function as the
+    network: per timestep and style run, under CFG, under bf16 autocast, and after a weight changes."""
+    from core.diffusion.folded import MAX_RUNS, FoldedDenoiser, folded
+
+    torch.manual_seed(0)
+    for styles in (0, 3):
+        net = Denoiser(DenoiserConfig(width=32, layers=2, heads=4, num_styles=styles)).eval()
+        for p in net.parameters():  # trained-like scales: the modulation and gates are not ~0
+            p.data.add_(0.05 * torch.randn_like(p))
+        f = folded(net)
+        assert isinstance(f, FoldedDenoiser) and folded(net) is f
+        x = torch.randn(3 * 40, 10, 114)
+        t = torch.tensor([22, 15, 8]).repeat_interleave(40)
+        s = None if not styles else torch.cat([torch.full((60,), 1), torch.full((60,), styles)])  # CFG halves
+        with torch.no_grad():
+            ref = net(x, t, s)
+            np.testing.assert_allclose(f(x, t, s).numpy(), ref.numpy(), rtol=1e-4, atol=1e-5)
+            one = f(x[:5], torch.tensor(8), None if not styles else torch.full((5,), 2))  # a scalar t
+            np.testing.assert_allclose(one.numpy(), net(x[:5], torch.tensor(8), None if not styles else
+                                                        torch.full((5,), 2)).numpy(), rtol=1e-4, atol=1e-5)
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                plain16, fold16 = net(x, t, s).float(), f(x, t, s).float()
+            scale = ref.abs().max()
+            assert (fold16 - ref).abs().max() < 3 * max((plain16 - ref).abs().max(), 1e-3 * scale)
+            many = torch.arange(MAX_RUNS + 1).repeat_interleave(2)  # too many runs: the plain network
+            assert torch.equal(f(x[:len(many)], many), net(x[:len(many)], many))
+            net.blocks[0].attn.out.weight.add_(0.3)  # an in-place change makes a new fold
+            np.testing.assert_allclose(f(x, t, s).numpy(), net(x, t, s).numpy(), rtol=1e-4, atol=1e-5)
+        y = f(x[:4], t[:4], None if s is None else s[:4])  # with gradients on: the network itself
+        assert y.requires_grad
+    assert folded(torch.nn.Linear(2, 2)).__class__ is torch.nn.Linear  # not a Denoiser: as it is

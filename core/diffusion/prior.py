@@ -80,8 +80,11 @@ class Prior:
         """ε(x_t, t) for a style with classifier-free guidance: ε∅ + w·(ε_c − ε∅).
 
         ``style=None`` (or a prior without styles) gives the unconditional ε; w = 1 gives ε_c.
+        Without gradients it runs the folded inference path (``core.diffusion.folded``).
         """
-        net = self.denoiser
+        from core.diffusion.folded import folded
+
+        net = folded(self.denoiser)
         c = self.style_index(style)
         null = len(self.styles)
         if not self.styles:
