@@ -27,15 +27,18 @@ prior() {  # $1 = prior config name
     $py main.py prior train --config resources/priors/$1.toml --out runs/priors/$1 \
         --set progress_bar=false --set threads=1 >>runs/priors/$1/log.txt 2>&1
 }
-policy() {  # $1 = experiment name, then optional KEY=VALUE overrides for the trainer
+train_run() {  # $1 = experiment name, then optional KEY=VALUE overrides for the trainer
     mkdir -p runs/train/$1
-    $py main.py train --config resources/experiments/$1.toml "${@:2}" >>runs/train/$1/log.txt 2>&1 &&
-        $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1
+    $py main.py train --config resources/experiments/$1.toml "${@:2}" >>runs/train/$1/log.txt 2>&1
+}
+policy() {  # train_run, then evaluate the newest checkpoint
+    train_run "$@" && $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1
 }
 CLF=runs/classifiers/styles_bandai.safetensors   # judges the styled runs (runs/train/style_*)
 classifier() {  # the Bandai style classifier, once
     [ -f $CLF ] || { mkdir -p "$(dirname $CLF)" &&
-        $py main.py prior classifier --dataset resources/datasets/styles_bandai.toml --out $CLF; }
+        $py main.py prior classifier --dataset resources/datasets/styles_bandai.toml --out $CLF \
+            >>"$(dirname $CLF)/log.txt" 2>&1; }
 }
 styled_eval() {  # $1 = a styled run folder: its newest checkpoint with the style accuracy
     classifier && $py main.py eval "$1" --checkpoint latest --style-classifier $CLF >>"$1/log.txt" 2>&1
@@ -62,7 +65,7 @@ case "${1:-}" in
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     steer) prior locomotion_cpu && policy steering_cpu ;;
-    style_walk) prior styles_bandai_cpu && policy style_old_walk_cpu iterations=2580 &&
+    style_walk) prior styles_bandai_cpu && train_run style_old_walk_cpu iterations=2580 &&
         styled_eval runs/train/style_old_walk_cpu ;;
     prior_long) prior locomotion_holdout_cpu ;;
     style_long) prior styles_bandai_cpu ;;

@@ -147,3 +147,12 @@ def test_prior_classifier_trains_a_style_classifier_and_refuses_an_unlabelled_da
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "plain.toml" in r.stderr
     assert "style" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "other.safetensors").exists()
+    for body, says in (('[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\nstyle = "strolling"\n'
+                        '[[clips]]\nfile = "embedded:humanoid3d_run.txt"\n', "have none, the first: "),
+                       ('[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\nstyle = "strolling"\n',
+                        "at least two styles")):
+        part = tmp_path / "part.toml"
+        part.write_text('name = "part"\n' + body)
+        r = run("prior", "classifier", "--dataset", str(part), "--out", str(tmp_path / "other.safetensors"))
+        assert r.returncode == 2 and "part.toml" in r.stderr and says in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr

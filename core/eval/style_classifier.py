@@ -171,6 +171,9 @@ class StyleClassifier:
             data = path.read_bytes()
         except FileNotFoundError:
             raise DataError(path, "style classifier file not found") from None
+        except OSError as exc:  # a folder, no permission
+            raise DataError(path, f"cannot read the style classifier file ({exc.strerror or type(exc).__name__})") \
+                from None
         try:
             n = int.from_bytes(data[:8], "little")
             meta = json.loads(data[8:8 + n]).get("__metadata__", {}) if 0 < n < len(data) else {}
@@ -179,13 +182,17 @@ class StyleClassifier:
             raise DataError(path, f"not a safetensors file ({type(exc).__name__})") from None
         if meta.get("format") != FORMAT:
             raise DataError(path, f"format is {meta.get('format')!r}, expected {FORMAT!r} (a style classifier)")
-        h = json.loads(meta["header"])
-        known = {f.name for f in fields(ClassifierConfig)}
-        cfg = ClassifierConfig(**{k: v for k, v in h["config"].items() if k in known})
-        net = _mlp(int(h["window"]) * int(h["channels"]), cfg, len(h["styles"]))
-        net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        try:
+            h = json.loads(meta["header"])
+            known = {f.name for f in fields(ClassifierConfig)}
+            cfg = ClassifierConfig(**{k: v for k, v in h["config"].items() if k in known})
+            net = _mlp(int(h["window"]) * int(h["channels"]), cfg, len(h["styles"]))
+            net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+            norm = FeatureNormalizer(tensors["normalizer.mean"].numpy(), tensors["normalizer.std"].numpy())
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # a damaged or hand-edited file
+            raise DataError(path, f"the style classifier's header or weights are incomplete ({type(exc).__name__}: "
+                            f"{str(exc)[:120]})") from None
         net.eval()
-        norm = FeatureNormalizer(tensors["normalizer.mean"].numpy(), tensors["normalizer.std"].numpy())
         return cls(net, norm, list(h["styles"]), int(h["window"]), int(h["channels"]), cfg, h.get("metrics", {}))
 
 
@@ -251,5 +258,11 @@ def train_from_dataset(dataset: str | Path, cfg: ClassifierConfig | None = None,
     lib = library if library is not None else load_library(dataset)
     if not lib.styles:
         raise DataError(dataset, "the dataset's clips have no 'style' labels")
+    unlabelled = [c.source for c in lib.clips if not c.style]
+    if unlabelled:
+        raise DataError(dataset, f"every clip needs a 'style' to train a style classifier; {len(unlabelled)} "
+                        f"have none, the first: {unlabelled[0]}")
+    if len(lib.styles) < 2:
+        raise DataError(dataset, f"a style classifier needs at least two styles, the clips name only {lib.styles}")
     x, clip, style = lib.windows()
     return train_style_classifier(x, style, clip, lib.styles, cfg)

@@ -50,30 +50,34 @@ STYLE_STRIDE = 3  # steps between the windows a style classifier judges (neighbo
 
 
 def run_style(cfg: TrainerConfig) -> str | None:
-    """The style a run was trained towards: its ``style``, or the one style its recipe names; None
-    when it has none or its recipe names several (a composition has no single style to judge)."""
-    if cfg.style:
-        return cfg.style
+    """The style a run was trained towards: its recipe's, when the recipe is one whole-body style part
+    (training ignores ``style`` beside a recipe), else its ``style``; None for an unconditional run
+    or a composition (masked parts have no single style to judge)."""
     if cfg.recipe:
-        from core.prior.recipe import Recipe, recipe_styles
+        from core.prior.recipe import Recipe
 
-        styles = recipe_styles(Recipe.load(cfg.recipe).root)
-        return next(iter(styles)) if len(styles) == 1 else None
-    return None
+        root = Recipe.load(cfg.recipe).root
+        return root["style"] if root.get("kind") == "style" else None
+    return cfg.style or None
 
 
-def _style_judge(cfg: TrainerConfig, classifier_path, style: str | None):
+def _style_judge(cfg: TrainerConfig, checkpoint: Path, classifier_path, style: str | None, env):
     """The loaded classifier and the style to judge, checked before any episode runs."""
+    from core.errors import MismatchError
     from core.eval.style_classifier import StyleClassifier
 
     clf = StyleClassifier.load(classifier_path)
     want = style or run_style(cfg)
     if want is None:
-        raise ConfigError("the run was not trained towards one style (no 'style', and no recipe that names exactly "
-                          "one); pass the style to judge (--style)")
+        raise ConfigError(f"{checkpoint}: the run was not trained towards one style (no 'style', and no recipe "
+                          "that is one style part); pass the style to judge (--style)")
     if want not in clf.styles:
         raise DataError(classifier_path, f"the classifier does not know the style {want!r}; it knows: "
                         f"{', '.join(clf.styles)}")
+    shape = (env.history.window, env.history.num_features)
+    if (clf.window, clf.channels) != shape:
+        raise MismatchError(f"{classifier_path}: the classifier reads windows of {clf.window} x {clf.channels} "
+                            f"features, this run's character makes {shape[0]} x {shape[1]}")
     return clf, want
 
 
@@ -107,11 +111,17 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     path = resolve_checkpoint(run, checkpoint)
     net, header = load_policy(path)
     cfg = TrainerConfig.from_dict(header["config"], str(path))
-    judge = _style_judge(cfg, style_classifier, style) if style_classifier is not None else None
+    if style is not None and style_classifier is None:
+        raise ConfigError("a style to judge (--style) needs a style classifier (--style-classifier)")
     styled: list[np.ndarray] = []
     torch.set_num_threads(cfg.torch_threads)
     n = int(num_envs or min(cfg.num_envs, episodes))
     env = build_env(cfg, num_envs=n, seed=seed)
+    try:
+        judge = _style_judge(cfg, path, style_classifier, style, env) if style_classifier is not None else None
+    except BaseException:
+        env.close()
+        raise
     if cfg.state_init == "reference":
         env.state_init = reference_init(cfg, env)
     elif cfg.state_init == "gsi":  # start where training started: states sampled from the run's prior
@@ -139,7 +149,8 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
             task_sum += r
             length += 1
             if judge is not None and step % STYLE_STRIDE == 0:
-                full = (length >= env.history.window) & (count < per_env)  # windows within one episode
+                # windows within one episode, none holding a state replaced after a blow-up
+                full = (length >= env.history.window) & (count < per_env) & ~info["nonfinite"]
                 styled.append(info["windows"][full])
             ever |= info["success"]
             done = term | trunc
@@ -181,11 +192,10 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     if judge is not None:
         clf, want = judge
         windows = np.concatenate(styled) if styled else np.zeros((0, clf.window, clf.channels), np.float32)
-        windows = windows[np.isfinite(windows).all(axis=(1, 2))]  # a blown-up simulation step has no style
-        if len(windows) == 0:
-            raise DataError(run.path, f"no episode lasted {env.history.window} steps, so there is no window "
-                            "of the policy's motion to judge its style by")
-        out |= clf.style_report(windows, want)
+        if len(windows):
+            out |= clf.style_report(windows, want)
+        else:  # every episode ended within a window's length: nothing to judge, the rest still counts
+            out |= {"style": want, "style_accuracy": None, "style_distribution": None, "style_windows": 0}
         out["style_classifier"] = str(style_classifier)
     if write:
         atomic_write_text(run.path / "eval.json", json.dumps(json.loads(dumps(out)), indent=2))
