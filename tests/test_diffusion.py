@@ -413,3 +413,32 @@ def test_folded_inference_matches_the_network():
         y = f(x[:4], t[:4], None if s is None else s[:4])  # with gradients on: the network itself
         assert y.requires_grad
     assert folded(torch.nn.Linear(2, 2)).__class__ is torch.nn.Linear  # not a Denoiser: as it is
+
+
+def test_folded_inference_is_safe_from_two_threads():
+    """The trainer's reward thread and the main thread (GSI) may call one prior at once: each gets its own answer."""
+    import threading
+
+    from core.diffusion.folded import CACHE, folded
+
+    torch.manual_seed(1)
+    net = Denoiser(DenoiserConfig(width=32, layers=1, heads=2)).eval()
+    f = folded(net)
+    x = torch.randn(6, 10, 114)
+    with torch.no_grad():
+        want = {t: net(x, torch.tensor(t)) for t in range(2 * CACHE)}  # more timesteps than the cache holds
+    bad = []
+
+    def work(ts):
+        with torch.no_grad():
+            for _ in range(3):
+                for t in ts:
+                    if not torch.allclose(f(x, torch.tensor(t)), want[t], rtol=1e-4, atol=1e-5):
+                        bad.append(t)
+
+    threads = [threading.Thread(target=work, args=(list(range(k, 2 * CACHE, 2)),)) for k in (0, 1)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert not bad

@@ -20,6 +20,7 @@ timestep per row) go to the plain network, as does anything that needs gradients
 """
 from __future__ import annotations
 
+import threading
 import weakref
 from collections import OrderedDict
 
@@ -48,6 +49,7 @@ class FoldedDenoiser:
     def __init__(self, net: Denoiser) -> None:
         self._net = weakref.ref(net)  # the registry below is keyed weakly by the network
         self._folds: OrderedDict[tuple, dict] = OrderedDict()
+        self._lock = threading.Lock()  # the trainer's reward thread and a studio's stepper share a prior
 
     @property
     def net(self) -> Denoiser:
@@ -77,20 +79,29 @@ class FoldedDenoiser:
             return net(x_t, t, style)
         version = tuple(p._version for p in net.parameters())
         dtype = _autocast_dtype()
+        last = torch.cumsum(counts, 0) - 1  # each run's last row: its timestep and style
         out, at = [], 0
-        for n, t_i, s_i in zip(counts.tolist(), t[torch.cumsum(counts, 0) - 1].tolist(),
-                               s[torch.cumsum(counts, 0) - 1].tolist()):
+        for n, t_i, s_i in zip(counts.tolist(), t[last].tolist(), s[last].tolist()):
             out.append(self._forward(x_t[at:at + n], self._fold(int(t_i), int(s_i), version, dtype)))
             at += n
         return torch.cat(out) if len(out) > 1 else out[0]
 
     # --- internals ------------------------------------------------------------------------
-    @torch.no_grad()
     def _fold(self, t: int, style: int, version: tuple, dtype: torch.dtype | None) -> dict:
         key = (t, style, version, dtype)
-        if key in self._folds:
-            self._folds.move_to_end(key)
-            return self._folds[key]
+        with self._lock:
+            if key in self._folds:
+                self._folds.move_to_end(key)
+                return self._folds[key]
+        fold = self._make_fold(t, style, dtype)  # outside the lock: two threads may both fold, harmlessly
+        with self._lock:
+            self._folds[key] = fold
+            while len(self._folds) > CACHE:
+                self._folds.popitem(last=False)
+        return fold
+
+    @torch.no_grad()
+    def _make_fold(self, t: int, style: int, dtype: torch.dtype | None) -> dict:
         net = self.net
         D, C = net.cfg.width, net.cfg.channels
         emb = net.time_mlp(sinusoidal(torch.tensor([t]), net.cfg.time_channels))
@@ -115,9 +126,6 @@ class FoldedDenoiser:
             fold = {k: v.to(dtype) if isinstance(v, torch.Tensor) and k != "pos" else v for k, v in fold.items()}
             fold["blocks"] = [{k: v.to(dtype) if isinstance(v, torch.Tensor) else v for k, v in b.items()}
                               for b in fold["blocks"]]
-        self._folds[key] = fold
-        while len(self._folds) > CACHE:
-            self._folds.popitem(last=False)
         return fold
 
     @staticmethod
