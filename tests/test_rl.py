@@ -165,6 +165,37 @@ def test_training_and_evaluation_flush_denormals(tmp_path, denormals_kept, monke
     assert load_policy_seen == [True] and not _flushes_denormals()
 
 
+def test_the_cli_trains_with_denormals_flushed_on_both_threads_and_the_folder_locked(tmp_path, tiny_prior,
+                                                                                      denormals_kept, monkeypatch,
+                                                                                      capsys):
+    """``main.py train`` (core.rl.cli) drives ``Trainer.run_loop`` itself, not ``train()``, and once
+    trained without flushed denormals or the folder lock that way. The SMP reward thread starts with
+    denormals kept, as every new thread does, and must flush them for its denoiser calls."""
+    import threading
+
+    from core.files import folder_lock
+    from core.rl import cli
+    from core.rl.trainer import Trainer
+
+    cfg = _cfg(tmp_path / "run", prior=tiny_prior, overlap_reward=True)
+    main_thread, reward_thread = [], []
+    real_iterate = Trainer.iterate
+
+    def iterate(self, obs):
+        main_thread.append(_flushes_denormals())
+        real_losses = self.reward_model.losses
+        self.reward_model.losses = lambda w: (reward_thread.append(
+            (threading.current_thread() is not threading.main_thread(), _flushes_denormals())), real_losses(w))[1]
+        return real_iterate(self, obs)
+    monkeypatch.setattr(Trainer, "iterate", iterate)
+    with folder_lock(cfg.out, "a test"):
+        assert cli.train_main(None, cfg.to_dict()) == 2
+    assert "already" in capsys.readouterr().err and not main_thread
+    assert cli.train_main(None, cfg.to_dict()) == 0
+    assert main_thread == [True, True] and reward_thread and set(reward_thread) == {(True, True)}
+    assert not _flushes_denormals()
+
+
 def test_denormals_flushed_nests_and_restores(denormals_kept):
     from core.torch_cpu import denormals_flushed
 

@@ -214,7 +214,7 @@ class Trainer:
                 final_obs[t] = (np.flatnonzero(trunc[t]), self._finite_obs(info["final_obs"][trunc[t]]))
             if self.scorer is not None and (t + 1 - sliced >= self.slice_steps or t == T - 1):
                 chunk = windows[sliced:t + 1].reshape((-1,) + windows.shape[2:])  # time-major, as flattened later
-                pending.append(self.scorer.submit(self.reward_model.losses, chunk))
+                pending.append(self.scorer.submit(self._losses_flushed, chunk))
                 sliced = t + 1
         obs = self._finite_obs(obs)
         with torch.no_grad():
@@ -226,6 +226,11 @@ class Trainer:
         roll = dict(obs=b_obs, act=b_act, logp=b_logp, val=b_val, next_v=next_v, r_task=r_task,
                     term=term, trunc=trunc, windows=windows, falls=falls, pending_losses=pending)
         return obs, roll
+
+    def _losses_flushed(self, chunk: np.ndarray) -> np.ndarray:
+        """The prior's losses on the reward thread, which (as any thread) starts with denormals kept."""
+        with denormals_flushed():
+            return self.reward_model.losses(chunk)
 
     def _finite_obs(self, obs: np.ndarray) -> np.ndarray:
         """Observations with NaN/inf entries zeroed (counted per rollout): a non-finite value must
@@ -299,6 +304,16 @@ class Trainer:
 
     # --- the loop ----------------------------------------------------------------------
     def run_loop(self, callback: Callback | None = None) -> TrainResult:
+        """Train (or resume) to ``cfg.iterations``. Every entry point comes through here, so the run
+        folder's lock and the flushed denormals are taken here: ``main.py train`` once called this
+        directly and trained without either (its AMP discriminator's update went 0.3 -> 4.5 s an
+        iteration as denormal weights built up)."""
+        from core.files import folder_lock
+
+        with folder_lock(self.cfg.out, "a policy training"), denormals_flushed():
+            return self._loop(callback)
+
+    def _loop(self, callback: Callback | None) -> TrainResult:
         cfg = self.cfg
         self.run.create()
         latest = self.run.latest_checkpoint()
@@ -342,7 +357,4 @@ def train(cfg: TrainerConfig, callback: Callback | None = None) -> TrainResult:
 
     Only one process may train into a run folder at a time (FolderBusyError otherwise).
     """
-    from core.files import folder_lock
-
-    with folder_lock(cfg.out, "a policy training"), denormals_flushed():
-        return Trainer(cfg).run_loop(callback)
+    return Trainer(cfg).run_loop(callback)
