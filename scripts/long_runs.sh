@@ -11,7 +11,7 @@
 #          nohup scripts/long_runs.sh run_single &   # (g): the same with one random timestep per window
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
-#          nohup scripts/long_runs.sh steer &    # (b) steering with the locomotion prior, CPU sizes
+#          nohup scripts/long_runs.sh steer &    # (b) steering with the held-out locomotion prior at 29k, CPU sizes
 #          nohup scripts/long_runs.sh style_walk &   # (e) a walk in the 'old' style by CFG on the style prior,
 #                                       # to the walk imitation's budget (2580 iterations), with its style accuracy
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
@@ -30,6 +30,14 @@ prior() {  # $1 = prior config name
 train_run() {  # $1 = experiment name, then optional KEY=VALUE overrides for the trainer
     mkdir -p runs/train/$1
     $py main.py train --config resources/experiments/$1.toml "${@:2}" >>runs/train/$1/log.txt 2>&1
+}
+frozen_prior() {  # $1 = prior run, $2 = its step: an exported (EMA-only) copy at that step for a policy's reward, once
+    local copy=runs/priors/$1_$(( $2 / 1000 ))k.safetensors step
+    [ -f "$copy" ] && return 0
+    step=$($py -c "import json, sys; from safetensors import safe_open
+print(json.loads(safe_open(sys.argv[1], 'pt').metadata()['header'])['step'])" runs/priors/$1/prior.safetensors)
+    [ "$step" = "$2" ] || { echo "runs/priors/$1 is at step ${step:-?}, not $2; not copied" >&2; return 1; }
+    $py main.py prior export runs/priors/$1 --out "$copy"
 }
 policy() {  # train_run, then evaluate the newest checkpoint
     train_run "$@" && $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1
@@ -64,7 +72,7 @@ case "${1:-}" in
         policy target_speed_amp_frozen_cpu iterations=2540 ;;
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
-    steer) prior locomotion_cpu && policy steering_cpu ;;
+    steer) frozen_prior locomotion_holdout_cpu 29000 && policy steering_cpu ;;
     style_walk) prior styles_bandai_cpu && train_run style_old_walk_cpu iterations=2580 &&
         styled_eval runs/train/style_old_walk_cpu ;;
     prior_long) prior locomotion_holdout_cpu ;;

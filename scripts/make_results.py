@@ -35,7 +35,7 @@ EXPERIMENTS = [
     ("imitation_run_single_cpu", "Run imitation, single random timestep (ablation g)", "dtw_position_error", 0.062, ""),
     ("imitation_run", "Run imitation (SMP)", "dtw_position_error", 0.067, ""),
     ("ablation_run_single_timestep", "Run imitation, single random timestep", "dtw_position_error", 0.062, ""),
-    ("steering_cpu", "Steering, locomotion prior (SMP, CPU sizes)", "normalized_task_return", 0.914, ""),
+    ("steering_cpu", "Steering, locomotion prior without long_walk3, at 29k steps (SMP, CPU sizes)", "normalized_task_return", 0.914, ""),
     ("style_old_walk_cpu", "Walk in the 'old' style, CFG on the Bandai style prior (e; paper: 12 100STYLE "
      "styles on target location)", "style_accuracy", 0.962, ""),
     ("steering", "Steering, locomotion prior (SMP)", "normalized_task_return", 0.914, ""),
