@@ -8,6 +8,7 @@
 #                                       # AMP-frozen on its discriminator, each capped at the SMP run's evaluated
 #                                       # budget (2540 iterations)
 #          nohup scripts/long_runs.sh run &      # run imitation, to the walk run's evaluated budget (1500 iterations)
+#          nohup scripts/long_runs.sh crawl &    # crawl imitation (its own floor contacts), 1500 iterations
 #          nohup scripts/long_runs.sh run_single &   # (g): the same with one random timestep per window
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
@@ -66,6 +67,7 @@ case "${1:-}" in
     speed_kl) prior walk_jog_run_cpu && policy target_speed_kl_cpu ;;
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
     run) prior clip_run_cpu && policy imitation_run_cpu iterations=1500 ;;
+    crawl) prior clip_crawl_cpu && policy imitation_crawl_cpu iterations=1500 ;;
     run_single) prior clip_run_cpu && policy imitation_run_single_cpu iterations=1500 ;;
     speed_baselines) policy target_speed_no_prior_cpu iterations=2540 &&
         policy target_speed_amp_cpu iterations=2540 &&
@@ -79,5 +81,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|run_single|walk_baselines|steer|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|walk_baselines|steer|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac

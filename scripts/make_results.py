@@ -32,6 +32,7 @@ EXPERIMENTS = [
     ("target_speed_no_prior", "Target speed, no prior", "normalized_task_return", 0.905, ""),
     ("imitation_walk_cpu", "Walk imitation, clip prior (SMP)", "dtw_position_error", 0.030, "<= 0.05 m"),
     ("imitation_run_cpu", "Run imitation, clip prior (SMP)", "dtw_position_error", 0.067, ""),
+    ("imitation_crawl_cpu", "Crawl imitation, clip prior (SMP)", "dtw_position_error", 0.011, ""),
     ("imitation_run_single_cpu", "Run imitation, single random timestep (ablation g)", "dtw_position_error", 0.062, ""),
     ("imitation_run", "Run imitation (SMP)", "dtw_position_error", 0.067, ""),
     ("ablation_run_single_timestep", "Run imitation, single random timestep", "dtw_position_error", 0.062, ""),

@@ -34,6 +34,8 @@ def test_registry_and_bad_config():
         make_task("target_location", weights=(0, 0, 0))
     with pytest.raises(ConfigError):
         VecEnv(2, "steering", task_config={"speed_range": "fast"})
+    with pytest.raises(ConfigError, match=r"task 'target_speed' has no settings \['speed'\]; it takes \['speed_range'"):
+        VecEnv(2, "target_speed", task_config={"speed": 3.0})  # a misspelt key is named, not a TypeError
 
 
 def test_goals_within_ranges():
@@ -142,3 +144,43 @@ def test_getup_starts_lying_without_fall_termination():
     for _ in range(10):
         _, rew, term, _, _ = env.step(hold_pose(env))
     assert not term.any() and (rew < 1).all()
+
+
+def test_imitation_contact_bodies_are_checked_by_name():
+    t = make_task("imitation", contact_bodies=["right_hand", "left_hand", "right_foot", "left_foot"], min_head_height=0)
+    assert t.allowed_contact_bodies == ("right_hand", "left_hand", "right_foot", "left_foot")
+    assert t.min_head_height is None  # 0: no head test
+    assert make_task("imitation").allowed_contact_bodies == ("right_foot", "left_foot")
+    with pytest.raises(ConfigError, match=r"imitation.contact_bodies: 'tail' is not a body of the humanoid; bodies: pelvis"):
+        make_task("imitation", contact_bodies=["right_foot", "tail"])
+    with pytest.raises(ConfigError, match="imitation.contact_bodies must be a list of body names"):
+        make_task("imitation", contact_bodies="right_hand")
+    with pytest.raises(ConfigError, match="imitation.min_head_height must be a height >= 0"):
+        make_task("imitation", min_head_height=-0.1)
+    with pytest.raises(ConfigError, match="has no settings"):
+        make_task("imitation", contact_body=["right_hand"])
+
+
+CRAWL_CONTACTS = ["right_lower_arm", "right_hand", "left_lower_arm", "left_hand", "right_thigh", "right_shin",
+                  "right_foot", "left_thigh", "left_shin", "left_foot"]
+
+
+@pytest.mark.data
+def test_a_crawl_starts_without_falling_only_with_its_contact_bodies(tmp_path):
+    """RSI from the crawl clip puts shins, forearms and hands on the floor: with the default (feet)
+    most envs end as a fall on their first step; with the crawl's bodies allowed, none does."""
+    from core.motion.library import load_library
+    from core.sim.state_init import reference_states
+
+    ds = tmp_path / "crawl.toml"
+    ds.write_text('name = "crawl"\n[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_crawl.txt"\n')
+    first_step_falls = []
+    for task_config in ({}, {"contact_bodies": CRAWL_CONTACTS, "min_head_height": 0}):
+        env = VecEnv(32, "imitation", task_config=task_config, seed=3, num_threads=1)
+        lib = load_library(ds, env.spec)
+        env.state_init = lambda ids, rng: reference_states(lib, rng, len(ids), env.scene.char_nq, env.scene.char_nv)
+        env.reset(seed=3)
+        _, _, term, _, info = env.step(hold_pose(env))
+        first_step_falls.append(info["fall"].mean())
+        env.close()
+    assert first_step_falls[0] > 0.5 and first_step_falls[1] == 0.0, first_step_falls

@@ -23,4 +23,9 @@ def task_class(name: str) -> type:
 
 
 def make_task(name: str, **config):
-    return task_class(name)(**config)
+    """The task ``name`` with its settings; a setting it does not take is refused by name."""
+    cls = task_class(name)
+    unknown = sorted(set(config) - set(cls.settings()))
+    if unknown:
+        raise ConfigError(f"task {name!r} has no settings {unknown}; it takes {cls.settings()}")
+    return cls(**config)
