@@ -433,7 +433,7 @@ def test_recipe_deep_nesting_is_refused(workdir):
 CFG_VALID = ('name = "fuzz"\nout = "runs/train/fuzz"\ntask = "target_speed"\nreward = "none"\n'
              'num_envs = 8\nrollout_steps = 16\niterations = 10\nseed = 3\nthreads = 1\ncfg_weight = 1.5\n'
              'prior_weight = 0.5\ntask_weight = 0.5\ndiffusion_steps = [22, 15, 8]\nepisode_seconds = 10.0\n'
-             'state_init = "default"\ncheckpoint_every = 5\ntask_config = {speed = 1.0}\n\n'
+             'state_init = "default"\ncheckpoint_every = 5\ntask_config = {speed_range = [1.0, 2.0]}\n\n'
              '[ppo]\nactor_hidden = [64, 32]\ncritic_hidden = [64]\naction_std = 0.05\noptimizer = "adam"\n'
              'actor_lr = 3e-4\ncritic_lr = 3e-4\ngamma = 0.99\nlam = 0.95\nclip = 0.2\nactor_epochs = 5\n')
 

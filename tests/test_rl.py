@@ -585,3 +585,21 @@ def test_experiment_configs_load():
         if cfg.motion_dataset:
             assert Path(cfg.motion_dataset).is_file(), f
     assert load_trainer_config(root / "ablation_run_single_timestep.toml").random_single_timestep
+
+
+def test_config_errors_name_the_file_and_the_task_setting(tmp_path):
+    """A bad value, a bad task setting or an unknown task: one error naming the config file, found
+    when the config loads (before a prior, an env or a run folder is touched)."""
+    cases = {"num_envs = 0\n": "num_envs must be a positive integer, got 0",
+             'task_config = { contact_bodies = ["right_foot", "tail"] }\n':
+                 "imitation.contact_bodies: 'tail' is not a body of the humanoid",
+             "task_config = { speed = 3 }\n": r"task 'imitation' has no settings \['speed'\]",
+             "task_config = { min_head_height = -1 }\n": "imitation.min_head_height must be a height >= 0"}
+    for i, (line, message) in enumerate(cases.items()):
+        path = tmp_path / f"bad{i}.toml"
+        path.write_text(f'task = "imitation"\nreward = "none"\nout = "{tmp_path / "run"}"\n' + line)
+        with pytest.raises(ConfigError, match=f"^{path}: {message}"):
+            load_trainer_config(path)
+    with pytest.raises(ConfigError, match=f"^{path}: unknown task 'jumping'; known tasks: carry"):
+        load_trainer_config(path, ["task=jumping", "task_config={}"])
+    assert not (tmp_path / "run").exists()

@@ -36,6 +36,11 @@ def test_registry_and_bad_config():
         VecEnv(2, "steering", task_config={"speed_range": "fast"})
     with pytest.raises(ConfigError, match=r"task 'target_speed' has no settings \['speed'\]; it takes \['speed_range'"):
         VecEnv(2, "target_speed", task_config={"speed": 3.0})  # a misspelt key is named, not a TypeError
+    for name, setting, value in (("steering", "random_facing", "no"), ("getup", "fallen_seed", "3"),
+                                 ("target_location", "weights", "abc"), ("target_speed", "scale", 10 ** 400),
+                                 ("target_speed", "speed_range", [1, 10 ** 400])):
+        with pytest.raises(ConfigError, match=f"{name}.{setting}"):  # a config's value: never a TypeError
+            make_task(name, **{setting: value})
 
 
 def test_goals_within_ranges():

@@ -154,6 +154,9 @@ class TrainerConfig:
         self.diffusion_steps = [int(t) for t in self.diffusion_steps]
         if not isinstance(self.task_config, dict):
             raise ConfigError(f"task_config must be a table, got {self.task_config!r}")
+        from core.tasks import make_task
+
+        make_task(self.task, **self.task_config)  # the task's own checks, before any env is built
 
     @property
     def samples_per_iteration(self) -> int:
@@ -179,7 +182,12 @@ class TrainerConfig:
             d["ppo"] = ppo_from_dict(d["ppo"], source)
         if "amp" in d:
             d["amp"] = amp_from_dict(d["amp"], source)
-        return cls(**d)
+        try:
+            return cls(**d)
+        except ConfigError as exc:
+            if str(exc).startswith(f"{source}:"):
+                raise
+            raise ConfigError(f"{source}: {exc}") from None
 
 
 def table_from_dict(cls, d, source: str, table: str, what: str):

@@ -35,7 +35,7 @@ def check_range(name: str, value, lo: float = -np.inf, hi: float = np.inf) -> tu
     """A (low, high) pair inside [lo, hi] with low <= high, else ConfigError."""
     try:
         a, b = (float(x) for x in value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ConfigError(f"{name} must be a (low, high) pair of numbers, got {value!r}") from None
     if not (np.isfinite(a) and np.isfinite(b)) or a > b or a < lo or b > hi:
         raise ConfigError(f"{name} must satisfy {lo:g} <= low <= high <= {hi:g}, got ({a:g}, {b:g})")
@@ -45,7 +45,7 @@ def check_range(name: str, value, lo: float = -np.inf, hi: float = np.inf) -> tu
 def check_positive(name: str, value) -> float:
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ConfigError(f"{name} must be a positive number, got {value!r}") from None
     if not (np.isfinite(v) and v > 0):
         raise ConfigError(f"{name} must be a positive number, got {value!r}")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from core.character.humanoid import BODY_NAMES
+from core.errors import ConfigError
 from core.tasks.base import Task, check_positive, check_range
 from core.tasks.markers import Marker
 from core.tasks.registry import register
@@ -33,7 +34,9 @@ class Getup(Task):
         self.target_height = check_range("getup.target_height", (target_height, target_height), 0.2, 1.5)[0]
         self.fallen_prob = check_range("getup.fallen_prob", (fallen_prob, fallen_prob), 0.0, 1.0)[0]
         self.fallen_count = int(check_positive("getup.fallen_count", fallen_count))
-        self.fallen_seed = int(fallen_seed)
+        if isinstance(fallen_seed, bool) or not isinstance(fallen_seed, int) or fallen_seed < 0:
+            raise ConfigError(f"getup.fallen_seed must be an integer >= 0, got {fallen_seed!r}")
+        self.fallen_seed = fallen_seed
         self.episode_seconds = check_positive("getup.episode_seconds", episode_seconds)
         self._fallen = None
 

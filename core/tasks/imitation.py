@@ -30,7 +30,7 @@ class Imitation(Task):
         self.allowed_contact_bodies = _body_names("imitation.contact_bodies", contact_bodies)
         try:
             h = float(min_head_height)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             h = float("nan")
         if not h >= 0:
             raise ConfigError(f"imitation.min_head_height must be a height >= 0 in metres (0: no head test), "

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.errors import ConfigError
 from core.sim.frames import SimFrame
 from core.tasks.base import Task, check_positive, check_range, yaw_rotate_xy
 from core.tasks.markers import Marker
@@ -73,7 +74,9 @@ class Steering(Task):
         super().__init__()
         self.speed_range = check_range("steering.speed_range", speed_range, 0.0, 20.0)
         self.resample_seconds = check_range("steering.resample_seconds", resample_seconds, 1e-3)
-        self.random_facing = bool(random_facing)
+        if not isinstance(random_facing, bool):
+            raise ConfigError(f"steering.random_facing must be true or false, got {random_facing!r}")
+        self.random_facing = random_facing
 
     @classmethod
     def settings(cls):
@@ -130,9 +133,11 @@ class TargetLocation(Task):
         super().__init__()
         self.distance_range = check_range("target_location.distance_range", distance_range, 0.0, 1000.0)
         self.resample_seconds = check_range("target_location.resample_seconds", resample_seconds, 1e-3)
-        w = np.asarray(weights, dtype=float)
-        if w.shape != (3,) or (w < 0).any() or w.sum() <= 0:
-            from core.errors import ConfigError
+        try:
+            w = np.asarray(weights, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            w = np.zeros(0)
+        if w.shape != (3,) or not np.isfinite(w).all() or (w < 0).any() or w.sum() <= 0:
             raise ConfigError(f"target_location.weights must be 3 non-negative numbers (pos, vel, face) "
                               f"with a positive sum, got {weights!r}")
         self.weights = tuple(float(x) for x in w / w.sum())
