@@ -13,6 +13,7 @@
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh steer &    # (b) steering with the held-out locomotion prior at 29k, CPU sizes
+#          nohup scripts/long_runs.sh getup &    # (d) getup from fallen states, the same prior, 1500 iterations
 #          nohup scripts/long_runs.sh style_walk &   # (e) a walk in the 'old' style by CFG on the style prior,
 #                                       # to the walk imitation's budget (2580 iterations), with its style accuracy
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
@@ -75,11 +76,12 @@ case "${1:-}" in
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     steer) frozen_prior locomotion_holdout_cpu 29000 && policy steering_cpu ;;
+    getup) frozen_prior locomotion_holdout_cpu 29000 && policy getup_cpu iterations=1500 ;;
     style_walk) prior styles_bandai_cpu && train_run style_old_walk_cpu iterations=2580 &&
         styled_eval runs/train/style_old_walk_cpu ;;
     prior_long) prior locomotion_holdout_cpu ;;
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|walk_baselines|steer|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|walk_baselines|steer|getup|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
