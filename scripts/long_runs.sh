@@ -36,10 +36,13 @@ train_run() {  # $1 = experiment name, then optional KEY=VALUE overrides for the
 frozen_prior() {  # $1 = prior run, $2 = its step: an exported (EMA-only) copy at that step for a policy's reward, once
     local copy=runs/priors/$1_$(( $2 / 1000 ))k.safetensors step
     [ -f "$copy" ] && return 0
+    $py main.py prior export runs/priors/$1 --out "$copy.new.safetensors" || return 1
     step=$($py -c "import json, sys; from safetensors import safe_open
-print(json.loads(safe_open(sys.argv[1], 'pt').metadata()['header'])['step'])" runs/priors/$1/prior.safetensors)
-    [ "$step" = "$2" ] || { echo "runs/priors/$1 is at step ${step:-?}, not $2; not copied" >&2; return 1; }
-    $py main.py prior export runs/priors/$1 --out "$copy"
+print(json.loads(safe_open(sys.argv[1], 'pt').metadata()['header'])['step'])" "$copy.new.safetensors")
+    # judged on the copy itself: prior_long may save a later step while this runs
+    [ "$step" = "$2" ] || { rm -f "$copy.new.safetensors"
+        echo "runs/priors/$1 is at step ${step:-?}, not $2; not exported" >&2; return 1; }
+    mv "$copy.new.safetensors" "$copy"
 }
 policy() {  # train_run, then evaluate the newest checkpoint
     train_run "$@" && $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1

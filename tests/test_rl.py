@@ -179,7 +179,12 @@ def test_the_cli_trains_with_denormals_flushed_on_both_threads_and_the_folder_lo
 
     cfg = _cfg(tmp_path / "run", prior=tiny_prior, overlap_reward=True)
     main_thread, reward_thread = [], []
-    real_iterate = Trainer.iterate
+    real_iterate, real_init = Trainer.iterate, Trainer.__init__
+
+    def init(self, cfg):  # a thread inherits its creator's setting: start the reward worker outside any flush
+        real_init(self, cfg)
+        self.scorer.submit(lambda: None).result()
+    monkeypatch.setattr(Trainer, "__init__", init)
 
     def iterate(self, obs):
         main_thread.append(_flushes_denormals())
@@ -602,4 +607,6 @@ def test_config_errors_name_the_file_and_the_task_setting(tmp_path):
             load_trainer_config(path)
     with pytest.raises(ConfigError, match=f"^{path}: unknown task 'jumping'; known tasks: carry"):
         load_trainer_config(path, ["task=jumping", "task_config={}"])
-    assert not (tmp_path / "run").exists()
+    path.write_text('task = "imitation"\nreward = "none"\n[ppo]\nactor_lr = -1\n')
+    with pytest.raises(ConfigError, match=f"^{path}: ppo.actor_lr must be a positive number"):
+        load_trainer_config(path)

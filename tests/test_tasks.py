@@ -38,7 +38,8 @@ def test_registry_and_bad_config():
         VecEnv(2, "target_speed", task_config={"speed": 3.0})  # a misspelt key is named, not a TypeError
     for name, setting, value in (("steering", "random_facing", "no"), ("getup", "fallen_seed", "3"),
                                  ("target_location", "weights", "abc"), ("target_speed", "scale", 10 ** 400),
-                                 ("target_speed", "speed_range", [1, 10 ** 400])):
+                                 ("target_speed", "speed_range", [1, 10 ** 400]), ("target_speed", "speed_range", "12"),
+                                 ("getup", "fallen_count", 0.5)):
         with pytest.raises(ConfigError, match=f"{name}.{setting}"):  # a config's value: never a TypeError
             make_task(name, **{setting: value})
 
@@ -164,6 +165,20 @@ def test_imitation_contact_bodies_are_checked_by_name():
         make_task("imitation", min_head_height=-0.1)
     with pytest.raises(ConfigError, match="has no settings"):
         make_task("imitation", contact_body=["right_hand"])
+    with pytest.raises(ConfigError, match="imitation.contact_bodies must name at least one body"):
+        make_task("imitation", contact_bodies=[])
+    with pytest.raises(ConfigError, match="imitation.min_head_height"):
+        make_task("imitation", min_head_height=True)  # not 1.0 m
+
+
+def test_every_task_rebuilds_from_its_own_config():
+    """config() lists each setting under the name the constructor takes, with a value it accepts."""
+    for name in task_names():
+        t = make_task(name)
+        again = make_task(name, **t.config())
+        assert again.config() == t.config(), name
+    t = make_task("imitation", contact_bodies=["right_hand", "right_foot"], min_head_height=0)
+    assert make_task("imitation", **t.config()).allowed_contact_bodies == ("right_hand", "right_foot")
 
 
 CRAWL_CONTACTS = ["right_lower_arm", "right_hand", "left_lower_arm", "left_hand", "right_thigh", "right_shin",

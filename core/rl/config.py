@@ -178,11 +178,11 @@ class TrainerConfig:
             if k not in known:
                 raise ConfigError(f"{source}: unknown key {k!r}; known keys: {', '.join(sorted(known))}")
         d = dict(d)
-        if "ppo" in d:
-            d["ppo"] = ppo_from_dict(d["ppo"], source)
-        if "amp" in d:
-            d["amp"] = amp_from_dict(d["amp"], source)
         try:
+            if "ppo" in d:
+                d["ppo"] = ppo_from_dict(d["ppo"], source)
+            if "amp" in d:
+                d["amp"] = amp_from_dict(d["amp"], source)
             return cls(**d)
         except ConfigError as exc:
             if str(exc).startswith(f"{source}:"):

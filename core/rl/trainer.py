@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Callable
 
@@ -228,7 +229,8 @@ class Trainer:
         return obs, roll
 
     def _losses_flushed(self, chunk: np.ndarray) -> np.ndarray:
-        """The prior's losses on the reward thread, which (as any thread) starts with denormals kept."""
+        """The prior's losses on the reward thread. A thread inherits its creator's setting, so the
+        worker flushes when ``run_loop`` starts it; not when anything else started it first."""
         with denormals_flushed():
             return self.reward_model.losses(chunk)
 
@@ -310,8 +312,19 @@ class Trainer:
         iteration as denormal weights built up)."""
         from core.files import folder_lock
 
-        with folder_lock(self.cfg.out, "a policy training"), denormals_flushed():
+        with ExitStack() as held:
+            try:
+                held.enter_context(folder_lock(self.cfg.out, "a policy training"))
+            except BaseException:
+                self._close()  # refused (another process trains here): the env this built goes too
+                raise
+            held.enter_context(denormals_flushed())
             return self._loop(callback)
+
+    def _close(self) -> None:
+        self.env.close()
+        if self.scorer is not None:
+            self.scorer.shutdown(wait=True, cancel_futures=True)
 
     def _loop(self, callback: Callback | None) -> TrainResult:
         cfg = self.cfg
@@ -345,9 +358,7 @@ class Trainer:
             self.run.event("failed", iteration=self.iteration, message=f"{type(exc).__name__}: {exc}")
             raise
         finally:
-            self.env.close()
-            if self.scorer is not None:
-                self.scorer.shutdown(wait=True, cancel_futures=True)
+            self._close()
         self.run.event("finished", iteration=self.iteration, reason="stopped" if stopped else "completed")
         return TrainResult(self.run, self.iteration, stopped, row)
 

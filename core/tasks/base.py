@@ -34,6 +34,8 @@ class ObjectReset:
 def check_range(name: str, value, lo: float = -np.inf, hi: float = np.inf) -> tuple[float, float]:
     """A (low, high) pair inside [lo, hi] with low <= high, else ConfigError."""
     try:
+        if isinstance(value, (str, bytes)):
+            raise TypeError(value)  # "12" would unpack into (1.0, 2.0)
         a, b = (float(x) for x in value)
     except (TypeError, ValueError, OverflowError):
         raise ConfigError(f"{name} must be a (low, high) pair of numbers, got {value!r}") from None

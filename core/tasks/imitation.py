@@ -29,10 +29,10 @@ class Imitation(Task):
         self.episode_seconds = check_positive("imitation.episode_seconds", episode_seconds)
         self.allowed_contact_bodies = _body_names("imitation.contact_bodies", contact_bodies)
         try:
-            h = float(min_head_height)
+            h = float("nan") if isinstance(min_head_height, bool) else float(min_head_height)
         except (TypeError, ValueError, OverflowError):
             h = float("nan")
-        if not h >= 0:
+        if not 0 <= h < float("inf"):
             raise ConfigError(f"imitation.min_head_height must be a height >= 0 in metres (0: no head test), "
                               f"got {min_head_height!r}")
         self.min_head_height = h if h > 0 else None
@@ -41,10 +41,17 @@ class Imitation(Task):
     def settings(cls):
         return ["episode_seconds", "contact_bodies", "min_head_height"]
 
+    def config(self) -> dict:
+        return {"episode_seconds": self.episode_seconds, "contact_bodies": list(self.allowed_contact_bodies),
+                "min_head_height": self.min_head_height or 0.0}
+
 
 def _body_names(key: str, value) -> tuple[str, ...]:
     if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
         raise ConfigError(f"{key} must be a list of body names, got {value!r}; bodies: {', '.join(BODY_NAMES)}")
+    if not value:
+        raise ConfigError(f"{key} must name at least one body (with none, standing on the feet is a fall); "
+                          f"bodies: {', '.join(BODY_NAMES)}")
     unknown = [v for v in value if v not in BODY_NAMES]
     if unknown:
         raise ConfigError(f"{key}: {', '.join(map(repr, unknown))} {'is' if len(unknown) == 1 else 'are'} not "
