@@ -180,3 +180,37 @@ def test_queue_panel_shows_each_jobs_runner(qtbot, tmp_path):
     plain = JobDialog()
     qtbot.addWidget(plain)
     assert plain.runner.count() == 1  # no Ray cluster: local only
+
+
+def test_the_helper_channel_carries_json_and_bytes_and_refuses_the_rest():
+    """The Ray helper's wire: JSON with a run folder's files as raw bytes beside it; no pickles."""
+    import socket
+
+    from core.jobs.ray_driver import Channel, decode, encode
+
+    blob = bytes(range(256)) * 4000  # ~1 MB: more than one recv
+    msg = (7, True, {"rc": None, "node": "n1", "started": 1.5e9, "files": {"metrics.jsonl": (12, 3, blob),
+                                                                         "é/x.bin": [0, 1, b""]},
+                     "removed": ["a"], "nan": float("inf")})
+    a, b = socket.socketpair()
+    ca, cb = Channel(a), Channel(b)
+    import threading
+
+    sender = threading.Thread(target=ca.send, args=(msg, 10.0))  # a socket buffer holds less than 1 MB
+    sender.start()
+    got, deadline = [], time.monotonic() + 10
+    while not got and time.monotonic() < deadline:
+        got = cb.receive(0.5)
+    sender.join()
+    assert got == [[7, True, {"rc": None, "node": "n1", "started": 1.5e9,
+                              "files": {"metrics.jsonl": [12, 3, blob], "é/x.bin": [0, 1, b""]},
+                              "removed": ["a"], "nan": float("inf")}]]
+    assert decode(encode({"$bytes_like": "text"})) == {"$bytes_like": "text"}
+    for bad in ({1: "int key"}, {"$bytes": 0}, Path("x"), {"v": object()}):
+        with pytest.raises(TypeError):
+            encode(bad)
+    ca.close()
+    with pytest.raises(EOFError):
+        cb.receive(1.0)
+    cb.close()
+    assert "pickle" not in (PROJECT_ROOT / "core/jobs/ray_driver.py").read_text().replace("pickles", "")

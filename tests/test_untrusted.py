@@ -439,3 +439,17 @@ def test_fuzz_motion_npz(tmp_path_factory, ops):
 
 def test_report_counts():
     print(f"\n[untrusted] cases: {dict(sorted(CASES.items()))}")
+
+
+def test_no_product_code_unpickles():
+    """The guide promises nothing is ever unpickled: no module of the product imports pickle or
+    loads with torch.load (whose default once unpickled) or numpy with allow_pickle=True."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    bad = re.compile(r"^\s*(import pickle|from pickle|import cPickle)|torch\.load\(|allow_pickle\s*=\s*True", re.M)
+    hits = [f"{p.relative_to(root)}: {m.group(0).strip()}"
+            for d in ("core", "app", "viewers") for p in sorted((root / d).rglob("*.py"))
+            for m in bad.finditer(p.read_text())]
+    assert not hits, hits

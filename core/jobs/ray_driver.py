@@ -17,14 +17,14 @@ between requests, so an actor still waiting for resources holds up nobody. The h
 when the caller's end of the socket closes, and is killed with it (parent-death signal) if the
 caller dies mid-connect.
 
-Messages are pickled: both ends are this program, started by the caller, on one machine, over
-a private socket pair; no file or network peer ever feeds the unpickler.
+Messages are JSON with raw byte strings beside it (a run folder's files come back as bytes), not
+pickles: nothing in the project unpickles, so no file or peer could ever make it run code.
 """
 from __future__ import annotations
 
 import contextlib
+import json
 import os
-import pickle
 import select
 import signal
 import socket
@@ -45,7 +45,60 @@ CLOSE_WAIT_S = 5.0
 _HEADER = struct.Struct("!Q")
 
 
-# --- the wire: length-prefixed pickles over a non-blocking socket -----------------------------
+# --- the wire: length-prefixed messages over a non-blocking socket ---------------------------
+_BLOB = "$bytes"  # {"$bytes": i}: the i-th byte string after the JSON text
+
+
+def encode(obj) -> bytes:
+    """A message as bytes: its JSON text, then each byte string it holds. Tuples travel as lists;
+    dict keys must be strings; anything else JSON lacks is a TypeError here, not at the other end."""
+    blobs: list[bytes] = []
+
+    def lift(o):
+        if isinstance(o, (bytes, bytearray, memoryview)):
+            blobs.append(bytes(o))
+            return {_BLOB: len(blobs) - 1}
+        if isinstance(o, dict):
+            if not all(isinstance(k, str) for k in o):
+                raise TypeError(f"message dict keys must be strings, got {sorted(map(repr, o))[:3]}")
+            if _BLOB in o:
+                raise TypeError(f"message dicts may not use the key {_BLOB!r}")
+            return {k: lift(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [lift(v) for v in o]
+        if o is None or isinstance(o, (bool, int, float, str)):
+            return o
+        raise TypeError(f"a message cannot carry {type(o).__name__} ({o!r:.60})")
+
+    text = json.dumps(lift(obj), separators=(",", ":")).encode()
+    parts = [_HEADER.pack(len(text)), text, _HEADER.pack(len(blobs))]
+    for b in blobs:
+        parts += [_HEADER.pack(len(b)), b]
+    return b"".join(parts)
+
+
+def decode(data: bytes):
+    """The message ``encode`` wrote."""
+    view, size = memoryview(data), _HEADER.size
+    n = _HEADER.unpack_from(view)[0]
+    text, at = bytes(view[size:size + n]), size + n
+    count, at = _HEADER.unpack_from(view, at)[0], at + size
+    blobs = []
+    for _ in range(count):
+        m = _HEADER.unpack_from(view, at)[0]
+        blobs.append(bytes(view[at + size:at + size + m]))
+        at += size + m
+
+    def drop(o):
+        if isinstance(o, dict):
+            return blobs[o[_BLOB]] if len(o) == 1 and _BLOB in o else {k: drop(v) for k, v in o.items()}
+        if isinstance(o, list):
+            return [drop(v) for v in o]
+        return o
+
+    return drop(json.loads(text))
+
+
 class Channel:
     """Whole messages over a stream socket; ``receive`` returns those complete so far."""
 
@@ -57,7 +110,7 @@ class Channel:
 
     def send(self, obj, timeout: float | None) -> None:
         """Send one message; ``TimeoutError`` if the peer takes none of it for ``timeout`` s."""
-        data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+        data = encode(obj)
         self.sock.settimeout(timeout)
         try:
             self.sock.sendall(_HEADER.pack(len(data)) + data)
@@ -83,7 +136,7 @@ class Channel:
         out = []
         while self._complete():
             n = _HEADER.unpack_from(self._buf)[0]
-            out.append(pickle.loads(bytes(self._buf[_HEADER.size:_HEADER.size + n])))
+            out.append(decode(bytes(self._buf[_HEADER.size:_HEADER.size + n])))
             del self._buf[:_HEADER.size + n]
         if not out and self.eof:
             raise EOFError("the other end closed")
@@ -428,7 +481,10 @@ def serve(fd: int) -> int:
 
     def reply(req, ok, value):
         try:
-            chan.send((req, ok, value), timeout=None)
+            try:
+                chan.send((req, ok, value), timeout=None)
+            except TypeError as exc:  # a reply JSON cannot carry: the caller hears why, the helper lives on
+                chan.send((req, False, {"kind": "error", "message": f"TypeError: {exc}"}), timeout=None)
         except OSError:
             chan.eof = True  # the caller has gone; the loop ends at the next receive
 
