@@ -15,6 +15,7 @@ env-only samples/s.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import tempfile
@@ -27,20 +28,21 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def env_only(num_envs: int, steps: int, threads: int) -> float:
+def env_only(num_envs: int, steps: int, threads: int) -> tuple[float, float]:
+    """(samples/s, CPU seconds of the whole process per 32-step iteration)."""
     from core.sim.vec_env import VecEnv
 
     env = VecEnv(num_envs, task="target_speed", seed=0, num_threads=threads)
     env.reset()
     rng = np.random.default_rng(0)
-    for _ in range(8):
+    for _ in range(64):  # a warm-up: the thread pool and the first contacts (a short one read 20% low)
         env.step(rng.uniform(-0.3, 0.3, (num_envs, env.num_actions)))
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for _ in range(steps):
         env.step(rng.uniform(-0.3, 0.3, (num_envs, env.num_actions)))
-    dt = time.perf_counter() - t
+    dt, cpu = time.perf_counter() - t, time.process_time() - c
     env.close()
-    return num_envs * steps / dt
+    return num_envs * steps / dt, cpu / (steps / 32)
 
 
 def random_prior(folder: Path, width: int, layers: int) -> str:
@@ -64,12 +66,14 @@ def train_sps(out: Path, iters: int, **kw) -> dict:
 
     shutil.rmtree(out, ignore_errors=True)
     rows: list[dict] = []
+    cpu: list[float] = []  # the process's CPU seconds (all its threads) at the end of each iteration
     cfg = TrainerConfig(out=str(out), task="target_speed", iterations=iters + 1, checkpoint_every=10_000, **kw)
-    train(cfg, callback=lambda r: rows.append(r) or True)
+    train(cfg, callback=lambda r: rows.append(r) or cpu.append(time.process_time()) or True)
     rows = rows[1:]
     samples = sum(cfg.samples_per_iteration for _ in rows)
     total = sum(r["time_rollout"] + r["time_reward"] + r["time_update"] for r in rows)
-    return {"sps": samples / total, "rollout": np.mean([r["time_rollout"] for r in rows]),
+    return {"sps": samples / total, "cpu": (cpu[-1] - cpu[0]) / len(rows),
+            "rollout": np.mean([r["time_rollout"] for r in rows]),
             "reward": np.mean([r["time_reward"] for r in rows]), "update": np.mean([r["time_update"] for r in rows])}
 
 
@@ -89,8 +93,10 @@ def main(argv=None) -> int:
     hidden = [int(h) for h in a.hidden.split(",")]
     common = dict(num_envs=a.envs, rollout_steps=32, threads=a.threads, torch_threads=a.torch_threads,
                   ppo=dict(actor_hidden=hidden, critic_hidden=hidden))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     try:
-        base = env_only(a.envs, 32 * a.iters, a.threads)
+        base, base_cpu = env_only(a.envs, 64 * a.iters, a.threads)
+        env_wall = 32 * a.envs / base  # seconds per iteration of stepping alone
         print(f"env only                 {base:8.0f} samples/s  ({a.envs} envs, {a.threads} threads, "
               f"torch {a.torch_threads}, policy {hidden})")
         cases = [("ppo, no prior", dict(reward="none"))]
@@ -104,29 +110,37 @@ def main(argv=None) -> int:
                               dict(reward="smp", prior=p, reward_bf16=True, overlap_reward=False)))
         if a.prior:
             cases.append(("ppo+smp --prior bf16", dict(reward="smp", prior=a.prior, reward_bf16=True)))
-        rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", ""]]
+        rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", "", f"{base_cpu:.2f}", "1.00"]]
         for name, kw in cases:
             r = train_sps(tmp / "run", a.iters, **common, **kw)
+            # With every core busy all the time, an iteration takes at least its CPU time / cores
+            # (and at least the stepping's wall time): the most any overlap of this work could reach.
+            bound = env_wall / max(env_wall, r["cpu"] / cores)
             print(f"{name:24s} {r['sps']:8.0f} samples/s  ratio {r['sps'] / base:5.2f}   per iteration: "
-                  f"rollout {r['rollout']:.2f} s, reward {r['reward']:.2f} s, update {r['update']:.2f} s", flush=True)
+                  f"rollout {r['rollout']:.2f} s, reward {r['reward']:.2f} s, update {r['update']:.2f} s; "
+                  f"CPU {r['cpu']:.2f} s, so at best {bound:.2f}x on {cores} cores", flush=True)
             rows.append([name, f"{r['sps']:,.0f}", f"{r['sps'] / base:.2f}", f"{r['rollout']:.2f}",
-                         f"{r['reward']:.2f}", f"{r['update']:.2f}"])
-        again = env_only(a.envs, 32 * a.iters, a.threads)
+                         f"{r['reward']:.2f}", f"{r['update']:.2f}", f"{r['cpu']:.2f}", f"{bound:.2f}"])
+        again, again_cpu = env_only(a.envs, 64 * a.iters, a.threads)
         print(f"env only, again          {again:8.0f} samples/s  (ratios above use the first; "
               f"the box is shared, so compare the two)")
-        rows.append(["env only, again", f"{again:,.0f}", f"{again / base:.2f}", "", "", ""])
+        rows.append(["env only, again", f"{again:,.0f}", f"{again / base:.2f}", "", "", "", f"{again_cpu:.2f}", ""])
         if a.record:
             from bench.report import record, table
 
             body = table(rows, ["case", "samples/s", "ratio to env only", "rollout s/it", "reward s/it",
-                                "update s/it"])
+                                "update s/it", "CPU s/it", f"best ratio on {cores} cores"])
             body += (f"\n\n{a.envs} envs x 32 steps per iteration, MuJoCo on {a.threads} threads, torch "
                      f"{a.torch_threads}, policy {hidden}, {a.iters} timed iterations after a warm-up. The overlapped "
                      "reward's denoiser time is inside 'rollout'; 'reward' is what is left after the rollout. "
+                     "'CPU s/it' is the process's CPU time (all threads) per iteration; 'best ratio' is what the "
+                     f"same work would reach with all {cores} cores busy the whole time (an iteration cannot take "
+                     "less than CPU time / cores), so no overlap of it can pass that. "
                      "Goal: PPO+SMP >= 0.5x env only.")
             record("train", "End-to-end training: PPO+SMP samples/s against env-only stepping", body,
                    "python -m bench.bench_train --record" + (" --quick" if a.quick else "")
-                   + (f" --hidden {a.hidden}" if a.hidden != "1024,512" else ""))
+                   + (f" --hidden {a.hidden}" if a.hidden != "1024,512" else "")
+                   + (f" --iters {a.iters}" if a.iters != 3 else ""))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
