@@ -4,7 +4,10 @@ The paper compares a policy's motion to its reference clip after DTW alignment, 
 prior-driven policy is not synchronized to the clip's clock. The frame-to-frame cost here is
 the mean over bodies of the distance between root-relative body positions, each expressed
 in its own frame's heading frame (so where and which way the character walks does not
-count, only its pose). The error is the mean cost along the optimal warping path.
+count, only its pose). The error is the mean cost per simulated frame along the best alignment
+whose slope stays between 1/2 and 2, the constraint of the DTW the paper cites (Sakoe and Chiba,
+1978): unconstrained, an alignment may hold one reference frame for a whole episode, and a
+character standing in one of the clip's poses would score as a perfect imitation.
 """
 from __future__ import annotations
 
@@ -13,43 +16,34 @@ import numpy as np
 from core.geom import quat
 
 
-def dtw(cost: np.ndarray, subsequence: bool = False) -> tuple[float, list[tuple[int, int]]]:
-    """Optimal monotone alignment of a cost matrix ``(n, m)``: (total cost, path of (i, j) pairs).
+def slope_limited_mean_cost(cost: np.ndarray, subsequence: bool = False) -> float:
+    """Mean cost per row of the cheapest alignment in which the reference (columns) advances 0, 1
+    or 2 frames for each frame of the query (rows), never 0 twice running: local slope between 1/2
+    and 2 (Sakoe and Chiba's slope constraint). Every query frame is counted once.
 
-    Plain DTW aligns both sequences end to end. With ``subsequence`` the first sequence is
-    matched to the best-fitting stretch of the second (free start and end in j), which is
-    what a cyclic reference needs: the policy may begin at any phase of the clip.
+    Plain DTW lets a query that stops moving stay on one reference frame for as long as it likes,
+    so a held pose copied from the clip scores 0 against the whole clip; here the query has to
+    pass through the reference at no less than half its pace. With ``subsequence`` the start and
+    end in the reference are free (a cyclic clip at any phase); else the alignment runs from the
+    first frame of both to the last. ``inf`` when no such alignment exists (lengths beyond 2:1).
     """
     c = np.asarray(cost, dtype=float)
     if c.ndim != 2 or 0 in c.shape:
-        raise ValueError(f"dtw needs a non-empty 2-D cost matrix, got shape {c.shape}")
+        raise ValueError(f"the alignment needs a non-empty 2-D cost matrix, got shape {c.shape}")
     n, m = c.shape
-    D = np.full((n + 1, m + 1), np.inf)
-    D[0, 0] = 0.0
+    moved = np.full(m, np.inf)  # best total ending at (i, j), reached by advancing the reference
+    held = np.full(m, np.inf)   # ... reached by holding it (0 frames)
     if subsequence:
-        D[0, :] = 0.0
-    for i in range(1, n + 1):
-        prev, row, ci = D[i - 1], D[i], c[i - 1]
-        diag_up = np.minimum(prev[:-1], prev[1:])  # (m,) best of (i-1, j-1) and (i-1, j)
-        for j in range(1, m + 1):
-            row[j] = ci[j - 1] + min(diag_up[j - 1], row[j - 1])
-    j = int(np.argmin(D[n, 1:])) + 1 if subsequence else m
-    total = float(D[n, j])
-    i = n
-    path = [(i - 1, j - 1)]
-    while i > 1 or (j > 1 and not subsequence):
-        steps = [(i - 1, j - 1), (i - 1, j), (i, j - 1)]
-        if subsequence and i == 1:
-            break
-        i, j = min((s for s in steps if s[0] >= 1 and s[1] >= 1), key=lambda s: D[s])
-        path.append((i - 1, j - 1))
-    return total, path[::-1]
-
-
-def dtw_mean_cost(cost: np.ndarray, subsequence: bool = False) -> float:
-    """Mean frame cost along the optimal path (the tracking error when ``cost`` is a pose error)."""
-    total, path = dtw(cost, subsequence)
-    return total / len(path)
+        moved[:] = c[0]
+    else:
+        moved[0] = c[0, 0]
+    for i in range(1, n):
+        arrive = np.minimum(moved, held)
+        step1 = np.concatenate([[np.inf], arrive[:-1]])
+        step2 = np.concatenate([[np.inf, np.inf], arrive[:-2]])
+        moved, held = c[i] + np.minimum(step1, step2), c[i] + moved
+    total = np.minimum(moved, held)
+    return float((total.min() if subsequence else total[-1]) / n)
 
 
 def local_body_positions(body_pos: np.ndarray, body_rot: np.ndarray) -> np.ndarray:
@@ -66,15 +60,17 @@ def pose_cost(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def tracking_error(sim_pos: np.ndarray, sim_rot: np.ndarray, ref_pos: np.ndarray, ref_rot: np.ndarray,
                    cyclic: bool = True) -> float:
-    """DTW-aligned mean body-position error (m) of a simulated episode against a reference clip.
+    """Time-aligned mean body-position error (m) of a simulated episode against a reference clip,
+    the alignment slope-limited (``slope_limited_mean_cost``): the episode may play the clip up to
+    twice as slowly or as fast, but not stand on one of its frames.
 
-    With ``cyclic`` the reference is repeated to one clip longer than the episode and the
-    episode is matched to its best stretch (any starting phase); otherwise both are aligned
+    With ``cyclic`` the reference is repeated to cover the episode at twice the clip's pace, and
+    the episode is matched to its best stretch (any starting phase); otherwise both are aligned
     end to end.
     """
     a = local_body_positions(sim_pos, sim_rot)
     b = local_body_positions(ref_pos, ref_rot)
     if cyclic:
-        reps = int(np.ceil(len(a) / len(b))) + 1
+        reps = int(np.ceil(2 * len(a) / len(b))) + 1
         b = np.concatenate([b] * reps)
-    return dtw_mean_cost(pose_cost(a, b), subsequence=cyclic)
+    return slope_limited_mean_cost(pose_cost(a, b), subsequence=cyclic)
