@@ -435,6 +435,8 @@ def test_evaluate_imitation_with_dtw(tmp_path):
     assert out["episodes"] >= 4 and 0 < out["episode_length"] <= 30
     assert out["normalized_task_return"] == 0.0  # imitation: only the prior rewards
     assert out["dtw_position_error"] is not None and 0 < out["dtw_position_error"] < 1.0
+    # beside it, standing in the rest pose for as long: an untrained policy collapses, so the two differ
+    assert 0.05 < out["dtw_standing_still"] < 0.2 and out["dtw_standing_still"] != out["dtw_position_error"]
     assert json.loads((tmp_path / "run" / "eval.json").read_text())["episodes"] == out["episodes"]
 
 

@@ -10,7 +10,8 @@ fall earns nothing for the time it did not live. (The per-step mean over the ste
 does not punish falling, is reported beside it as ``task_reward_per_step``.) For tasks
 with a success test (getup, carry) it reports the fraction of episodes that end in success
 and the fraction that ever succeed. For imitation with a reference clip it reports the
-DTW-aligned body-position error (``core.rl.dtw``) of each env's first episode. Given a style
+DTW-aligned body-position error (``core.rl.dtw``) of each env's first episode, and beside it
+``dtw_standing_still``: what holding the rest pose for as long scores. Given a style
 classifier (``core.eval.style_classifier``), it reports the style accuracy: the fraction of the
 policy's feature windows (the windows the SMP reward scores, every ``STYLE_STRIDE`` steps, none
 that reaches back past a reset) that the classifier labels with the run's style. Results go
@@ -88,6 +89,28 @@ def _reference_clip(cfg: TrainerConfig, spec):
 
     lib = load_library(cfg.motion_dataset, spec)
     return lib.clips[0].motion.body_states(spec)
+
+
+def _standing_still_error(cfg: TrainerConfig, ref, steps: int, seed: int) -> float:
+    """The tracking error of a character that only holds the rest pose (PD targets at rest, from the
+    default standing state) for ``steps`` steps: the score of not imitating at all, beside which a
+    policy's error reads (for a slow, small motion the two are close)."""
+    from core.rl.trainer import build_env
+
+    env = build_env(cfg, num_envs=1, seed=seed)
+    try:
+        env.reset(seed=seed)
+        hold = env.spec.rest_action[None].astype(np.float32)
+        pos, rot = [], []
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(hold)
+            if term[0] or trunc[0]:
+                break
+            pos.append(env.frame.body_pos[0].copy())
+            rot.append(env.frame.body_rot[0].copy())
+    finally:
+        env.close()
+    return tracking_error(np.stack(pos), np.stack(rot), *ref) if len(pos) >= 2 else None
 
 
 def gsi_init(cfg: TrainerConfig, env, seed: int, size: int = 256):
@@ -189,6 +212,8 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
                 errs.append(tracking_error(np.stack(traj_pos[e]), np.stack(traj_rot[e]), *ref))
         out["dtw_position_error"] = float(np.mean(errs)) if errs else None
         out["dtw_position_error_per_env"] = errs
+        lengths = [len(t) for t in traj_pos if len(t) >= 2]
+        out["dtw_standing_still"] = _standing_still_error(cfg, ref, max(lengths), seed) if lengths else None
     if judge is not None:
         clf, want = judge
         windows = np.concatenate(styled) if styled else np.zeros((0, clf.window, clf.channels), np.float32)
