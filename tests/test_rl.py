@@ -403,6 +403,9 @@ def test_the_tracking_alignment_does_not_let_a_held_pose_match_a_moving_clip():
     assert slope_limited_mean_cost(c, subsequence=True) == pytest.approx((0 + 0 + 1 + 1) / 4)  # at 0, hold, step, hold
     assert slope_limited_mean_cost(np.abs(ramp[::2][:, None] - ramp[None, :7])) == 0.0  # 2x pace, end to end
     assert slope_limited_mean_cost(np.abs(ramp[:3][:, None] - ramp[None, :])) == np.inf  # 3:8 is beyond 2:1
+    one = np.array([[0.0], [1.0], [5.0]])  # one reference frame: a query of 3 would have to hold twice
+    assert slope_limited_mean_cost(one) == np.inf and slope_limited_mean_cost(one, subsequence=True) == np.inf
+    assert slope_limited_mean_cost(one[:2]) == pytest.approx(0.5)
 
     spec = humanoid()
     T, B = 60, spec.num_bodies

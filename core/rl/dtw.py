@@ -18,8 +18,9 @@ from core.geom import quat
 
 def slope_limited_mean_cost(cost: np.ndarray, subsequence: bool = False) -> float:
     """Mean cost per row of the cheapest alignment in which the reference (columns) advances 0, 1
-    or 2 frames for each frame of the query (rows), never 0 twice running: local slope between 1/2
-    and 2 (Sakoe and Chiba's slope constraint). Every query frame is counted once.
+    or 2 frames for each frame of the query (rows), never 0 twice running: over any two steps the
+    slope lies between 1/2 and 2 (Sakoe and Chiba's slope constraint). Every query frame is
+    counted once.
 
     Plain DTW lets a query that stops moving stay on one reference frame for as long as it likes,
     so a held pose copied from the clip scores 0 against the whole clip; here the query has to
@@ -39,8 +40,8 @@ def slope_limited_mean_cost(cost: np.ndarray, subsequence: bool = False) -> floa
         moved[0] = c[0, 0]
     for i in range(1, n):
         arrive = np.minimum(moved, held)
-        step1 = np.concatenate([[np.inf], arrive[:-1]])
-        step2 = np.concatenate([[np.inf, np.inf], arrive[:-2]])
+        step1, step2 = np.full(m, np.inf), np.full(m, np.inf)
+        step1[1:], step2[2:] = arrive[:-1], arrive[:-2]
         moved, held = c[i] + np.minimum(step1, step2), c[i] + moved
     total = np.minimum(moved, held)
     return float((total.min() if subsequence else total[-1]) / n)

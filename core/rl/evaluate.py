@@ -91,10 +91,11 @@ def _reference_clip(cfg: TrainerConfig, spec):
     return lib.clips[0].motion.body_states(spec)
 
 
-def _standing_still_error(cfg: TrainerConfig, ref, steps: int, seed: int) -> float:
+def _standing_still_error(cfg: TrainerConfig, ref, lengths: list[int], seed: int) -> float | None:
     """The tracking error of a character that only holds the rest pose (PD targets at rest, from the
-    default standing state) for ``steps`` steps: the score of not imitating at all, beside which a
-    policy's error reads (for a slow, small motion the two are close)."""
+    default standing state), over each of the policy's episode ``lengths`` in turn and averaged as
+    the policy's errors are: the score of not imitating at all, beside which a policy's error reads
+    (for a slow, small motion the two are close). None if standing still ends the episode at once."""
     from core.rl.trainer import build_env
 
     env = build_env(cfg, num_envs=1, seed=seed)
@@ -102,7 +103,7 @@ def _standing_still_error(cfg: TrainerConfig, ref, steps: int, seed: int) -> flo
         env.reset(seed=seed)
         hold = env.spec.rest_action[None].astype(np.float32)
         pos, rot = [], []
-        for _ in range(steps):
+        for _ in range(max(lengths)):
             _, _, term, trunc, _ = env.step(hold)
             if term[0] or trunc[0]:
                 break
@@ -110,7 +111,8 @@ def _standing_still_error(cfg: TrainerConfig, ref, steps: int, seed: int) -> flo
             rot.append(env.frame.body_rot[0].copy())
     finally:
         env.close()
-    return tracking_error(np.stack(pos), np.stack(rot), *ref) if len(pos) >= 2 else None
+    errs = [tracking_error(np.stack(pos[:n]), np.stack(rot[:n]), *ref) for n in lengths if min(n, len(pos)) >= 2]
+    return float(np.mean(errs)) if errs else None
 
 
 def gsi_init(cfg: TrainerConfig, env, seed: int, size: int = 256):
@@ -213,7 +215,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
         out["dtw_position_error"] = float(np.mean(errs)) if errs else None
         out["dtw_position_error_per_env"] = errs
         lengths = [len(t) for t in traj_pos if len(t) >= 2]
-        out["dtw_standing_still"] = _standing_still_error(cfg, ref, max(lengths), seed) if lengths else None
+        out["dtw_standing_still"] = _standing_still_error(cfg, ref, lengths, seed) if lengths else None
     if judge is not None:
         clf, want = judge
         windows = np.concatenate(styled) if styled else np.zeros((0, clf.window, clf.channels), np.float32)
