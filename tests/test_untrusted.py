@@ -21,7 +21,7 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from core.errors import SMPError
@@ -334,10 +334,13 @@ _BYTE_OPS = st.lists(st.one_of(
 @pytest.mark.parametrize("kind", sorted(CKPT_LOADERS))
 @CKPT_FUZZ
 @given(ops=_BYTE_OPS)
+@example(ops=[("truncate", 0, 0), ("flip", 0, 0)])  # an empty file, then a flip: a harness bug once
 def test_fuzz_checkpoint_bytes(tmp_path_factory, valid_checkpoints, kind, ops):
     raw = valid_checkpoints[kind]
     for op, i, v in ops:
         if op == "flip":
+            if not raw:  # truncated to nothing already: there is no byte to change
+                continue
             raw = raw[: i % len(raw)] + bytes([v]) + raw[i % len(raw) + 1:]
         elif op == "truncate":
             raw = raw[: i % (len(raw) + 1)]
