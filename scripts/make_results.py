@@ -179,6 +179,29 @@ def build_text(runs: Path) -> str:
             "network sizes and PPO settings.\n\n" + baselines_table(runs))
 
 
+def eval_history_section(runs: Path) -> str:
+    """Every evaluation of each experiment's run, oldest first: does more training help?"""
+    lines = ["## Evaluation history", "",
+             "Each evaluation of an experiment's run (`python main.py eval RUN` appends one line to the run's "
+             "`evals.jsonl`; a run evaluated before that file existed shows its one `eval.json`): the "
+             "experiment's metric at the evaluated iteration, with the fall rate.", "",
+             "| run | metric | evaluations (iteration: value, falls) |", "|---|---|---|"]
+    seen = set()
+    for name, _, key, _, _ in EXPERIMENTS:
+        if (name, key) in seen or not (runs / name).is_dir():
+            continue
+        seen.add((name, key))
+        hist = [e for e in RunDir(runs / name).evals() if isinstance(e.get("iteration"), int)]
+        if not hist:
+            continue
+        cells = []
+        for e in hist:
+            falls = e.get("fall_rate")
+            cells.append(f"{e['iteration']}: {fmt(e.get(key), key)}" + ("" if falls is None else f", {falls:.0%}"))
+        lines.append(f"| `{name}` | {key} | " + "; ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _window_mean(rows: list[dict], key: str) -> float | None:
     vals = [r[key] for r in rows if isinstance(r.get(key), (int, float))]
     return sum(vals) / len(vals) if vals else None
@@ -259,8 +282,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=str(ROOT / "runs/train"))
     ap.add_argument("--out", default=str(ROOT / "docs/results.md"))
     a = ap.parse_args(argv)
-    text = (build_text(Path(a.runs)) + "\n" + noise_check_section(Path(a.runs)) + "\n"
-            + progress_section(Path(a.runs), Path(a.out).parent))
+    text = (build_text(Path(a.runs)) + "\n" + eval_history_section(Path(a.runs)) + "\n"
+            + noise_check_section(Path(a.runs)) + "\n" + progress_section(Path(a.runs), Path(a.out).parent))
     atomic_write_text(a.out, text)
     print(text)
     return 0

@@ -44,6 +44,12 @@ def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
     again = mr.build_text(runs)
     row = next(line for line in again.splitlines() if "`target_speed_no_prior_cpu`" in line)
     assert "| 1 | 32 |" in row, row  # iteration 1, 4 envs x 8 steps
+    # Evaluated again at iteration 2: the table moves on, the history keeps both.
+    ev2 = evaluate(cfg.out, episodes=4, checkpoint="latest")
+    hist = mr.eval_history_section(runs)
+    row = next(line for line in hist.splitlines() if "`target_speed_no_prior_cpu`" in line)
+    assert f"1: {ev['normalized_task_return']:.3f}, {ev['fall_rate']:.0%}; 2: {ev2['normalized_task_return']:.3f}" in row
+    assert "target_speed_amp_cpu" not in hist  # never evaluated: no row
 
 
 def test_baseline_runs_share_the_smp_runs_settings():

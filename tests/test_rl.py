@@ -362,6 +362,16 @@ def test_run_dir_ignores_torn_lines(tmp_path):
         run.event("exploded")
 
 
+def test_run_dir_keeps_every_evaluation(tmp_path):
+    run = RunDir(tmp_path)
+    (tmp_path / "eval.json").write_text('{"checkpoint": "a", "iteration": 20, "score": 0.5}')  # before the history
+    assert [e["iteration"] for e in run.evals()] == [20]
+    run.write_eval({"checkpoint": "b", "iteration": 40, "score": float("nan")})
+    run.write_eval({"checkpoint": "b", "iteration": 40, "score": 0.7})  # evaluated again, e.g. more episodes
+    assert run.latest_eval() == {"checkpoint": "b", "iteration": 40, "score": 0.7}
+    assert [(e["iteration"], e["score"]) for e in run.evals()] == [(20, 0.5), (40, None), (40, 0.7)]
+
+
 def test_dtw_known_sequences():
     from core.rl.dtw import slope_limited_mean_cost as align
 
@@ -441,6 +451,7 @@ def test_evaluate_imitation_with_dtw(tmp_path):
     # beside it, standing in the rest pose for as long: an untrained policy collapses, so the two differ
     assert 0.05 < out["dtw_standing_still"] < 0.2 and out["dtw_standing_still"] != out["dtw_position_error"]
     assert json.loads((tmp_path / "run" / "eval.json").read_text())["episodes"] == out["episodes"]
+    assert [e["episodes"] for e in RunDir(tmp_path / "run").evals()] == [out["episodes"]]
 
 
 def test_normalized_return_counts_a_fall_as_lost_time(tmp_path):

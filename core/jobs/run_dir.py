@@ -8,7 +8,8 @@ Layout (DESIGN.md, "Processes and messages")::
                            nonfinite_update, finished, failed (with message)
     <run>/checkpoints/     iter_000010.safetensors ..., best.safetensors
     <run>/log.txt          human-readable progress lines
-    <run>/eval.json        evaluation results (core.rl.evaluate)
+    <run>/eval.json        the latest evaluation's results (core.rl.evaluate)
+    <run>/evals.jsonl      every evaluation, one JSON object each, oldest first (the run's eval history)
 
 Appends are one ``write`` of a whole line followed by flush and fsync, so a killed worker
 leaves at most one torn line, which readers ignore. Rewrites (truncating metrics on resume)
@@ -107,6 +108,14 @@ class RunDir:
         return self.path / "log.txt"
 
     @property
+    def eval_file(self) -> Path:
+        return self.path / "eval.json"
+
+    @property
+    def evals_file(self) -> Path:
+        return self.path / "evals.jsonl"
+
+    @property
     def checkpoints_dir(self) -> Path:
         return self.path / "checkpoints"
 
@@ -142,6 +151,13 @@ class RunDir:
         self._append(self.events_file, dumps(ev) + "\n")
         return ev
 
+    def write_eval(self, result: dict) -> None:
+        """The latest evaluation (``eval.json``, atomic) and one more line of the history."""
+        if not self.evals_file.exists() and (old := self.latest_eval()) is not None:
+            self._append(self.evals_file, dumps(old) + "\n")  # a run evaluated before the history existed
+        atomic_write_text(self.eval_file, json.dumps(json.loads(dumps(result)), indent=2))
+        self._append(self.evals_file, dumps(result) + "\n")
+
     def log(self, message: str) -> None:
         self._append(self.log_file, f"{time.strftime('%Y-%m-%d %H:%M:%S')} {message}\n")
 
@@ -167,6 +183,22 @@ class RunDir:
 
     def events(self) -> list[dict]:
         return list(_read_jsonl(self.events_file))
+
+    def latest_eval(self) -> dict | None:
+        try:
+            return json.loads(self.eval_file.read_text(encoding="utf-8"))
+        except (FileNotFoundError, json.JSONDecodeError):
+            return None
+
+    def evals(self) -> list[dict]:
+        """Every evaluation, oldest first. A run evaluated before the history existed has only its
+        ``eval.json``, which then counts as its one entry."""
+        hist = list(_read_jsonl(self.evals_file))
+        latest = self.latest_eval()
+        if latest is not None and not any(h.get("checkpoint") == latest.get("checkpoint")
+                                           and h.get("iteration") == latest.get("iteration") for h in hist):
+            hist.append(latest)
+        return hist
 
     def status(self) -> str:
         """"new", "running" (or killed), "finished" or "failed", from the last event."""

@@ -15,11 +15,10 @@ DTW-aligned body-position error (``core.rl.dtw``) of each env's first episode, a
 classifier (``core.eval.style_classifier``), it reports the style accuracy: the fraction of the
 policy's feature windows (the windows the SMP reward scores, every ``STYLE_STRIDE`` steps, none
 that reaches back past a reset) that the classifier labels with the run's style. Results go
-to ``<run>/eval.json`` (atomic write).
+to ``<run>/eval.json`` (atomic write) and one more line of ``<run>/evals.jsonl``, the run's history.
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -27,8 +26,7 @@ import numpy as np
 import torch
 
 from core.errors import ConfigError, DataError
-from core.files import atomic_write_text
-from core.jobs.run_dir import RunDir, dumps
+from core.jobs.run_dir import RunDir
 from core.rl.checkpoint import load_policy
 from core.rl.config import TrainerConfig
 from core.rl.dtw import tracking_error
@@ -225,6 +223,6 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
             out |= {"style": want, "style_accuracy": None, "style_distribution": None, "style_windows": 0}
         out["style_classifier"] = str(style_classifier)
     if write:
-        atomic_write_text(run.path / "eval.json", json.dumps(json.loads(dumps(out)), indent=2))
+        run.write_eval(out)
     return out
 
