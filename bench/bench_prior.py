@@ -416,6 +416,43 @@ def _block_table(prior, judged, donor) -> str:
     return table([[k] + [_f(v[b], 2) for b in (*BLOCKS, "all")] for k, v in by_kind.items()], head)
 
 
+TIMESTEPS_SEEN = (1, 2, 4, 8, 15, 22, 30, 40)
+
+
+def _timestep_table(prior, clips: dict, donor) -> str:
+    """The AUC of each perturbation at single diffusion timesteps, on each clip (4 noise draws each):
+    whether any noise level, not only the ensemble's three, sees it."""
+    from core.diffusion.sds import sds_losses
+    from core.eval.inspect_prior import perturbed_sets
+
+    rows = []
+    for name, motion in clips.items():
+        sets = {k: v[::2] for k, v in perturbed_sets(motion, prior, donor_motion=donor, seed=0).items()}
+        g = torch.Generator().manual_seed(0)
+        sc = {k: sds_losses(prior, prior.normalize(torch.as_tensor(v, dtype=torch.float32)).repeat(4, 1, 1),
+                            TIMESTEPS_SEEN, generator=g).view(4, -1, len(TIMESTEPS_SEEN)).mean(0).numpy()
+              for k, v in sets.items()}
+        rows += [[k, name] + [_f(auc(sc["real"][:, i], v[:, i]), 2) for i in range(len(TIMESTEPS_SEEN))]
+                 for k, v in sc.items() if k != "real"]
+    return table(rows, ["perturbation", "clip"] + [f"t={t}" for t in TIMESTEPS_SEEN])
+
+
+def _excess_channels(prior, spec, held, seen, top: int = 6) -> str:
+    """The channels where the unseen clip's ensemble loss exceeds the seen clip's most: where it is new."""
+    from core.diffusion.sds import sds_residuals
+    from core.motion.features import motion_windows
+
+    names = [f"{b}[{i}]" for b, _, k in prior.layout.blocks for i in range(k)]
+    per = []
+    for motion in (held, seen):
+        x = prior.normalize(torch.as_tensor(motion_windows(motion, spec)[::2], dtype=torch.float32))
+        per.append(sds_residuals(prior, x, generator=torch.Generator().manual_seed(0)).mean(dim=(0, 1, 2)).numpy())
+    excess = per[0] - per[1]
+    order = np.argsort(-excess)[:top]
+    return ", ".join(f"{names[j]} {per[0][j]:.2f} vs {per[1][j]:.2f}" for j in order) + \
+        f" (of a mean {per[0].mean():.3f} vs {per[1].mean():.3f}; {excess[order].sum() / excess.sum():.0%} of the excess)"
+
+
 def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     from core.diffusion.checkpoint import load_prior
     from core.diffusion.sampling import sample_windows
@@ -440,6 +477,8 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     auc_rows = [[k, _f(row[f"auc[{k}]"], 3), _f(row.get(f"moving[{k}]"), 3),
                  "yes" if row[f"auc[{k}]"] >= 0.95 else "no", _f(seen_row[f"auc[{k}]"], 3)] for k in kinds]
     block_table = _block_table(prior, judged, donor)
+    timestep_table = _timestep_table(prior, {"long_walk3": judged, "long_walk1": seen}, donor)
+    excess = _excess_channels(prior, full.spec, judged, seen)
     tds = Path(tempfile.mkdtemp(prefix="bench_prior_")) / "locomotion_without_long_walk3.toml"
     lib = load_library(_toml_without(DATASETS / "locomotion.toml", "long_walk3", tds))
     x, _, _ = lib.windows()
@@ -469,8 +508,14 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
             f"{_f(seen_row['long_walk3_loss'], 4)}: of two long walks from the same source, the unseen one scores "
             f"{row['long_walk3_loss'] / max(seen_row['long_walk3_loss'], 1e-9):.1f}x the seen one, and a "
             "perturbation has to stand out from that. The prior tells perturbed from real where it knows the motion; "
-            f"what fails held out is how far it generalizes from {len(lib.clips)} clips "
-            f"({sum(c.motion.duration for c in lib.clips):.0f} s of walking, jogging and running, mirrors included)."
+            f"held out it has {len(lib.clips)} clips to generalize from "
+            f"({sum(c.motion.duration for c in lib.clips):.0f} s of walking, jogging and running, mirrors included). "
+            f"The channels where long_walk3's squared ε error exceeds long_walk1's most (mean over the three "
+            "timesteps and the frames, unseen vs seen): "
+            f"{excess}. bench_heldout trains on more data and on offset copies to see which of these "
+            "perturbations that teaches."
+            + "\n\nEach perturbation's AUC at single diffusion timesteps (the ensemble uses 22, 15 and 8; 4 noise "
+            "draws per window): whether any noise level sees what the ensemble misses.\n\n" + timestep_table
             + "\n\nWhere the loss sees each perturbation: the AUC of each feature block's own share of the "
             "ensemble loss (its channels only; the header gives its share of a frame's channels, i.e. its weight "
             "in the loss). 'all' is the ensemble loss (on another noise draw, so it can differ from the table "

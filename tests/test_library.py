@@ -1,4 +1,4 @@
-"""MotionLibrary: dataset files (TOML and YAML), weights, labels, mirroring, clear errors."""
+"""MotionLibrary: dataset files (TOML and YAML), weights, labels, mirroring, offset copies, clear errors."""
 import numpy as np
 import pytest
 
@@ -36,6 +36,11 @@ def test_toml_and_yaml_datasets(shared_data, tmp_path):
     ('bogus = 1\n[[clips]]\nfile = "x.txt"\n', "bogus"),
     ("[[clips]\n", "TOML"),
     ('[[clips]]\nfile = "missing.txt"\n', "not found"),
+    ('[augment]\njoint_offset_deg = 90\n[[clips]]\nfile = "x.txt"\n', "joint_offset_deg"),
+    ('[augment]\njoint_offset_deg = 5\ncopies = 0\n[[clips]]\nfile = "x.txt"\n', "copies"),
+    ('[augment]\njoint_offset_deg = 5\ncopies = true\n[[clips]]\nfile = "x.txt"\n', "copies"),
+    ('[augment]\njitter = 1\n[[clips]]\nfile = "x.txt"\n', "jitter"),
+    ('augment = 3\n[[clips]]\nfile = "x.txt"\n', "augment"),
 ])
 def test_bad_dataset_files(tmp_path, text, needle):
     p = tmp_path / "bad.toml"
@@ -43,3 +48,30 @@ def test_bad_dataset_files(tmp_path, text, needle):
     with pytest.raises(DataError) as e:
         load_library(p)
     assert needle in str(e.value) and ("bad.toml" in str(e.value) or "missing.txt" in str(e.value))
+
+
+def test_offset_copies_turn_each_ball_joint_by_one_constant_rotation(shared_data, tmp_path):
+    from core.geom import quat
+
+    ds = tmp_path / "ds.toml"
+    ds.write_text('[augment]\njoint_offset_deg = 8.0\ncopies = 2\nseed = 3\n'
+                  '[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_walk.txt"\nmirror = true\n')
+    lib = load_library(ds)
+    assert len(lib.clips) == 6  # the walk and its mirror, each with two offset copies
+    assert [c.source.rsplit("#", 1)[-1] for c in lib.clips[2:]] == ["offset1", "offset2"] * 2
+    walk, copy = lib.clips[0].motion, lib.clips[2].motion
+    # The offset is one rotation per joint, the same in every frame: q_copy = q_walk * offset.
+    delta = quat.mul(quat.conj(walk.joint_rot), copy.joint_rot)
+    delta *= np.sign(delta[..., :1])  # q and -q are one rotation
+    np.testing.assert_allclose(delta, np.broadcast_to(delta[:1], delta.shape), atol=1e-9)
+    deg = np.rad2deg(quat.angle(delta[0]))
+    hinge = np.array([j.kind == "hinge" for j in lib.spec.joints])
+    ball = np.array([j.kind == "ball" for j in lib.spec.joints])
+    assert np.all(deg[hinge] < 1e-6) and 2.0 < deg[ball].mean() < 30.0  # ~ 8 deg std per axis
+    assert not np.allclose(lib.clips[2].motion.joint_rot, lib.clips[3].motion.joint_rot)  # copies differ
+    # Set back on the ground, as the clip itself is.
+    from core.character.kinematics import foot_bottom_heights
+    lows = [np.percentile(foot_bottom_heights(lib.spec, *c.motion.body_states(lib.spec)).min(1), 5) for c in lib.clips]
+    assert max(abs(v) for v in lows[2:]) < 0.005, lows
+    # Seeded: the same file gives the same copies.
+    np.testing.assert_array_equal(load_library(ds).clips[2].motion.joint_rot, copy.joint_rot)

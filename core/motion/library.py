@@ -11,12 +11,22 @@ A dataset file (TOML, or YAML with the same fields) lists clips:
     mirror = false            # also add the left/right mirror image
     map = "bandai_namco"      # retarget map for BVH clips (resources/retarget/<map>.toml)
 
+    [augment]                 # optional: extra copies of every clip (and mirror) ...
+    joint_offset_deg = 6.0    # ... each ball joint turned by a constant random rotation (std, degrees)
+    copies = 2
+    seed = 0
+
+An offset copy is the clip as another capture session's calibration would have recorded it
+(each long walk in the corpus holds its feet at its own angle); a prior trained with them
+scores an unseen clip closer to the clips it saw (bench.bench_heldout: a lower held-out loss;
+it does not teach the prior to see a held pose).
+
 Relative paths are relative to the dataset file; ``data:`` paths to ``$SMP_DATA_DIR``;
 ``embedded:`` paths to the clips shipped inside the pybullet wheel.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +34,13 @@ import numpy as np
 from core.character.humanoid import CharacterSpec, humanoid
 from core.errors import DataError
 from core.files import read_text, read_toml
+from core.geom import quat
 from core.motion.features import FEATURE_FPS, WINDOW, motion_windows
 from core.motion.motion import Motion
 
 _CLIP_KEYS = {"file", "weight", "style", "content", "mirror", "map", "name", "start", "end"}
-_TOP_KEYS = {"name", "description", "clips", "fps"}
+_TOP_KEYS = {"name", "description", "clips", "fps", "augment"}
+_AUGMENT_KEYS = {"joint_offset_deg", "copies", "seed"}
 
 
 @dataclass(frozen=True)
@@ -149,7 +161,45 @@ def load_dataset_file(path: str | Path) -> dict:
         w = c.get("weight", 1.0)
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 < w <= 1e300:
             raise DataError(path, f"'weight' must be a positive number, got {w!r}", where=where)
+    _check_augment(path, doc.get("augment"))
     return doc
+
+
+def _check_augment(path: Path, aug) -> None:
+    if aug is None:
+        return
+    if not isinstance(aug, dict):
+        raise DataError(path, "'augment' must be a table", where="field 'augment'")
+    bad = set(aug) - _AUGMENT_KEYS
+    if bad:
+        raise DataError(path, f"unknown field(s) {sorted(map(str, bad))}; allowed: {sorted(_AUGMENT_KEYS)}",
+                        where="table 'augment'")
+    deg = aug.get("joint_offset_deg", 0.0)
+    if isinstance(deg, bool) or not isinstance(deg, (int, float)) or not 0.0 <= deg <= 45.0:
+        raise DataError(path, f"'joint_offset_deg' must be a number of degrees in [0, 45], got {deg!r}",
+                        where="table 'augment'")
+    for k, lo, hi in (("copies", 1, 16), ("seed", 0, 2**32 - 1)):
+        v = aug.get(k, lo)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise DataError(path, f"'{k}' must be an integer in [{lo}, {hi}], got {v!r}", where="table 'augment'")
+
+
+def offset_copies(entries: list[ClipEntry], spec: CharacterSpec, deg: float, copies: int,
+                  seed: int = 0) -> list[ClipEntry]:
+    """``copies`` versions of every entry, each ball joint turned by its own constant random
+    rotation (axis-angle with ``deg`` degrees std per axis), set back onto the ground and lifted
+    where a turned foot would sink into it (as retargeted clips are)."""
+    rng = np.random.default_rng(seed)
+    ball = np.array([j.kind == "ball" for j in spec.joints])
+    out = []
+    for e in entries:
+        for k in range(copies):
+            axis_angle = rng.normal(size=(spec.num_joints, 3)) * np.deg2rad(deg)
+            axis_angle[~ball] = 0.0  # a hinge (knee, elbow) turns about its axis only; an offset off it is not a pose
+            m = e.motion.with_joint_offsets(quat.from_expmap(axis_angle))
+            m = m.aligned_to_ground(spec).without_floor_penetration(spec)
+            out.append(replace(e, motion=m, source=f"{e.source}#offset{k + 1}"))
+    return out
 
 
 def load_library(path: str | Path, spec: CharacterSpec | None = None, fps: float = FEATURE_FPS) -> MotionLibrary:
@@ -173,4 +223,8 @@ def load_library(path: str | Path, spec: CharacterSpec | None = None, fps: float
         entries.append(ClipEntry(m, w, **label))
         if c.get("mirror", False):
             entries.append(ClipEntry(m.mirrored(spec), w, **label))
+    aug = doc.get("augment")
+    if aug and aug.get("joint_offset_deg", 0.0) > 0:
+        entries += offset_copies(entries, spec, float(aug["joint_offset_deg"]), int(aug.get("copies", 1)),
+                                 int(aug.get("seed", 0)))
     return MotionLibrary(name=str(doc.get("name", path.stem)), clips=entries, spec=spec, fps=fps)

@@ -163,6 +163,15 @@ class Motion:
         jrot = jrot[:, order]
         return replace(self, root_pos=pos, root_rot=rot, joint_rot=jrot, name=f"{self.name}_mirror" if self.name else "")
 
+    def with_joint_offsets(self, offsets: np.ndarray) -> "Motion":
+        """Every frame's local joint rotations composed with one constant rotation per joint
+        (``offsets (J, 4)``, applied in the joint's own frame): the same motion as captured with
+        another calibration of the markers, e.g. a foot that points a few degrees further out."""
+        offsets = np.asarray(offsets, dtype=float)
+        if offsets.shape != self.joint_rot.shape[1:]:
+            raise ValueError(f"joint offsets must be {self.joint_rot.shape[1:]}, got {offsets.shape}")
+        return replace(self, joint_rot=quat.normalize(quat.mul(self.joint_rot, offsets[None])))
+
     def aligned_to_ground(self, spec: CharacterSpec) -> "Motion":
         """Shift the clip vertically so a planted foot rests on the floor.
 
