@@ -73,6 +73,10 @@ case "${1:-}" in
     run) prior clip_run_cpu && policy imitation_run_cpu iterations=1500 ;;
     crawl) prior clip_crawl_cpu && policy imitation_crawl_cpu iterations=1500 ;;
     run_single) prior clip_run_cpu && policy imitation_run_single_cpu iterations=1500 ;;
+    cartwheel) prior clip_cartwheel_cpu && policy imitation_cartwheel_cpu iterations=1500 &&
+        policy imitation_cartwheel_single_cpu iterations=1500 ;;
+    backflip) prior clip_backflip_cpu && policy imitation_backflip_cpu iterations=1500 &&
+        policy imitation_backflip_single_cpu iterations=1500 ;;
     speed_baselines) policy target_speed_no_prior_cpu iterations=2540 &&
         policy target_speed_amp_cpu iterations=2540 &&
         policy target_speed_amp_frozen_cpu iterations=2540 ;;
@@ -86,5 +90,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|walk_baselines|steer|getup|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|walk_baselines|steer|getup|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
