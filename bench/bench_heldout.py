@@ -9,11 +9,12 @@ by training the same CPU-size prior for the same number of steps on four dataset
 
   base         locomotion.toml without long_walk3 (the prior of bench_prior parts c and f)
   offsets      base, plus two copies of every clip with each ball joint turned by a constant
-               random rotation of 8 degrees std (the dataset's [augment] table): the three long
-               walks hold their feet at three different angles, and long_walk3's is outside the
-               other two's range
-  bandai       base, plus the 45 Bandai Namco walks, runs and dashes (unlabelled), retargeted
-  bandai+off   both
+               random rotation of 8 degrees std per axis (the dataset's [augment] table): the
+               three long walks hold their feet at three different angles, and long_walk3's is
+               outside the other two's range
+  bandai       base, plus the 45 Bandai Namco walks, runs and dashes, retargeted (their style
+               labels dropped: the prior is unconditional, as base's)
+  bandai+off   both: base and Bandai, each clip with two offset copies
 
 Each row: the unseen clip's loss, the AUC of every perturbation on it, and the same
 perturbations' AUC on long_walk1 (a training clip). Variants train in parallel processes, one
@@ -27,6 +28,7 @@ import multiprocessing
 import tempfile
 import time
 import tomllib
+from datetime import date
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -37,7 +39,7 @@ VARIANTS = {
     "base": {"bandai": False, "augment": None},
     "offsets": {"bandai": False, "augment": {"joint_offset_deg": 8.0, "copies": 2, "seed": 0}},
     "bandai": {"bandai": True, "augment": None},
-    "bandai+off": {"bandai": True, "augment": {"joint_offset_deg": 8.0, "copies": 1, "seed": 0}},
+    "bandai+off": {"bandai": True, "augment": {"joint_offset_deg": 8.0, "copies": 2, "seed": 0}},
 }
 
 
@@ -78,7 +80,8 @@ def run_variant(name: str, steps: int) -> dict:
     prior = train_prior(cfg, None, library=lib).prior
     minutes = (time.perf_counter() - t0) / 60
     full = load_library(DATASETS / "locomotion.toml")
-    clip = {k: next(c.motion for c in full.clips if k in c.source) for k in ("long_walk3", "long_walk1", "run")}
+    clip = {k: next(c.motion for c in full.clips if Path(c.source).stem == f"humanoid3d_{k}")
+            for k in ("long_walk3", "long_walk1", "run")}
     held = _held_out_judge(clip["long_walk3"], clip["run"], full.spec)(prior)
     seen = _held_out_judge(clip["long_walk1"], clip["run"], full.spec)(prior)
     return {"variant": name, "clips": len(lib.clips), "seconds": lib.total_seconds, "minutes": minutes,
@@ -101,7 +104,8 @@ def _summary(rows: list[dict]) -> str:
         out.append(f"- {r['variant']}: long_walk3 loss {base['held']['long_walk3_loss']:.3f} -> "
                    f"{r['held']['long_walk3_loss']:.3f}; frozen frames held out {base['held'][frozen]:.3f} -> "
                    f"{r['held'][frozen]:.3f}, on long_walk1 {base['seen'][frozen]:.3f} -> {r['seen'][frozen]:.3f}")
-    return ("Each dataset against base (a lower unseen-clip loss is a prior that generalizes further):\n\n"
+    return ("Each dataset against base (a lower unseen-clip loss: the prior fits the unseen clip's real windows "
+            "more closely):\n\n"
             + "\n".join(out) + "\n\n")
 
 
@@ -120,18 +124,25 @@ def main() -> None:
     unknown = [v for v in names if v not in VARIANTS]
     if unknown:
         raise SystemExit(f"unknown variant(s) {unknown}; known: {list(VARIANTS)}")
+    if not names:
+        raise SystemExit("--variants names none")
     saved = WORK / f"rows_{a.steps}.json"
+    kept = {r["variant"]: r for r in json.loads(saved.read_text())} if saved.exists() else {}
     if a.reuse:
-        if not saved.exists():
-            raise SystemExit(f"{saved}: no saved rows; run without --reuse first")
-        rows = [r for r in json.loads(saved.read_text()) if r["variant"] in names]
+        missing = [v for v in names if v not in kept]
+        if missing:
+            raise SystemExit(f"{saved}: no saved rows for {missing}; run them without --reuse first")
     else:
+        run_cmd = f"python -m bench.bench_heldout --steps {a.steps} --workers {a.workers} --variants {','.join(names)}"
         with ProcessPoolExecutor(a.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            rows = list(pool.map(run_variant, names, [a.steps] * len(names)))
+            kept |= {r["variant"]: r | {"command": run_cmd, "date": date.today().isoformat()}
+                     for r in pool.map(run_variant, names, [a.steps] * len(names))}
         from core.files import atomic_write_text
 
         WORK.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(saved, json.dumps(rows, indent=1))
+        atomic_write_text(saved, json.dumps(list(kept.values()), indent=1))  # the other variants' rows stay
+        names = [v for v in VARIANTS if v in kept]  # report every variant trained at these steps
+    rows = [kept[v] for v in names]
     for r in rows:
         print(json.dumps(r), flush=True)
     kinds = [k[4:-1] for k in rows[0]["held"] if k.startswith("auc[")]
@@ -148,11 +159,13 @@ def main() -> None:
             + table(seen, ["dataset", "long_walk1 loss"] + kinds) + "\n\n" + _summary(rows)
             + "The frozen-frames column is the one to read across the rows: whether the perturbation the "
             "held-out prior misses is one that more data or augmentation would teach it.")
+    by_run: dict[str, list[str]] = {}
+    for r in rows:
+        by_run.setdefault(f"`{r['command']}` on {r['date']}" if "command" in r else "an earlier run", []).append(r["variant"])
+    body = ("Rows trained by " + "; ".join(f"{k} ({', '.join(v)})" for k, v in by_run.items())
+            + f", saved in {saved.relative_to(WORK.parent.parent)} (`--reuse` reports them again).\n\n" + body)
     cmd = f"python -m bench.bench_heldout --steps {a.steps} --workers {a.workers}" + \
-          (f" --variants {a.variants}" if names != list(VARIANTS) else "")
-    if a.reuse:
-        body = f"The rows that `{cmd}` trained and saved in {saved.relative_to(WORK.parent.parent)}.\n\n" + body
-        cmd += " --reuse"
+          (f" --variants {a.variants}" if names != list(VARIANTS) else "") + (" --reuse" if a.reuse else "")
     record("prior_heldout_data", "Motion prior: held-out separation against the training data", body, cmd)
 
 

@@ -442,7 +442,10 @@ def _excess_channels(prior, spec, held, seen, top: int = 6) -> str:
     from core.diffusion.sds import sds_residuals
     from core.motion.features import motion_windows
 
-    names = [f"{b}[{i}]" for b, _, k in prior.layout.blocks for i in range(k)]
+    names = [""] * prior.layout.per_frame
+    for b, start, k in prior.layout.blocks:  # per-body blocks first; the unions joint_rot, key_pos do not rename
+        for i in range(k):
+            names[start + i] = names[start + i] or f"{b}[{i}]"
     per = []
     for motion in (held, seen):
         x = prior.normalize(torch.as_tensor(motion_windows(motion, spec)[::2], dtype=torch.float32))

@@ -10,6 +10,9 @@
 #          nohup scripts/long_runs.sh run &      # run imitation, to the walk run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh crawl &    # crawl imitation (its own floor contacts), 1500 iterations
 #          nohup scripts/long_runs.sh run_single &   # (g): the same with one random timestep per window
+#          nohup scripts/long_runs.sh cartwheel &    # (c) cartwheel imitation (hand contacts), then (g) its
+#                                       # single-timestep ablation, 1500 iterations each
+#          nohup scripts/long_runs.sh backflip &     # the same for the backflip
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh steer &    # (b) steering with the held-out locomotion prior at 29k, CPU sizes

@@ -41,6 +41,7 @@ def test_toml_and_yaml_datasets(shared_data, tmp_path):
     ('[augment]\njoint_offset_deg = 5\ncopies = true\n[[clips]]\nfile = "x.txt"\n', "copies"),
     ('[augment]\njitter = 1\n[[clips]]\nfile = "x.txt"\n', "jitter"),
     ('augment = 3\n[[clips]]\nfile = "x.txt"\n', "augment"),
+    ('[augment]\ncopies = 2\n[[clips]]\nfile = "x.txt"\n', "joint_offset_deg"),
 ])
 def test_bad_dataset_files(tmp_path, text, needle):
     p = tmp_path / "bad.toml"
@@ -69,9 +70,13 @@ def test_offset_copies_turn_each_ball_joint_by_one_constant_rotation(shared_data
     ball = np.array([j.kind == "ball" for j in lib.spec.joints])
     assert np.all(deg[hinge] < 1e-6) and 2.0 < deg[ball].mean() < 30.0  # ~ 8 deg std per axis
     assert not np.allclose(lib.clips[2].motion.joint_rot, lib.clips[3].motion.joint_rot)  # copies differ
-    # Set back on the ground, as the clip itself is.
-    from core.character.kinematics import foot_bottom_heights
-    lows = [np.percentile(foot_bottom_heights(lib.spec, *c.motion.body_states(lib.spec)).min(1), 5) for c in lib.clips]
-    assert max(abs(v) for v in lows[2:]) < 0.005, lows
+    # On the original's floor: a turned ankle moves the sole, and the copy is raised or lowered to match.
+    for orig, c in ((lib.clips[0], lib.clips[2]), (lib.clips[1], lib.clips[5])):
+        assert abs(c.motion.floor_height(lib.spec) - orig.motion.floor_height(lib.spec)) < 1e-3
+    # A zero offset is the clip itself, height and all.
+    from core.motion.library import offset_copies
+    same = offset_copies(lib.clips[:1], lib.spec, 0.0, 1)[0].motion
+    np.testing.assert_allclose(same.root_pos, walk.root_pos, atol=1e-9)
+    np.testing.assert_allclose(same.joint_rot, walk.joint_rot, atol=1e-12)
     # Seeded: the same file gives the same copies.
     np.testing.assert_array_equal(load_library(ds).clips[2].motion.joint_rot, copy.joint_rot)

@@ -46,6 +46,8 @@ def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
     assert "| 1 | 32 |" in row, row  # iteration 1, 4 envs x 8 steps
     # Evaluated again at iteration 2: the table moves on, the history keeps both.
     ev2 = evaluate(cfg.out, episodes=4, checkpoint="latest")
+    row = next(line for line in mr.build_text(runs).splitlines() if "`target_speed_no_prior_cpu`" in line)
+    assert "| 2 | 64 |" in row, row
     hist = mr.eval_history_section(runs)
     row = next(line for line in hist.splitlines() if "`target_speed_no_prior_cpu`" in line)
     assert f"1: {ev['normalized_task_return']:.3f}, {ev['fall_rate']:.0%}; 2: {ev2['normalized_task_return']:.3f}" in row

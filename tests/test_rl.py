@@ -370,6 +370,10 @@ def test_run_dir_keeps_every_evaluation(tmp_path):
     run.write_eval({"checkpoint": "b", "iteration": 40, "score": 0.7})  # evaluated again, e.g. more episodes
     assert run.latest_eval() == {"checkpoint": "b", "iteration": 40, "score": 0.7}
     assert [(e["iteration"], e["score"]) for e in run.evals()] == [(20, 0.5), (40, None), (40, 0.7)]
+    with open(run.evals_file, "a") as f:
+        f.write('{"checkpoint": "c", "itera')  # an evaluation killed mid-write
+    run.write_eval({"checkpoint": "d", "iteration": 60, "score": 0.9})
+    assert [e["iteration"] for e in run.evals()] == [20, 40, 40, 60]  # the next one is not glued to the torn line
 
 
 def test_dtw_known_sequences():
@@ -452,6 +456,7 @@ def test_evaluate_imitation_with_dtw(tmp_path):
     assert 0.05 < out["dtw_standing_still"] < 0.2 and out["dtw_standing_still"] != out["dtw_position_error"]
     assert json.loads((tmp_path / "run" / "eval.json").read_text())["episodes"] == out["episodes"]
     assert [e["episodes"] for e in RunDir(tmp_path / "run").evals()] == [out["episodes"]]
+    assert len((tmp_path / "run" / "evals.jsonl").read_text().splitlines()) == 1  # the history, not eval.json
 
 
 def test_normalized_return_counts_a_fall_as_lost_time(tmp_path):

@@ -136,8 +136,13 @@ class RunDir:
 
     def _append(self, path: Path, text: str) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "a", encoding="utf-8") as f:
-            f.write(text)
+        with open(path, "a+b") as f:
+            end = f.seek(0, os.SEEK_END)
+            if end:
+                f.seek(end - 1)
+                if f.read(1) != b"\n":  # a writer killed mid-line: end its torn line, or this one is glued to it
+                    text = "\n" + text
+            f.write(text.encode("utf-8"))  # append mode: always at the end, whatever was read
             f.flush()
             os.fsync(f.fileno())
 
@@ -153,7 +158,7 @@ class RunDir:
 
     def write_eval(self, result: dict) -> None:
         """The latest evaluation (``eval.json``, atomic) and one more line of the history."""
-        if not self.evals_file.exists() and (old := self.latest_eval()) is not None:
+        if not any(True for _ in _read_jsonl(self.evals_file)) and (old := self.latest_eval()) is not None:
             self._append(self.evals_file, dumps(old) + "\n")  # a run evaluated before the history existed
         atomic_write_text(self.eval_file, json.dumps(json.loads(dumps(result)), indent=2))
         self._append(self.evals_file, dumps(result) + "\n")
@@ -186,9 +191,10 @@ class RunDir:
 
     def latest_eval(self) -> dict | None:
         try:
-            return json.loads(self.eval_file.read_text(encoding="utf-8"))
+            doc = json.loads(self.eval_file.read_text(encoding="utf-8"))
         except (FileNotFoundError, json.JSONDecodeError):
             return None
+        return doc if isinstance(doc, dict) else None
 
     def evals(self) -> list[dict]:
         """Every evaluation, oldest first. A run evaluated before the history existed has only its

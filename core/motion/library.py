@@ -3,6 +3,12 @@
 A dataset file (TOML, or YAML with the same fields) lists clips:
 
     name = "locomotion"
+
+    [augment]                 # optional, for the whole file: extra copies of every clip (and mirror),
+    joint_offset_deg = 6.0    # each ball joint turned by a constant random rotation (per-axis std, degrees)
+    copies = 2                # copies per clip (and per mirror image)
+    seed = 0
+
     [[clips]]
     file = "data:motions/deepmimic/motions/humanoid3d_walk.txt"   # data: = the shared corpus
     weight = 1.0
@@ -10,11 +16,6 @@ A dataset file (TOML, or YAML with the same fields) lists clips:
     content = "walk"
     mirror = false            # also add the left/right mirror image
     map = "bandai_namco"      # retarget map for BVH clips (resources/retarget/<map>.toml)
-
-    [augment]                 # optional: extra copies of every clip (and mirror) ...
-    joint_offset_deg = 6.0    # ... each ball joint turned by a constant random rotation (std, degrees)
-    copies = 2
-    seed = 0
 
 An offset copy is the clip as another capture session's calibration would have recorded it
 (each long walk in the corpus holds its feet at its own angle); a prior trained with them
@@ -178,6 +179,9 @@ def _check_augment(path: Path, aug) -> None:
     if isinstance(deg, bool) or not isinstance(deg, (int, float)) or not 0.0 <= deg <= 45.0:
         raise DataError(path, f"'joint_offset_deg' must be a number of degrees in [0, 45], got {deg!r}",
                         where="table 'augment'")
+    if deg == 0 and ("copies" in aug or "seed" in aug):
+        raise DataError(path, "'copies' and 'seed' make offset copies only with 'joint_offset_deg' > 0",
+                        where="table 'augment'")
     for k, lo, hi in (("copies", 1, 16), ("seed", 0, 2**32 - 1)):
         v = aug.get(k, lo)
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -187,17 +191,19 @@ def _check_augment(path: Path, aug) -> None:
 def offset_copies(entries: list[ClipEntry], spec: CharacterSpec, deg: float, copies: int,
                   seed: int = 0) -> list[ClipEntry]:
     """``copies`` versions of every entry, each ball joint turned by its own constant random
-    rotation (axis-angle with ``deg`` degrees std per axis), set back onto the ground and lifted
-    where a turned foot would sink into it (as retargeted clips are)."""
+    rotation (axis-angle with ``deg`` degrees std per axis), raised or lowered so that its planted
+    feet stand where the original's do (a turned ankle moves the sole). Each copy keeps the
+    entry's weight and labels, as a mirror image does."""
     rng = np.random.default_rng(seed)
     ball = np.array([j.kind == "ball" for j in spec.joints])
     out = []
     for e in entries:
+        floor = e.motion.floor_height(spec)
         for k in range(copies):
             axis_angle = rng.normal(size=(spec.num_joints, 3)) * np.deg2rad(deg)
             axis_angle[~ball] = 0.0  # a hinge (knee, elbow) turns about its axis only; an offset off it is not a pose
             m = e.motion.with_joint_offsets(quat.from_expmap(axis_angle))
-            m = m.aligned_to_ground(spec).without_floor_penetration(spec)
+            m = m.raised(floor - m.floor_height(spec))  # the original's floor, not a new one
             out.append(replace(e, motion=m, source=f"{e.source}#offset{k + 1}"))
     return out
 

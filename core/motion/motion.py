@@ -172,14 +172,10 @@ class Motion:
             raise ValueError(f"joint offsets must be {self.joint_rot.shape[1:]}, got {offsets.shape}")
         return replace(self, joint_rot=quat.normalize(quat.mul(self.joint_rot, offsets[None])))
 
-    def aligned_to_ground(self, spec: CharacterSpec) -> "Motion":
-        """Shift the clip vertically so a planted foot rests on the floor.
-
-        The floor is the median height of the lowest foot over the frames where that foot
-        is planted (moving slower than 0.5 m/s), which ignores flight phases, heel strikes
-        and the odd glitchy frame; frames that then sink are lifted by
-        :meth:`without_floor_penetration`.
-        """
+    def floor_height(self, spec: CharacterSpec) -> float:
+        """Where the clip's floor is: the median height of the lowest foot over the frames where
+        that foot is planted (moving slower than 0.5 m/s), which ignores flight phases, heel
+        strikes and the odd glitchy frame."""
         bp, br = self.body_states(spec)
         h = foot_bottom_heights(spec, bp, br)
         low_foot = np.argmin(h, axis=1)
@@ -187,10 +183,17 @@ class Motion:
         speed = np.linalg.norm(_forward_diff(xy), axis=-1) * self.fps
         low = h[np.arange(self.num_frames), low_foot]
         planted = speed[np.arange(self.num_frames), low_foot] < 0.5
-        dz = float(np.median(low[planted])) if planted.sum() >= 3 else float(np.percentile(low, 2.0))
+        return float(np.median(low[planted])) if planted.sum() >= 3 else float(np.percentile(low, 2.0))
+
+    def raised(self, dz: float) -> "Motion":
         pos = self.root_pos.copy()
-        pos[:, 2] -= dz
+        pos[:, 2] += dz
         return replace(self, root_pos=pos)
+
+    def aligned_to_ground(self, spec: CharacterSpec) -> "Motion":
+        """Shift the clip vertically so a planted foot rests on the floor (:meth:`floor_height`);
+        frames that then sink are lifted by :meth:`without_floor_penetration`."""
+        return self.raised(-self.floor_height(spec))
 
     def without_floor_penetration(self, spec: CharacterSpec) -> "Motion":
         """Lift the frames whose feet sink below the floor, smoothly, leaving the rest alone.
