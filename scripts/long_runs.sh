@@ -24,6 +24,8 @@
 #          scripts/long_runs.sh stand   # two 300-iteration balance checks (std 0.05 vs 0.02), minutes each
 #          scripts/long_runs.sh eval    # evaluate the newest checkpoint of each policy run so far,
 #                                       # then regenerate docs/results.md (safe while they train)
+# Run folders live under runs/ (not in git) and go with the machine; docs/runs/<run>.json, the
+# record make_results.py keeps of each, is what outlives them: commit it with docs/results.md.
 set -u
 cd "$(dirname "$0")/.."
 py=.venv/bin/python

@@ -1,20 +1,22 @@
 """Write docs/results.md from run folders: our numbers beside the paper's, never typed by hand.
 
-For each experiment below it reads ``runs/train/<name>/`` (spec.json, metrics.jsonl,
-eval.json from ``python main.py eval RUN``) and reports the evaluated metric with the
+It first refreshes the record of every run folder under ``runs/train/`` in ``docs/runs/<name>.json``
+(core/jobs/run_record.py: the config, each evaluation with its training cost, start and end
+means, a learning curve), then writes the page from those records, so a run whose folder is gone
+(run folders stay out of git) is still reported from the record committed when it was last seen.
+For each experiment below it reports the evaluated metric with the
 iterations, samples and CPU hours (wall time of the training iterations x the CPU threads used)
 up to the evaluated checkpoint, and the seed. A second table sets SMP beside AMP, AMP-frozen and
-no prior on target speed and walk imitation. A third section follows every run folder present (also ones outside the
+no prior on target speed and walk imitation. A third section follows every run (also ones outside the
 experiment list, e.g. archived variants): episode length and per-step rewards at the start and
 the end of training, learning curves drawn into docs/learning_curves.png, and the policy's
 contact sheet and video when scripts/make_policy_media.py made them. Runs that do not exist yet
 are listed as such; no number is ever typed in.
-Run: python scripts/make_results.py [--runs runs/train]
+Run: python scripts/make_results.py [--runs runs/train] [--records docs/runs]
 """
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from datetime import date
 from pathlib import Path
@@ -23,7 +25,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from core.files import atomic_write_text  # noqa: E402
-from core.jobs.run_dir import RunDir  # noqa: E402
+from core.errors import DataError  # noqa: E402
+from core.jobs.run_record import CURVE_KEYS, WINDOW, collect_records  # noqa: E402
 
 # (run name, what it is, metric key in eval.json, paper value, goal for this project)
 EXPERIMENTS = [
@@ -72,22 +75,16 @@ BASELINES = [
 ]
 
 
-def summarize(run: RunDir) -> dict | None:
-    if not run.path.is_dir():
+def summarize(recs: dict, name: str) -> dict | None:
+    """A run's latest evaluation with the training it cost, from its record; None if there is none."""
+    rec = recs.get(name)
+    if rec is None:
         return None
-    spec = run.read_spec() or {}
-    metrics = run.metrics()
-    ev_path = run.path / "eval.json"
-    ev = json.loads(ev_path.read_text()) if ev_path.exists() else {}
-    if isinstance(ev.get("iteration"), int):  # a run trains on after its evaluation: count up to the evaluated checkpoint
-        metrics = [m for m in metrics if m["iteration"] <= ev["iteration"]]
-    wall = sum((m.get("time_rollout") or 0) + (m.get("time_reward") or 0) + (m.get("time_update") or 0)
-               for m in metrics)
-    cfg = spec.get("config", spec)  # spec.json holds the resolved config under "config"
-    threads = max(int(cfg.get("threads", 1) or 1), int(cfg.get("torch_threads", 1) or 1))
-    return {"spec": cfg, "eval": ev, "iterations": metrics[-1]["iteration"] if metrics else 0,
-            "samples": metrics[-1]["samples"] if metrics else 0, "cpu_hours": wall * threads / 3600.0,
-            "status": run.status()}
+    ev = rec["evals"][-1] if rec["evals"] else {}
+    trained = ev.get("trained") or {"iterations": rec["iterations"], "samples": rec["samples"],
+                                     "cpu_hours": rec.get("cpu_hours")}
+    return {"spec": rec["config"], "eval": ev, "iterations": trained["iterations"], "samples": trained["samples"],
+            "cpu_hours": trained.get("cpu_hours"), "status": rec.get("status"), "source": rec["source"]}
 
 
 def fmt(v, key: str) -> str:
@@ -96,11 +93,11 @@ def fmt(v, key: str) -> str:
     return f"{v:.3f} m" if "dtw" in key else f"{v:.3f}"
 
 
-def baseline_cell(runs: Path, name: str | None, key: str, paper: float | None) -> str:
+def baseline_cell(recs: dict, name: str | None, key: str, paper: float | None) -> str:
     """"ours / paper" for one method; says "not run" or "not evaluated" rather than inventing a number."""
     if name is None:
         return "n/a"
-    s = summarize(RunDir(runs / name))
+    s = summarize(recs, name)
     if s is None:
         ours = "not run"
     elif not s["eval"]:
@@ -110,11 +107,11 @@ def baseline_cell(runs: Path, name: str | None, key: str, paper: float | None) -
     return f"{ours} / {fmt(paper, key)}"
 
 
-def baselines_table(runs: Path) -> str:
+def baselines_table(recs: dict) -> str:
     cols = [c for c, _, _ in BASELINES[0][2]]
     lines = ["| experiment | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for what, key, methods in BASELINES:
-        cells = [baseline_cell(runs, name, key, paper) for _, name, paper in methods]
+        cells = [baseline_cell(recs, name, key, paper) for _, name, paper in methods]
         lines.append(f"| {what} | " + " | ".join(cells) + " |")
     runs_used = ", ".join(f"`{n}`" for _, _, ms in BASELINES for _, n, _ in ms if n)
     return "\n".join(lines) + f"\n\nEach cell: ours (PPO iterations) / paper. Runs: {runs_used}.\n"
@@ -125,7 +122,7 @@ def baselines_table(runs: Path) -> str:
 NOISE_CHECK = ["stand_still_std005_cpu", "stand_still_cpu"]
 
 
-def noise_check_section(runs: Path, window: int = 20) -> str:
+def noise_check_section(recs: dict) -> str:
     """Stand-still runs side by side: action std, training episode length, evaluated return and falls."""
     lines = ["## Exploration noise: a balance check", "",
              "Stand still (target speed 0 m/s, no prior, from the rest pose), the same PPO settings "
@@ -135,12 +132,11 @@ def noise_check_section(runs: Path, window: int = 20) -> str:
              "| run | action std | iterations | episode length while training (first -> last) | "
              "normalized return (eval) | episode length (eval) | falls (eval) | actor lr |", "|---|---|---|---|---|---|---|---|"]
     for name in NOISE_CHECK:
-        s = summarize(RunDir(runs / name))
+        s = summarize(recs, name)
         if s is None:
             lines.append(f"| `{name}` | | not run yet | | | | | |")
             continue
-        rows = RunDir(runs / name).metrics()
-        a, b = _window_mean(rows[:window], "episode_length"), _window_mean(rows[-window:], "episode_length")
+        a, b = recs[name]["first"].get("episode_length"), recs[name]["last"].get("episode_length")
         ev = s["eval"]
         ppo = s["spec"].get("ppo") or {}
         length, falls = ev.get("episode_length"), ev.get("fall_rate")
@@ -152,10 +148,14 @@ def noise_check_section(runs: Path, window: int = 20) -> str:
     return "\n".join(lines) + "\n"
 
 
-def build_text(runs: Path) -> str:
+def _hours(h) -> str:
+    return "—" if h is None else f"{h:.2f}"
+
+
+def build_text(recs: dict) -> str:
     rows = []
     for name, what, key, paper, goal in EXPERIMENTS:
-        s = summarize(RunDir(runs / name))
+        s = summarize(recs, name)
         if s is None:
             rows.append(f"| {what} | `{name}` | not run yet | {fmt(paper, key)} | {goal} | | | | | |")
             continue
@@ -166,10 +166,12 @@ def build_text(runs: Path) -> str:
         falls = s["eval"].get("fall_rate")
         rows.append(f"| {what} | `{name}` | {fmt(ours, key)}{note} | {fmt(paper, key)} | {goal} | "
                     f"{'' if falls is None else f'{falls:.0%}'} | "
-                    f"{s['iterations']} | {s['samples']:,} | {s['cpu_hours']:.2f} | {s['spec'].get('seed', '')} |")
+                    f"{s['iterations']} | {s['samples']:,} | {_hours(s['cpu_hours'])} | {s['spec'].get('seed', '')} |")
     return (f"# Results\n\nGenerated by `python scripts/make_results.py` on {date.today().isoformat()} from the run "
             "folders under `runs/train/` (the long runs are started by `scripts/long_runs.sh` and evaluated with "
-            "`python main.py eval RUN`). Paper values are from the SMP paper (GPU, 4096 envs, hours of training); "
+            "`python main.py eval RUN`) and, for runs whose folder is not on this machine, from the record the "
+            "script saved of it in `docs/runs/` when it last saw the folder (see [Runs from their records]"
+            "(#runs-from-their-records)). Paper values are from the SMP paper (GPU, 4096 envs, hours of training); "
             "ours are CPU runs on 2 cores, so sample counts are orders of magnitude smaller. "
             "Beside an imitation's tracking error (the body-position error after a time alignment whose "
             "slope stays within [1/2, 2], core/rl/dtw.py) stands what a character holding the rest pose "
@@ -182,10 +184,10 @@ def build_text(runs: Path) -> str:
             "## SMP beside AMP, AMP-frozen and no prior\n\n"
             "AMP trains its discriminator on the clips during policy training; AMP-frozen reuses the AMP run's "
             "discriminator without updates; no prior uses the task reward alone. All use the SMP run's task, "
-            "network sizes and PPO settings.\n\n" + baselines_table(runs))
+            "network sizes and PPO settings.\n\n" + baselines_table(recs))
 
 
-def eval_history_section(runs: Path) -> str:
+def eval_history_section(recs: dict) -> str:
     """Every evaluation of each experiment's run, oldest first: does more training help?"""
     lines = ["## Evaluation history", "",
              "Each evaluation of an experiment's run (`python main.py eval RUN` appends one line to the run's "
@@ -194,10 +196,10 @@ def eval_history_section(runs: Path) -> str:
              "| run | metric | evaluations (iteration: value, falls) |", "|---|---|---|"]
     seen = set()
     for name, _, key, _, _ in EXPERIMENTS:
-        if (name, key) in seen or not (runs / name).is_dir():
+        if (name, key) in seen or name not in recs:
             continue
         seen.add((name, key))
-        hist = [e for e in RunDir(runs / name).evals() if isinstance(e.get("iteration"), int)]
+        hist = recs[name]["evals"]
         if not hist:
             continue
         cells = []
@@ -208,55 +210,72 @@ def eval_history_section(runs: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _window_mean(rows: list[dict], key: str) -> float | None:
-    vals = [r[key] for r in rows if isinstance(r.get(key), (int, float))]
-    return sum(vals) / len(vals) if vals else None
-
-
-def progress_section(runs: Path, docs: Path, window: int = 20) -> str:
-    """Where every run folder stands: start vs end of training (means over ``window`` iterations),
-    learning curves (PNG) and links to the policy media that exist."""
-    folders = sorted(p for p in runs.iterdir() if (p / "metrics.jsonl").is_file()) if runs.is_dir() else []
-    if not folders:
-        return "## Training progress\n\nNo run folders yet.\n"
+def progress_section(recs: dict, docs: Path) -> str:
+    """Where every run stands: start vs end of training, learning curves (PNG) and links to the
+    policy media that exist."""
+    if not recs:
+        return "## Training progress\n\nNo runs yet.\n"
     lines = ["## Training progress", "",
-             f"Means over the first and the last {window} iterations of each run folder under `runs/train/` "
+             f"Means over the first and the last {WINDOW} iterations of each run "
              "(episode length in 30 Hz steps; rewards per step). Runs prefixed `zero_init_` are the same "
              "experiments trained with `ppo.actor_init = \"zero\"` (the reference initialization) and "
              "`default_init_target_speed_cpu` the target-speed run started from the rest pose instead of GSI states; "
              "runs prefixed `std005_` were trained with the reference action noise (std 0.05) before the CPU "
              "experiments moved to 0.02 (see `stand_still_std005_cpu` beside `stand_still_cpu`), and runs prefixed "
              "`lr3e4_` with std 0.02 but the actor at Adam 3e-4 before it moved to 1e-4; "
-             "all kept for comparison. CPU hours include any time a run was paused mid-iteration (SIGSTOP) to "
+             "all kept for comparison. A name ending `.earlier_<N>it` is an earlier run under that name, "
+             "superseded by one started again. CPU hours include any time a run was paused mid-iteration (SIGSTOP) to "
              "free the machine for a benchmark.",
              "", "| run | iterations | samples | episode length (first -> last) | task reward | SMP reward | media |",
              "|---|---|---|---|---|---|---|"]
     curves = []
-    for f in folders:
-        rows = RunDir(f).metrics()
-        if not rows:
-            continue
-        head, tail = rows[:window], rows[-window:]
-        media = [f"[{kind}]({p.name})" for kind, p in (("sheet", docs / f"policy_{f.name}.png"),
-                                                        ("video", docs / f"policy_{f.name}.mp4")) if p.exists()]
+    for name, rec in sorted(recs.items()):
+        media = [f"[{kind}]({p.name})" for kind, p in (("sheet", docs / f"policy_{name}.png"),
+                                                        ("video", docs / f"policy_{name}.mp4")) if p.exists()]
 
         def pair(key: str) -> str:
-            a, b = _window_mean(head, key), _window_mean(tail, key)
+            a, b = rec["first"].get(key), rec["last"].get(key)
             return "—" if a is None or b is None else f"{a:.3g} -> {b:.3g}"
 
-        lines.append(f"| `{f.name}` | {rows[-1]['iteration']} | {rows[-1]['samples']:,} | {pair('episode_length')} | "
+        lines.append(f"| `{name}` | {rec['iterations']} | {rec['samples']:,} | {pair('episode_length')} | "
                      f"{pair('reward_task_mean')} | {pair('reward_prior_mean')} | {' '.join(media) or '—'} |")
-        curves.append((f.name, rows))
+        if rec.get("curve") and rec["curve"]["samples"]:
+            curves.append((name, rec["curve"]))
     png = docs / "learning_curves.png"
+    if not curves:
+        return "\n".join(lines + ["", "(no run here has a learning curve to draw)"]) + "\n"
     try:
-        plot_curves(curves, png, window)
+        plot_curves(curves, png)
         lines += ["", f"![Learning curves]({png.name})"]
     except ImportError as exc:  # matplotlib missing: the table still stands
         lines += ["", f"(learning curves not drawn: {exc})"]
     return "\n".join(lines) + "\n"
 
 
-def plot_curves(curves: list[tuple[str, list[dict]]], png: Path, window: int) -> None:
+# The learning curves page of the runs whose records were read back from a results page (their
+# folders were lost with the machine before records existed), as that page drew them.
+ARCHIVED_CURVES = "learning_curves_ba1ec7d.png"
+
+
+def records_section(recs: dict, runs: Path, docs: Path) -> str:
+    """Which runs were reported from a record rather than from their folder, and where those records came from."""
+    absent: dict[str, list[str]] = {}
+    for n, r in sorted(recs.items()):
+        if not (runs / n / "metrics.jsonl").is_file():
+            absent.setdefault(r["source"], []).append(n)
+    lines = ["## Runs from their records", ""]
+    if not absent:
+        return "\n".join(lines + ["Every run above was read from its folder.", ""])
+    lines += ["These runs' folders are not on this machine; the tables above report them from `docs/runs/<run>.json`.",
+              "", "| record made from | runs |", "|---|---|"]
+    lines += [f"| {src} | {', '.join(f'`{n}`' for n in names)} |" for src, names in absent.items()]
+    if (docs / ARCHIVED_CURVES).exists():
+        lines += ["", "The learning curves of the runs whose records were read back from a results page, as that "
+                      f"page drew them from their folders: [{ARCHIVED_CURVES}]({ARCHIVED_CURVES})."]
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(curves: list[tuple[str, dict]], png: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -264,15 +283,13 @@ def plot_curves(curves: list[tuple[str, list[dict]]], png: Path, window: int) ->
     import numpy as np
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), dpi=100)
-    for name, rows in curves:
-        x = np.array([r["samples"] for r in rows], dtype=float) / 1e6
-        for ax, key in zip(axes, ("episode_length", "reward_task_mean", "reward_prior_mean")):
-            y = np.array([r.get(key) if isinstance(r.get(key), (int, float)) else np.nan for r in rows], dtype=float)
-            k = min(window, len(y))
-            smooth = np.convolve(np.nan_to_num(y), np.ones(k) / k, mode="valid") if k else y
-            ax.plot(x[k - 1:], smooth, label=name, lw=1.2)
+    for name, curve in curves:
+        x = np.array(curve["samples"], dtype=float) / 1e6
+        for ax, key in zip(axes, CURVE_KEYS):
+            y = np.array([np.nan if v is None else v for v in curve[key]], dtype=float)
+            ax.plot(x, y, label=name, lw=1.2)
     for ax, title in zip(axes, ("episode length (steps)", "task reward per step", "SMP reward per step")):
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title + f", mean of {WINDOW} iterations", fontsize=10)
         ax.set_xlabel("samples (millions)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
@@ -286,10 +303,17 @@ def plot_curves(curves: list[tuple[str, list[dict]]], png: Path, window: int) ->
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", default=str(ROOT / "runs/train"))
+    ap.add_argument("--records", default=str(ROOT / "docs/runs"),
+                    help="where each run's record is refreshed and read back for runs without a folder")
     ap.add_argument("--out", default=str(ROOT / "docs/results.md"))
     a = ap.parse_args(argv)
-    text = (build_text(Path(a.runs)) + "\n" + eval_history_section(Path(a.runs)) + "\n"
-            + noise_check_section(Path(a.runs)) + "\n" + progress_section(Path(a.runs), Path(a.out).parent))
+    try:
+        recs = collect_records(a.runs, a.records)
+    except DataError as exc:
+        print(f"make_results: {exc}", file=sys.stderr)
+        return 2
+    text = (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + noise_check_section(recs) + "\n"
+            + progress_section(recs, Path(a.out).parent) + "\n" + records_section(recs, Path(a.runs), Path(a.out).parent))
     atomic_write_text(a.out, text)
     print(text)
     return 0

@@ -96,12 +96,10 @@ def test_one_writer_per_run_folder(tmp_path):
 
 def test_cli_reference_is_current(monkeypatch):
     """docs/cli.md is generated from the parser; regenerate it when the CLI changes."""
-    import importlib.util
+    from script_helpers import load_script
 
     monkeypatch.setenv("COLUMNS", "100")
-    spec = importlib.util.spec_from_file_location("make_cli_docs", ROOT / "scripts/make_cli_docs.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("make_cli_docs")
     assert (ROOT / "docs/cli.md").read_text() == mod.render(), "run: python scripts/make_cli_docs.py"
 
 

@@ -1,0 +1,164 @@
+"""A run's record: what the results report about a training run, small enough to commit.
+
+A run folder (checkpoints, per-iteration metrics, logs) stays out of git and lives only on the
+machine that trained it; when that machine goes, so do its numbers. A record is the part of a
+run folder that docs/results.md is made of: the resolved config, every evaluation with the
+training it cost (iterations, samples, CPU hours up to the evaluated checkpoint), the episode
+length and rewards at the start and the end of training, and a smoothed learning curve.
+``scripts/make_results.py`` refreshes the record of every run folder it finds
+(``docs/runs/<run>.json``) and reports a run whose folder is gone from its record.
+
+A record made from a folder says so (``source`` = "run folder"); one rebuilt from an older
+generated results page says where it came from instead and has no curve.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from core.errors import DataError
+from core.files import atomic_write_text
+from core.jobs.run_dir import RunDir
+
+FORMAT = 1
+WINDOW = 20          # iterations averaged for the start and end of training, and for the curve
+CURVE_POINTS = 200   # at most this many points of each curve
+CURVE_KEYS = ("episode_length", "reward_task_mean", "reward_prior_mean")
+FROM_FOLDER = "run folder"
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _scalars(d: dict) -> dict:
+    """The scalar entries of an evaluation (per-env and per-episode lists stay in the run folder)."""
+    return {k: v for k, v in d.items() if v is None or isinstance(v, (str, bool)) or _number(v)}
+
+
+def _mean(rows: list[dict], key: str) -> float | None:
+    vals = [r[key] for r in rows if _number(r.get(key))]
+    return sum(vals) / len(vals) if vals else None
+
+
+def _wall_seconds(row: dict) -> float:
+    return sum(float(row.get(k) or 0.0) for k in ("time_rollout", "time_reward", "time_update"))
+
+
+def _curve(rows: list[dict]) -> dict:
+    """Moving means over WINDOW iterations, at most CURVE_POINTS of them, against samples."""
+    k = min(WINDOW, len(rows))
+    if k == 0:
+        return {"samples": [], **{key: [] for key in CURVE_KEYS}}
+    ends = list(range(k - 1, len(rows)))
+    if len(ends) > CURVE_POINTS:
+        step = (len(ends) - 1) / (CURVE_POINTS - 1)
+        ends = sorted({ends[round(i * step)] for i in range(CURVE_POINTS)})
+    out = {"samples": [int(rows[e]["samples"]) for e in ends]}
+    for key in CURVE_KEYS:
+        col = []
+        for e in ends:
+            m = _mean(rows[e - k + 1:e + 1], key)
+            col.append(None if m is None else float(f"{m:.5g}"))
+        out[key] = col
+    return out
+
+
+def record_from_run(run: RunDir) -> dict | None:
+    """The record of a run folder, or None if it has no metrics yet."""
+    rows = [r for r in run.metrics() if isinstance(r.get("iteration"), int)]
+    if not rows:
+        return None
+    spec = run.read_spec() or {}
+    cfg = spec.get("config", spec)  # spec.json holds the resolved config under "config"
+    threads = max(int(cfg.get("threads", 1) or 1), int(cfg.get("torch_threads", 1) or 1))
+    evals = []
+    for ev in run.evals():
+        if not isinstance(ev.get("iteration"), int):
+            continue
+        upto = [r for r in rows if r["iteration"] <= ev["iteration"]]
+        wall = sum(_wall_seconds(r) for r in upto)
+        trained = {"iterations": upto[-1]["iteration"] if upto else 0, "samples": upto[-1]["samples"] if upto else 0,
+                   "cpu_hours": wall * threads / 3600.0}
+        evals.append({**_scalars(ev), "trained": trained})
+    wall = sum(_wall_seconds(r) for r in rows)
+    return {"format": FORMAT, "run": run.path.name, "source": FROM_FOLDER, "config": cfg, "status": run.status(),
+            "iterations": rows[-1]["iteration"], "samples": rows[-1]["samples"],
+            "cpu_hours": wall * threads / 3600.0, "evals": evals,
+            "first": {k: _mean(rows[:WINDOW], k) for k in CURVE_KEYS},
+            "last": {k: _mean(rows[-WINDOW:], k) for k in CURVE_KEYS},
+            "curve": _curve(rows)}
+
+
+def write_record(path: str | Path, record: dict) -> bool:
+    """Write a record atomically; returns False (and leaves the file alone) when it holds it already."""
+    path = Path(path)
+    text = json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n"
+    if path.exists() and path.read_text(encoding="utf-8") == text:
+        return False
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, text)
+    return True
+
+
+_REQUIRED = {"run": str, "source": str, "config": dict, "iterations": int, "samples": int, "evals": list,
+             "first": dict, "last": dict}
+
+
+def read_record(path: str | Path) -> dict:
+    """Load and check a record; a bad one raises DataError naming the file and the field."""
+    path = Path(path)
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(path, f"cannot read the run record ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise DataError(path, f"not a JSON run record ({exc.msg})", where=f"line {exc.lineno}") from None
+    if not isinstance(rec, dict):
+        raise DataError(path, f"a run record must be a JSON object, not {type(rec).__name__}")
+    if rec.get("format") != FORMAT:
+        raise DataError(path, f"is {rec.get('format')!r}; this version reads run records of format {FORMAT}",
+                        where="field 'format'")
+    for key, kind in _REQUIRED.items():
+        if not isinstance(rec.get(key), kind) or isinstance(rec.get(key), bool):
+            raise DataError(path, f"must be a {kind.__name__}, got {rec.get(key)!r:.60}", where=f"field '{key}'")
+    for i, ev in enumerate(rec["evals"]):
+        if not isinstance(ev, dict) or not isinstance(ev.get("iteration"), int) \
+                or not isinstance(ev.get("trained"), dict):
+            raise DataError(path, "must be an object with an integer 'iteration' and a 'trained' object",
+                            where=f"evals[{i}]")
+    curve = rec.get("curve")
+    if curve is not None:
+        if not isinstance(curve, dict) or not isinstance(curve.get("samples"), list) or any(
+                not isinstance(curve.get(k), list) or len(curve[k]) != len(curve["samples"]) for k in CURVE_KEYS):
+            raise DataError(path, f"must hold lists 'samples', {', '.join(map(repr, CURVE_KEYS))} of one length",
+                            where="field 'curve'")
+    return rec
+
+
+def collect_records(runs: str | Path, records: str | Path) -> dict[str, dict]:
+    """Refresh the record of every run folder under ``runs`` in ``records``, then load them all:
+    name -> record, a folder's own record first, else the one saved the last time it was seen.
+    A folder that holds fewer iterations than its saved record (a run started again under the same
+    name) moves that record aside as ``<run>.earlier_<N>it.json`` rather than overwrite it."""
+    runs, records = Path(runs), Path(records)
+    out: dict[str, dict] = {}
+    if runs.is_dir():
+        for folder in sorted(p for p in runs.iterdir() if p.is_dir()):
+            rec = record_from_run(RunDir(folder))
+            if rec is None:
+                continue
+            path = records / f"{folder.name}.json"
+            if path.exists():
+                old = read_record(path)
+                if old["source"] != FROM_FOLDER or old["iterations"] > rec["iterations"]:
+                    # a run started again under the same name: the earlier one keeps its record
+                    path.replace(records / f"{folder.name}.earlier_{old['iterations']}it.json")
+            write_record(path, rec)
+            out[folder.name] = rec
+    if records.is_dir():
+        for f in sorted(records.glob("*.json")):
+            if f.stem not in out:
+                out[f.stem] = read_record(f)
+    return out
