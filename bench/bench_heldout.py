@@ -150,13 +150,23 @@ def main() -> None:
             + [_f(r["held"][f"auc[{k}]"], 3) for k in kinds] for r in rows]
     seen = [[r["variant"], _f(r["seen"]["long_walk3_loss"], 4)] + [_f(r["seen"][f"auc[{k}]"], 3) for k in kinds]
             for r in rows]
+    pk = [k[7:-1] for k in rows[0]["held"] if k.startswith("paired[")]
+    paired = [[r["variant"]] + [_f(r[side].get(f"paired[{k}]"), 3) for side in ("held", "seen") for k in pk]
+              for r in rows]
     body = (f"CPU-size prior (128x1, batch 512, lr 5e-4, one torch thread), **{a.steps} steps** on each dataset "
             "(the module docstring describes them); ROC-AUC of the 3-timestep SDS loss (22, 15, 8), real vs "
             "perturbed windows, one fixed noise draw (goal >= 0.95 held out).\n\n"
             "Held out: long_walk3, which no variant trains on.\n\n"
             + table(held, ["dataset", "clips", "seconds", "long_walk3 loss"] + kinds)
             + "\n\nSeen: long_walk1, which every variant trains on.\n\n"
-            + table(seen, ["dataset", "long_walk1 loss"] + kinds) + "\n\n" + _summary(rows)
+            + table(seen, ["dataset", "long_walk1 loss"] + kinds) + "\n\n"
+            + ("Paired: the fraction of windows whose perturbed version scores a higher loss than the real "
+               "window it was made from (same noise draw), for the perturbations that keep windows one to one; "
+               "unseen long_walk3, then seen long_walk1. The AUC asks more: that every real window score below "
+               "every perturbed one, across windows of very different difficulty.\n\n"
+               + table(paired, ["dataset"] + [f"{k}, unseen" for k in pk] + [f"{k}, seen" for k in pk]) + "\n\n"
+               if pk else "")
+            + _summary(rows)
             + "The frozen-frames column is the one to read across the rows: whether the perturbation the "
             "held-out prior misses is one that more data or augmentation would teach it.")
     by_run: dict[str, list[str]] = {}

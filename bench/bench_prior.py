@@ -207,7 +207,11 @@ MOVING = 0.8  # m/s: windows where the real clip moves this fast (a freeze or a 
 
 def _held_out_judge(judged, donor, spec, moving: bool = False):
     """``judge(prior) -> row``: long_walk3's eval loss and the ROC-AUC of real vs perturbed
-    long_walk3 windows (every second window, one fixed noise draw). With ``moving`` the row
+    long_walk3 windows (every second window, one fixed noise draw, the same for window i of every
+    set). ``paired[k]``: for a perturbation that keeps the windows one to one, the fraction whose
+    perturbed version scores a higher loss than the real window it came from, which is what
+    a reward's ranking of a policy's own alternatives needs (the AUC also asks that every real
+    window score below every perturbed one). With ``moving`` the row
     also has each same-length perturbation's AUC over only the windows whose real root speed
     is >= MOVING: the clip has standing and turning spells where a freeze is hardly a change."""
     from core.diffusion.sds import sds_losses
@@ -220,12 +224,18 @@ def _held_out_judge(judged, donor, spec, moving: bool = False):
 
     def judge(prior) -> dict:
         sets = {k: v[::2] for k, v in perturbed_sets(judged, prior, donor_motion=donor, seed=0).items()}
-        g.manual_seed(0)
-        sc = {k: sds_losses(prior, prior.normalize(torch.as_tensor(v, dtype=torch.float32)),
-                            generator=g).mean(1).numpy() for k, v in sets.items()}
+
+        def losses(v):
+            g.manual_seed(0)  # common noise: window i of each set sees the same draw
+            return sds_losses(prior, prior.normalize(torch.as_tensor(v, dtype=torch.float32)),
+                              generator=g).mean(1).numpy()
+
+        sc = {k: losses(v) for k, v in sets.items()}
         x = torch.as_tensor(prior.normalize(real_lw3), dtype=torch.float32)
         row = {"long_walk3_loss": eval_loss(prior.denoiser, prior.schedule, x, None, "l1")}
         row |= {f"auc[{k}]": auc(sc["real"], v) for k, v in sc.items() if k != "real"}
+        row |= {f"paired[{k}]": float(np.mean(v > sc["real"])) for k, v in sc.items()
+                if k != "real" and len(v) == len(sc["real"])}
         if moving:
             rv = sets["real"][:, :, prior.layout.slice("root_vel")]
             mv = np.linalg.norm(rv[..., :2], axis=-1).mean(1) >= MOVING
