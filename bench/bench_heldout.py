@@ -32,7 +32,7 @@ from datetime import date
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from bench.bench_prior import DATASETS, _f, _held_out_judge, _toml_without, _train_cfg
+from bench.bench_prior import DATASETS, JUDGE_VERSION, _f, _held_out_judge, _toml_without, _train_cfg
 from bench.report import record, table
 
 VARIANTS = {
@@ -85,7 +85,7 @@ def run_variant(name: str, steps: int) -> dict:
     held = _held_out_judge(clip["long_walk3"], clip["run"], full.spec)(prior)
     seen = _held_out_judge(clip["long_walk1"], clip["run"], full.spec)(prior)
     return {"variant": name, "clips": len(lib.clips), "seconds": lib.total_seconds, "minutes": minutes,
-            "held": held, "seen": seen}
+            "held": held, "seen": seen, "judge": JUDGE_VERSION}
 
 
 WORK = Path(__file__).resolve().parent.parent / "runs" / "bench_heldout"
@@ -128,6 +128,11 @@ def main() -> None:
         raise SystemExit("--variants names none")
     saved = WORK / f"rows_{a.steps}.json"
     kept = {r["variant"]: r for r in json.loads(saved.read_text())} if saved.exists() else {}
+    stale = [v for v, r in kept.items() if r.get("judge", 1) != JUDGE_VERSION]
+    if stale:  # another judge measured them: they would not compare with this one's rows
+        print(f"{saved}: dropping rows of {stale}, judged by version {[kept[v].get('judge', 1) for v in stale]}, "
+              f"not {JUDGE_VERSION}", flush=True)
+        kept = {v: r for v, r in kept.items() if v not in stale}
     if a.reuse:
         missing = [v for v in names if v not in kept]
         if missing:
@@ -150,8 +155,8 @@ def main() -> None:
             + [_f(r["held"][f"auc[{k}]"], 3) for k in kinds] for r in rows]
     seen = [[r["variant"], _f(r["seen"]["long_walk3_loss"], 4)] + [_f(r["seen"][f"auc[{k}]"], 3) for k in kinds]
             for r in rows]
-    pk = [k[7:-1] for k in rows[0]["held"] if k.startswith("paired[")]
-    paired = [[r["variant"]] + [_f(r[side].get(f"paired[{k}]"), 3) for side in ("held", "seen") for k in pk]
+    paired_kinds = [k[7:-1] for k in rows[0]["held"] if k.startswith("paired[")]
+    paired = [[r["variant"]] + [_f(r[side].get(f"paired[{k}]"), 3) for side in ("held", "seen") for k in paired_kinds]
               for r in rows]
     body = (f"CPU-size prior (128x1, batch 512, lr 5e-4, one torch thread), **{a.steps} steps** on each dataset "
             "(the module docstring describes them); ROC-AUC of the 3-timestep SDS loss (22, 15, 8), real vs "
@@ -161,11 +166,11 @@ def main() -> None:
             + "\n\nSeen: long_walk1, which every variant trains on.\n\n"
             + table(seen, ["dataset", "long_walk1 loss"] + kinds) + "\n\n"
             + ("Paired: the fraction of windows whose perturbed version scores a higher loss than the real "
-               "window it was made from (same noise draw), for the perturbations that keep windows one to one; "
+               "window it was made from, for the perturbations that keep windows one to one; "
                "unseen long_walk3, then seen long_walk1. The AUC asks more: that every real window score below "
                "every perturbed one, across windows of very different difficulty.\n\n"
-               + table(paired, ["dataset"] + [f"{k}, unseen" for k in pk] + [f"{k}, seen" for k in pk]) + "\n\n"
-               if pk else "")
+               + table(paired, ["dataset"] + [f"{k}, unseen" for k in paired_kinds]
+                       + [f"{k}, seen" for k in paired_kinds]) + "\n\n")
             + _summary(rows)
             + "The frozen-frames column is the one to read across the rows: whether the perturbation the "
             "held-out prior misses is one that more data or augmentation would teach it.")

@@ -205,11 +205,15 @@ def _reused(out: Path):
 MOVING = 0.8  # m/s: windows where the real clip moves this fast (a freeze or a 2x warp then changes it)
 
 
+# Rows a judge wrote: bumped when what it measures changes, so saved rows of two versions never share a table.
+JUDGE_VERSION = 2  # 2: paired[k] beside the AUCs
+
+
 def _held_out_judge(judged, donor, spec, moving: bool = False):
     """``judge(prior) -> row``: long_walk3's eval loss and the ROC-AUC of real vs perturbed
-    long_walk3 windows (every second window, one fixed noise draw, the same for window i of every
-    set). ``paired[k]``: for a perturbation that keeps the windows one to one, the fraction whose
-    perturbed version scores a higher loss than the real window it came from, which is what
+    long_walk3 windows (every second window, one fixed noise draw). ``paired[k]``: for a
+    perturbation that keeps the windows one to one, the fraction whose perturbed version scores a
+    higher loss than the real window it came from (each set has its own noise draw), which is what
     a reward's ranking of a policy's own alternatives needs (the AUC also asks that every real
     window score below every perturbed one). With ``moving`` the row
     also has each same-length perturbation's AUC over only the windows whose real root speed
@@ -224,13 +228,9 @@ def _held_out_judge(judged, donor, spec, moving: bool = False):
 
     def judge(prior) -> dict:
         sets = {k: v[::2] for k, v in perturbed_sets(judged, prior, donor_motion=donor, seed=0).items()}
-
-        def losses(v):
-            g.manual_seed(0)  # common noise: window i of each set sees the same draw
-            return sds_losses(prior, prior.normalize(torch.as_tensor(v, dtype=torch.float32)),
-                              generator=g).mean(1).numpy()
-
-        sc = {k: losses(v) for k, v in sets.items()}
+        g.manual_seed(0)
+        sc = {k: sds_losses(prior, prior.normalize(torch.as_tensor(v, dtype=torch.float32)),
+                            generator=g).mean(1).numpy() for k, v in sets.items()}
         x = torch.as_tensor(prior.normalize(real_lw3), dtype=torch.float32)
         row = {"long_walk3_loss": eval_loss(prior.denoiser, prior.schedule, x, None, "l1")}
         row |= {f"auc[{k}]": auc(sc["real"], v) for k, v in sc.items() if k != "real"}
