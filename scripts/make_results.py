@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from core.files import atomic_write_text  # noqa: E402
-from core.errors import DataError  # noqa: E402
+from core.errors import SMPError  # noqa: E402
 from core.jobs.run_record import CURVE_KEYS, WINDOW, collect_records  # noqa: E402
 
 # (run name, what it is, metric key in eval.json, paper value, goal for this project)
@@ -191,7 +191,8 @@ def eval_history_section(recs: dict) -> str:
     """Every evaluation of each experiment's run, oldest first: does more training help?"""
     lines = ["## Evaluation history", "",
              "Each evaluation of an experiment's run (`python main.py eval RUN` appends one line to the run's "
-             "`evals.jsonl`; a run evaluated before that file existed shows its one `eval.json`): the "
+             "`evals.jsonl`; a run evaluated before that file existed shows its one `eval.json`, and a run "
+             "whose record was read back from a results page only the evaluation that page showed): the "
              "experiment's metric at the evaluated iteration, with the fall rate.", "",
              "| run | metric | evaluations (iteration: value, falls) |", "|---|---|---|"]
     seen = set()
@@ -210,9 +211,9 @@ def eval_history_section(recs: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def progress_section(recs: dict, docs: Path) -> str:
-    """Where every run stands: start vs end of training, learning curves (PNG) and links to the
-    policy media that exist."""
+def progress_section(recs: dict, docs: Path, draw: bool = True) -> str:
+    """Where every run stands: start vs end of training, learning curves (PNG; ``draw=False``
+    links it without drawing it) and links to the policy media that exist."""
     if not recs:
         return "## Training progress\n\nNo runs yet.\n"
     lines = ["## Training progress", "",
@@ -245,7 +246,8 @@ def progress_section(recs: dict, docs: Path) -> str:
     if not curves:
         return "\n".join(lines + ["", "(no run here has a learning curve to draw)"]) + "\n"
     try:
-        plot_curves(curves, png)
+        if draw:
+            plot_curves(curves, png)
         lines += ["", f"![Learning curves]({png.name})"]
     except ImportError as exc:  # matplotlib missing: the table still stands
         lines += ["", f"(learning curves not drawn: {exc})"]
@@ -257,18 +259,24 @@ def progress_section(recs: dict, docs: Path) -> str:
 ARCHIVED_CURVES = "learning_curves_ba1ec7d.png"
 
 
-def records_section(recs: dict, runs: Path, docs: Path) -> str:
-    """Which runs were reported from a record rather than from their folder, and where those records came from."""
+def records_section(recs: dict, fresh: set[str], docs: Path) -> str:
+    """Which runs were reported from a saved record rather than their folder, and where those records came from."""
+    lines = ["## Runs from their records", ""]
+    earlier = sorted(n for n in recs if n not in fresh and ".earlier_" in n)
     absent: dict[str, list[str]] = {}
     for n, r in sorted(recs.items()):
-        if not (runs / n / "metrics.jsonl").is_file():
+        if n not in fresh and n not in earlier:
             absent.setdefault(r["source"], []).append(n)
-    lines = ["## Runs from their records", ""]
-    if not absent:
+    if not absent and not earlier:
         return "\n".join(lines + ["Every run above was read from its folder.", ""])
-    lines += ["These runs' folders are not on this machine; the tables above report them from `docs/runs/<run>.json`.",
-              "", "| record made from | runs |", "|---|---|"]
-    lines += [f"| {src} | {', '.join(f'`{n}`' for n in names)} |" for src, names in absent.items()]
+    if absent:
+        lines += ["These runs have no folder with metrics on this machine; the tables above report them from "
+                  "`docs/runs/<run>.json`, the record saved when their folder was last read.",
+                  "", "| record made from | runs |", "|---|---|"]
+        lines += [f"| {src} | {', '.join(f'`{n}`' for n in names)} |" for src, names in absent.items()]
+    if earlier:
+        lines += ["", "Earlier runs under a name whose folder now holds a run started again: "
+                  + ", ".join(f"`{n}`" for n in earlier) + "."]
     if (docs / ARCHIVED_CURVES).exists():
         lines += ["", "The learning curves of the runs whose records were read back from a results page, as that "
                       f"page drew them from their folders: [{ARCHIVED_CURVES}]({ARCHIVED_CURVES})."]
@@ -308,12 +316,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "docs/results.md"))
     a = ap.parse_args(argv)
     try:
-        recs = collect_records(a.runs, a.records)
-    except DataError as exc:
+        recs, fresh = collect_records(a.runs, a.records)
+    except (SMPError, OSError) as exc:
         print(f"make_results: {exc}", file=sys.stderr)
         return 2
     text = (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + noise_check_section(recs) + "\n"
-            + progress_section(recs, Path(a.out).parent) + "\n" + records_section(recs, Path(a.runs), Path(a.out).parent))
+            + progress_section(recs, Path(a.out).parent) + "\n" + records_section(recs, fresh, Path(a.out).parent))
     atomic_write_text(a.out, text)
     print(text)
     return 0

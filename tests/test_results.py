@@ -25,7 +25,7 @@ def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
     assert ev["reward"] == "none"
     train(TrainerConfig(**{**cfg.to_dict(), "out": str(runs / "target_speed_amp_cpu")}))
     recs = tmp_path / "records"
-    text = mr.build_text(mr.collect_records(runs, recs))
+    text = mr.build_text(mr.collect_records(runs, recs)[0])
     table = text.split("## SMP beside AMP")[1]
     speed = next(line for line in table.splitlines() if line.startswith("| Target speed"))
     smp, amp, frozen, none = [c.strip() for c in speed.strip("|").split("|")[1:]]
@@ -39,15 +39,15 @@ def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
     assert row.rstrip(" |").endswith("5")
     # A run that trains on after its evaluation is reported at the evaluated checkpoint.
     train(TrainerConfig(**{**cfg.to_dict(), "iterations": 2}))
-    again = mr.build_text(mr.collect_records(runs, recs))
+    again = mr.build_text(mr.collect_records(runs, recs)[0])
     row = next(line for line in again.splitlines() if "`target_speed_no_prior_cpu`" in line)
     assert "| 1 | 32 |" in row, row  # iteration 1, 4 envs x 8 steps
     # Evaluated again at iteration 2: the table moves on, the history keeps both.
     ev2 = evaluate(cfg.out, episodes=4, checkpoint="latest")
-    row = next(line for line in mr.build_text(mr.collect_records(runs, recs)).splitlines()
+    row = next(line for line in mr.build_text(mr.collect_records(runs, recs)[0]).splitlines()
                if "`target_speed_no_prior_cpu`" in line)
     assert "| 2 | 64 |" in row, row
-    hist = mr.eval_history_section(mr.collect_records(runs, recs))
+    hist = mr.eval_history_section(mr.collect_records(runs, recs)[0])
     row = next(line for line in hist.splitlines() if "`target_speed_no_prior_cpu`" in line)
     assert f"1: {ev['normalized_task_return']:.3f}, {ev['fall_rate']:.0%}; 2: {ev2['normalized_task_return']:.3f}" in row
     assert "target_speed_amp_cpu" not in hist  # never evaluated: no row
@@ -79,7 +79,7 @@ def test_noise_check_reads_the_stand_still_runs(tmp_path):
                                "episode_seconds=2.0", "ppo.actor_hidden=[16]", "ppo.critic_hidden=[16]"])
     train(cfg)
     ev = evaluate(cfg.out, episodes=2)
-    text = mr.noise_check_section(mr.collect_records(runs, tmp_path / "records"))
+    text = mr.noise_check_section(mr.collect_records(runs, tmp_path / "records")[0])
     row = next(line for line in text.splitlines() if "`stand_still_cpu`" in line)
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1] == str(cfg.ppo.action_std) and cells[2] == "1"

@@ -1,5 +1,6 @@
 """Run records: what docs/results.md says about a run outlives the run folder it was made from."""
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -11,7 +12,7 @@ from core.jobs.run_record import FROM_FOLDER, collect_records, read_record, reco
 from core.rl.config import TrainerConfig
 from core.rl.evaluate import evaluate
 from core.rl.trainer import train
-from script_helpers import load_script
+from script_helpers import ROOT, load_script
 
 def _make_results():
     return load_script("make_results")
@@ -58,26 +59,65 @@ def test_a_lost_run_folder_is_reported_from_its_record(evaluated_run, tmp_path):
     mine = tmp_path / "runs"
     shutil.copytree(runs, mine)
     records = tmp_path / "records"
-    before = mr.build_text(collect_records(mine, records))
+    before = mr.build_text(collect_records(mine, records)[0])
     row = next(line for line in before.splitlines() if "`target_speed_no_prior_cpu`" in line and "| 2 |" in line)
     shutil.rmtree(mine / "target_speed_no_prior_cpu")
-    recs = collect_records(mine, records)
-    assert mr.build_text(recs) == before  # the same row, from the record
+    recs, fresh = collect_records(mine, records)
+    assert not fresh and mr.build_text(recs) == before  # the same row, from the record
     assert row in before
-    section = mr.records_section(recs, mine, tmp_path)
+    section = mr.records_section(recs, fresh, tmp_path)
     assert "| run folder | `target_speed_no_prior_cpu` |" in section
 
 
-def test_a_run_started_again_keeps_the_earlier_record(evaluated_run, tmp_path):
+def test_a_run_started_again_keeps_the_earlier_record_and_a_resumed_one_refreshes_it(evaluated_run, tmp_path):
     runs, cfg, _ = evaluated_run
+    mine = tmp_path / "runs"
+    shutil.copytree(runs, mine)
     records = tmp_path / "records"
-    collect_records(runs, records)
-    again = tmp_path / "again"
-    _tiny_run(again / "target_speed_no_prior_cpu", iterations=1)
-    recs = collect_records(again, records)
+    collect_records(mine, records)
+    # A resume: the trainer drops the rows after its last checkpoint and trains on from there.
+    RunDir(mine / "target_speed_no_prior_cpu").truncate_metrics(1)
+    recs, fresh = collect_records(mine, records)
+    assert recs["target_speed_no_prior_cpu"]["iterations"] == 1 and fresh == {"target_speed_no_prior_cpu"}
+    assert sorted(p.name for p in records.iterdir()) == ["target_speed_no_prior_cpu.json"]
+    # Started again from scratch under the same name, twice: each earlier record is kept.
+    for n in (1, 2):
+        collect_records(runs, records)  # the 2-iteration run again
+        shutil.rmtree(mine / "target_speed_no_prior_cpu")
+        _tiny_run(mine / "target_speed_no_prior_cpu", iterations=1)
+        recs, fresh = collect_records(mine, records)
     assert recs["target_speed_no_prior_cpu"]["iterations"] == 1
-    assert recs["target_speed_no_prior_cpu.earlier_2it"]["iterations"] == 2
-    assert (records / "target_speed_no_prior_cpu.earlier_2it.json").is_file()
+    assert {n for n in recs if ".earlier_" in n} == {"target_speed_no_prior_cpu.earlier_2it",
+                                                   "target_speed_no_prior_cpu.earlier_2it_2",
+                                                   "target_speed_no_prior_cpu.earlier_1it"}
+    section = _make_results().records_section(recs, fresh, tmp_path)
+    assert "Earlier runs under a name" in section and "`target_speed_no_prior_cpu.earlier_2it_2`" in section
+
+
+def test_cpu_hours_count_to_the_evaluated_iteration_and_long_curves_are_thinned(tmp_path):
+    run = RunDir(tmp_path / "runs" / "long")
+    run.write_spec({"config": {"threads": 2, "seed": 7}})
+    for i in range(1, 1001):
+        run.append_metrics({"iteration": i, "samples": 100 * i, "time_rollout": 1.0, "time_reward": 0.5,
+                            "time_update": 0.3, "episode_length": float(i), "reward_task_mean": 0.5,
+                            "reward_prior_mean": None})
+    run.write_eval({"iteration": 400, "normalized_task_return": 0.25, "per_env": [1, 2]})
+    rec = record_from_run(run)
+    (e,) = rec["evals"]
+    assert e["trained"] == {"iterations": 400, "samples": 40000, "cpu_hours": pytest.approx(400 * 1.8 * 2 / 3600)}
+    assert rec["cpu_hours"] == pytest.approx(1000 * 1.8 * 2 / 3600) and "per_env" not in e
+    c = rec["curve"]
+    assert len(c["samples"]) == 200 and c["samples"][0] == 2000 and c["samples"][-1] == 100000
+    assert c["samples"] == sorted(set(c["samples"]))
+    assert c["episode_length"][-1] == pytest.approx(sum(range(981, 1001)) / 20)  # a 20-iteration mean
+    assert set(c["reward_prior_mean"]) == {None}
+    assert rec["first"]["episode_length"] == pytest.approx(10.5) and rec["last"]["reward_prior_mean"] is None
+    write_record(tmp_path / "long.json", rec)
+    assert read_record(tmp_path / "long.json") == rec
+
+
+_GOOD = ('{"format": 1, "run": "x", "source": "s", "config": {}, "iterations": 1, "samples": 1, "evals": [], '
+         '"first": {}, "last": {}}')
 
 
 @pytest.mark.parametrize("doc, field", [
@@ -88,8 +128,15 @@ def test_a_run_started_again_keeps_the_earlier_record(evaluated_run, tmp_path):
     ('{"format": 1, "run": "x", "source": "s", "config": {}, "iterations": 1, "samples": 1, "evals": [{}], '
      '"first": {}, "last": {}}', "evals[0]"),
     ('{"format": 1, "run": "x", "source": "s", "config": {}, "iterations": 1, "samples": 1, "evals": [], '
-     '"first": {}, "last": {}, "curve": {"samples": [1], "episode_length": []}}', "'curve'"),
+     '"first": {}, "last": {}, "curve": {"samples": [1], "episode_length": []}}', "curve.episode_length"),
     ("{not json", "not a JSON run record"),
+    (_GOOD.replace('"evals": []', '"evals": [{"iteration": 1, "trained": {"samples": 1}}]'), "evals[0].trained.iterations"),
+    (_GOOD.replace('"evals": []', '"evals": [{"iteration": 1, "x": [1], "trained": {"iterations": 1, "samples": 1}}]'),
+     "evals[0].x"),
+    (_GOOD.replace('"first": {}', '"first": {"episode_length": "long"}'), "first.episode_length"),
+    (_GOOD.replace('"config": {}', '"config": {"ppo": 3}'), "config.ppo"),
+    (_GOOD.replace('"last": {}', '"last": {}, "curve": {"samples": [1], "episode_length": ["a"], '
+                   '"reward_task_mean": [1], "reward_prior_mean": [1]}'), "curve.episode_length"),
 ])
 def test_bad_records_are_named(tmp_path, doc, field):
     bad = tmp_path / "records" / "broken_run.json"
@@ -116,8 +163,8 @@ def test_records_read_back_from_a_generated_page_keep_its_numbers(evaluated_run,
     mr = _make_results()
     rr = load_script("recover_run_records")
     runs, cfg, ev = evaluated_run
-    recs = collect_records(runs, tmp_path / "records")
-    page = mr.build_text(recs) + "\n" + mr.progress_section(recs, tmp_path)
+    recs, _ = collect_records(runs, tmp_path / "records")
+    page = mr.build_text(recs) + "\n" + mr.progress_section(recs, tmp_path, draw=False)
     back = rr.recover(page, "a test page")["target_speed_no_prior_cpu"]
     assert back["source"] == "a test page" and back["config"]["seed"] == 3
     assert (back["iterations"], back["samples"]) == (2, 64)
@@ -130,3 +177,19 @@ def test_records_read_back_from_a_generated_page_keep_its_numbers(evaluated_run,
     path = tmp_path / "back.json"
     write_record(path, back)
     assert read_record(path)["evals"][0]["iteration"] == 2  # a valid record
+
+
+def test_results_page_is_what_the_records_make():
+    """docs/results.md is generated: rebuilt from the committed records alone, it reads the same
+    (but for its date and the list of which runs came from records, which depends on the folders
+    the page was generated beside)."""
+    mr = _make_results()
+    docs = ROOT / "docs"
+    recs, _ = collect_records(ROOT / "no run folders here", docs / "runs")  # reads; writes nothing
+    built = (mr.build_text(recs) + "\n" + mr.eval_history_section(recs) + "\n" + mr.noise_check_section(recs)
+             + "\n" + mr.progress_section(recs, docs, draw=False))
+
+    def body(text: str) -> str:
+        return re.sub(r"make_results.py` on \d{4}-\d{2}-\d{2}", "", text.split("\n## Runs from their records")[0])
+
+    assert body((docs / "results.md").read_text()) == body(built), "run: python scripts/make_results.py"

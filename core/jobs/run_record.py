@@ -13,6 +13,7 @@ generated results page says where it came from instead and has no curve.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from pathlib import Path
@@ -65,14 +66,25 @@ def _curve(rows: list[dict]) -> dict:
     return out
 
 
+def _origin(first_row: dict) -> str:
+    """A fingerprint of a run's first metrics row: a resumed run keeps that row, a run started
+    again under the same name writes a new one (its timings differ)."""
+    return hashlib.sha1(json.dumps(first_row, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _positive_int(v, default: int = 1) -> int:
+    return int(v) if isinstance(v, int) and not isinstance(v, bool) and v >= 1 else default
+
+
 def record_from_run(run: RunDir) -> dict | None:
     """The record of a run folder, or None if it has no metrics yet."""
-    rows = [r for r in run.metrics() if isinstance(r.get("iteration"), int)]
+    rows = [r for r in run.metrics() if isinstance(r.get("iteration"), int) and isinstance(r.get("samples"), int)]
     if not rows:
         return None
     spec = run.read_spec() or {}
-    cfg = spec.get("config", spec)  # spec.json holds the resolved config under "config"
-    threads = max(int(cfg.get("threads", 1) or 1), int(cfg.get("torch_threads", 1) or 1))
+    cfg = spec.get("config", spec) if isinstance(spec, dict) else {}  # the resolved config is under "config"
+    cfg = cfg if isinstance(cfg, dict) else {}
+    threads = max(_positive_int(cfg.get("threads")), _positive_int(cfg.get("torch_threads")))
     evals = []
     for ev in run.evals():
         if not isinstance(ev.get("iteration"), int):
@@ -83,8 +95,8 @@ def record_from_run(run: RunDir) -> dict | None:
                    "cpu_hours": wall * threads / 3600.0}
         evals.append({**_scalars(ev), "trained": trained})
     wall = sum(_wall_seconds(r) for r in rows)
-    return {"format": FORMAT, "run": run.path.name, "source": FROM_FOLDER, "config": cfg, "status": run.status(),
-            "iterations": rows[-1]["iteration"], "samples": rows[-1]["samples"],
+    return {"format": FORMAT, "run": run.path.name, "source": FROM_FOLDER, "origin": _origin(rows[0]),
+            "config": cfg, "status": run.status(), "iterations": rows[-1]["iteration"], "samples": rows[-1]["samples"],
             "cpu_hours": wall * threads / 3600.0, "evals": evals,
             "first": {k: _mean(rows[:WINDOW], k) for k in CURVE_KEYS},
             "last": {k: _mean(rows[-WINDOW:], k) for k in CURVE_KEYS},
@@ -102,8 +114,12 @@ def write_record(path: str | Path, record: dict) -> bool:
     return True
 
 
-_REQUIRED = {"run": str, "source": str, "config": dict, "iterations": int, "samples": int, "evals": list,
-             "first": dict, "last": dict}
+def _int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _number_or_none(v) -> bool:
+    return v is None or _number(v)
 
 
 def read_record(path: str | Path) -> dict:
@@ -120,28 +136,68 @@ def read_record(path: str | Path) -> dict:
     if rec.get("format") != FORMAT:
         raise DataError(path, f"is {rec.get('format')!r}; this version reads run records of format {FORMAT}",
                         where="field 'format'")
-    for key, kind in _REQUIRED.items():
-        if not isinstance(rec.get(key), kind) or isinstance(rec.get(key), bool):
-            raise DataError(path, f"must be a {kind.__name__}, got {rec.get(key)!r:.60}", where=f"field '{key}'")
+
+    def need(ok: bool, where: str, what: str, value) -> None:
+        if not ok:
+            raise DataError(path, f"must be {what}, got {value!r:.60}", where=where)
+
+    for key, kind in (("run", str), ("source", str), ("config", dict), ("evals", list), ("first", dict),
+                      ("last", dict)):
+        need(isinstance(rec.get(key), kind), f"field '{key}'", f"a {kind.__name__}", rec.get(key))
+    for key in ("iterations", "samples"):
+        need(_int(rec.get(key)), f"field '{key}'", "an integer", rec.get(key))
+    need(_number_or_none(rec.get("cpu_hours")), "field 'cpu_hours'", "a number or null", rec.get("cpu_hours"))
+    need(isinstance(rec["config"].get("ppo", {}), dict), "field 'config.ppo'", "an object", rec["config"].get("ppo"))
+    for side in ("first", "last"):
+        for k, v in rec[side].items():
+            need(_number_or_none(v), f"field '{side}.{k}'", "a number or null", v)
     for i, ev in enumerate(rec["evals"]):
-        if not isinstance(ev, dict) or not isinstance(ev.get("iteration"), int) \
-                or not isinstance(ev.get("trained"), dict):
-            raise DataError(path, "must be an object with an integer 'iteration' and a 'trained' object",
-                            where=f"evals[{i}]")
+        need(isinstance(ev, dict), f"evals[{i}]", "an object", ev)
+        need(_int(ev.get("iteration")), f"evals[{i}].iteration", "an integer", ev.get("iteration"))
+        trained = ev.get("trained")
+        need(isinstance(trained, dict), f"evals[{i}].trained", "an object", trained)
+        for k in ("iterations", "samples"):
+            need(_int(trained.get(k)), f"evals[{i}].trained.{k}", "an integer", trained.get(k))
+        need(_number_or_none(trained.get("cpu_hours")), f"evals[{i}].trained.cpu_hours", "a number or null",
+             trained.get("cpu_hours"))
+        for k, v in ev.items():
+            if k != "trained":
+                need(v is None or isinstance(v, (str, bool)) or _number(v), f"evals[{i}].{k}",
+                     "a number, string, boolean or null", v)
     curve = rec.get("curve")
     if curve is not None:
-        if not isinstance(curve, dict) or not isinstance(curve.get("samples"), list) or any(
-                not isinstance(curve.get(k), list) or len(curve[k]) != len(curve["samples"]) for k in CURVE_KEYS):
-            raise DataError(path, f"must hold lists 'samples', {', '.join(map(repr, CURVE_KEYS))} of one length",
-                            where="field 'curve'")
+        need(isinstance(curve, dict) and isinstance(curve.get("samples"), list), "field 'curve'",
+             f"an object of lists 'samples', {', '.join(map(repr, CURVE_KEYS))}", curve)
+        need(all(_int(v) for v in curve["samples"]), "field 'curve.samples'", "a list of integers", curve["samples"])
+        for k in CURVE_KEYS:
+            col = curve.get(k)
+            need(isinstance(col, list) and len(col) == len(curve["samples"]), f"field 'curve.{k}'",
+                 f"a list as long as curve.samples ({len(curve['samples'])})", col)
+            need(all(_number_or_none(v) for v in col), f"field 'curve.{k}'", "a list of numbers or nulls", col)
     return rec
 
 
-def collect_records(runs: str | Path, records: str | Path) -> dict[str, dict]:
-    """Refresh the record of every run folder under ``runs`` in ``records``, then load them all:
-    name -> record, a folder's own record first, else the one saved the last time it was seen.
-    A folder that holds fewer iterations than its saved record (a run started again under the same
-    name) moves that record aside as ``<run>.earlier_<N>it.json`` rather than overwrite it."""
+def _same_run(old: dict, new: dict) -> bool:
+    return old["source"] == FROM_FOLDER and old.get("origin") == new["origin"]
+
+
+def _archive(path: Path, old: dict) -> None:
+    """Move an earlier run's record aside as <run>.earlier_<N>it[_k].json, never over another."""
+    stem = f"{path.stem}.earlier_{old['iterations']}it"
+    target, k = path.with_name(f"{stem}.json"), 2
+    while target.exists():
+        target, k = path.with_name(f"{stem}_{k}.json"), k + 1
+    path.replace(target)
+
+
+def collect_records(runs: str | Path, records: str | Path) -> tuple[dict[str, dict], set[str]]:
+    """Refresh the record of every run folder under ``runs`` in ``records``, then load them all.
+
+    Returns (name -> record, the names read from a folder just now); a run without a folder (or
+    with one that holds no metrics yet) is reported from the record saved the last time it was seen.
+    A folder holding another run than its saved record (started again under the same name: its
+    first metrics row differs) moves that record aside as ``<run>.earlier_<N>it.json`` rather
+    than overwrite it; a resumed run (the same first row, maybe fewer rows) refreshes it."""
     runs, records = Path(runs), Path(records)
     out: dict[str, dict] = {}
     if runs.is_dir():
@@ -150,15 +206,13 @@ def collect_records(runs: str | Path, records: str | Path) -> dict[str, dict]:
             if rec is None:
                 continue
             path = records / f"{folder.name}.json"
-            if path.exists():
-                old = read_record(path)
-                if old["source"] != FROM_FOLDER or old["iterations"] > rec["iterations"]:
-                    # a run started again under the same name: the earlier one keeps its record
-                    path.replace(records / f"{folder.name}.earlier_{old['iterations']}it.json")
+            if path.exists() and not _same_run(read_record(path), rec):
+                _archive(path, read_record(path))
             write_record(path, rec)
             out[folder.name] = rec
+    fresh = set(out)
     if records.is_dir():
         for f in sorted(records.glob("*.json")):
             if f.stem not in out:
                 out[f.stem] = read_record(f)
-    return out
+    return out, fresh
