@@ -134,6 +134,8 @@ _GOOD = ('{"format": 1, "run": "x", "source": "s", "config": {}, "iterations": 1
     (_GOOD.replace('"evals": []', '"evals": [{"iteration": 1, "x": [1], "trained": {"iterations": 1, "samples": 1}}]'),
      "evals[0].x"),
     (_GOOD.replace('"first": {}', '"first": {"episode_length": "long"}'), "first.episode_length"),
+    (_GOOD.replace('"evals": []', '"evals": [{"iteration": 1, "fall_rate": "9%", "trained": {"iterations": 1, '
+                   '"samples": 1}}]'), "evals[0].fall_rate"),
     (_GOOD.replace('"config": {}', '"config": {"ppo": 3}'), "config.ppo"),
     (_GOOD.replace('"last": {}', '"last": {}, "curve": {"samples": [1], "episode_length": ["a"], '
                    '"reward_task_mean": [1], "reward_prior_mean": [1]}'), "curve.episode_length"),

@@ -27,6 +27,10 @@ WINDOW = 20          # iterations averaged for the start and end of training, an
 CURVE_POINTS = 200   # at most this many points of each curve
 CURVE_KEYS = ("episode_length", "reward_task_mean", "reward_prior_mean")
 FROM_FOLDER = "run folder"
+# The evaluation results the results page prints as numbers (core/rl/evaluate.py).
+EVAL_METRICS = ("normalized_task_return", "normalized_task_return_std", "task_reward_per_step", "episode_length",
+                "fall_rate", "success_rate", "success_ever_rate", "dtw_position_error", "dtw_standing_still",
+                "style_accuracy")
 
 
 def _number(v) -> bool:
@@ -161,7 +165,9 @@ def read_record(path: str | Path) -> dict:
         need(_number_or_none(trained.get("cpu_hours")), f"evals[{i}].trained.cpu_hours", "a number or null",
              trained.get("cpu_hours"))
         for k, v in ev.items():
-            if k != "trained":
+            if k in EVAL_METRICS:
+                need(_number_or_none(v), f"evals[{i}].{k}", "a number or null", v)
+            elif k != "trained":
                 need(v is None or isinstance(v, (str, bool)) or _number(v), f"evals[{i}].{k}",
                      "a number, string, boolean or null", v)
     curve = rec.get("curve")
