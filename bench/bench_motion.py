@@ -10,7 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 from bench.report import record, table
 from core.character.humanoid import humanoid
