@@ -10,7 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-
 from bench.report import record, table
 from core.character.humanoid import humanoid
 from core.motion.bvh import load_bvh
