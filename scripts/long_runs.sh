@@ -17,6 +17,8 @@
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh steer &    # (b) steering with the held-out locomotion prior at 29k, CPU sizes
 #          nohup scripts/long_runs.sh getup &    # (d) getup from fallen states, the same prior, 1500 iterations
+#          nohup scripts/long_runs.sh location &   # (b) target location, the same prior, 1500 iterations
+#          nohup scripts/long_runs.sh dodgeball &  # (b) dodgeball, the same prior, 1500 iterations
 #          nohup scripts/long_runs.sh style_walk &   # (e) a walk in the 'old' style by CFG on the style prior,
 #                                       # to the walk imitation's budget (2580 iterations), with its style accuracy
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
@@ -49,8 +51,14 @@ print(json.loads(safe_open(sys.argv[1], 'pt').metadata()['header'])['step'])" "$
         echo "runs/priors/$1 is at step ${step:-?}, not $2; not exported" >&2; return 1; }
     mv "$copy.new.safetensors" "$copy"
 }
-policy() {  # train_run, then evaluate the newest checkpoint
-    train_run "$@" && $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1
+evaluated() {  # true when the run's eval.json is of its newest checkpoint (a rerun chain need not evaluate it again)
+    $py -c "import sys; from pathlib import Path; from core.jobs.run_dir import RunDir
+run = RunDir(sys.argv[1]); ev, ckpt = run.latest_eval(), run.latest_checkpoint()
+sys.exit(0 if ev and ckpt and Path(str(ev.get('checkpoint'))).resolve() == ckpt.resolve() else 1)" "$1"
+}
+policy() {  # train_run, then evaluate the newest checkpoint unless that is done
+    train_run "$@" && { evaluated runs/train/$1 ||
+        $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1; }
 }
 CLF=runs/classifiers/styles_bandai.safetensors   # judges the styled runs (runs/train/style_*)
 classifier() {  # the Bandai style classifier, once
@@ -89,11 +97,13 @@ case "${1:-}" in
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     steer) frozen_prior locomotion_holdout_cpu 29000 && policy steering_cpu ;;
     getup) frozen_prior locomotion_holdout_cpu 29000 && policy getup_cpu iterations=1500 ;;
+    location) frozen_prior locomotion_holdout_cpu 29000 && policy location_cpu iterations=1500 ;;
+    dodgeball) frozen_prior locomotion_holdout_cpu 29000 && policy dodgeball_cpu iterations=1500 ;;
     style_walk) prior styles_bandai_cpu && train_run style_old_walk_cpu iterations=2580 &&
         styled_eval runs/train/style_old_walk_cpu ;;
     prior_long) prior locomotion_holdout_cpu ;;
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|walk_baselines|steer|getup|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|walk_baselines|steer|getup|location|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac

@@ -49,7 +49,11 @@ EXPERIMENTS = [
     ("style_old_walk_cpu", "Walk in the 'old' style, CFG on the Bandai style prior (e; paper: 12 100STYLE "
      "styles on target location)", "style_accuracy", 0.962, ""),
     ("steering", "Steering, locomotion prior (SMP)", "normalized_task_return", 0.914, ""),
+    ("location_cpu", "Target location, locomotion prior without long_walk3, at 29k steps (SMP, CPU sizes)",
+     "normalized_task_return", 0.793, ""),
     ("location", "Target location, locomotion prior (SMP)", "normalized_task_return", 0.793, ""),
+    ("dodgeball_cpu", "Dodgeball, locomotion prior without long_walk3, at 29k steps (SMP, CPU sizes)",
+     "normalized_task_return", 0.733, ""),
     ("dodgeball", "Dodgeball, locomotion prior (SMP)", "normalized_task_return", 0.733, ""),
     ("getup_cpu", "Getup, locomotion prior without long_walk3, at 29k steps (SMP, CPU sizes)",
      "normalized_task_return", 0.897, ""),
@@ -203,11 +207,17 @@ def eval_history_section(recs: dict) -> str:
         hist = recs[name]["evals"]
         if not hist:
             continue
-        cells = []
+        cells, repeats = [], []  # an unchanged checkpoint evaluated again (same numbers) counts once, "(x2)"
         for e in hist:
             falls = e.get("fall_rate")
-            cells.append(f"{e['iteration']}: {fmt(e.get(key), key)}" + ("" if falls is None else f", {falls:.0%}"))
-        lines.append(f"| `{name}` | {key} | " + "; ".join(cells) + " |")
+            cell = f"{e['iteration']}: {fmt(e.get(key), key)}" + ("" if falls is None else f", {falls:.0%}")
+            if cells and cells[-1] == cell:
+                repeats[-1] += 1
+            else:
+                cells.append(cell)
+                repeats.append(1)
+        lines.append(f"| `{name}` | {key} | "
+                     + "; ".join(c + (f" (x{n})" if n > 1 else "") for c, n in zip(cells, repeats)) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -86,3 +86,13 @@ def test_noise_check_reads_the_stand_still_runs(tmp_path):
     assert cells[4] == f"{ev['normalized_task_return']:.3f}" and cells[5] == f"{ev['episode_length']:.0f}"
     missing = next(line for line in text.splitlines() if "`stand_still_std005_cpu`" in line)
     assert "not run yet" in missing
+
+
+def test_history_counts_an_unchanged_evaluation_once():
+    """The long-run chain may evaluate a finished run's checkpoint again: the same numbers show once, counted."""
+    mr = _make_results()
+    e = {"iteration": 1500, "dtw_position_error": 0.2236, "fall_rate": 0.8125}
+    later = {**e, "iteration": 1600, "dtw_position_error": 0.2}
+    recs = {"imitation_backflip_cpu": {"evals": [e, dict(e), later, dict(e)]}}
+    row = next(line for line in mr.eval_history_section(recs).splitlines() if "imitation_backflip_cpu" in line)
+    assert row.endswith("| 1500: 0.224 m, 81% (x2); 1600: 0.200 m, 81%; 1500: 0.224 m, 81% |"), row
