@@ -13,6 +13,7 @@
 #          nohup scripts/long_runs.sh cartwheel &    # (c) cartwheel imitation (hand contacts), then (g) its
 #                                       # single-timestep ablation, 1500 iterations each
 #          nohup scripts/long_runs.sh backflip &     # the same for the backflip
+#          nohup scripts/long_runs.sh spinkick &     # (c) spinkick imitation, 1500 iterations
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh steer &    # (b) steering with the held-out locomotion prior at 29k, CPU sizes
@@ -88,6 +89,7 @@ case "${1:-}" in
     run_single) prior clip_run_cpu && policy imitation_run_single_cpu iterations=1500 ;;
     cartwheel) prior clip_cartwheel_cpu && policy imitation_cartwheel_cpu iterations=1500 &&
         policy imitation_cartwheel_single_cpu iterations=1500 ;;
+    spinkick) prior clip_spinkick_cpu && policy imitation_spinkick_cpu iterations=1500 ;;
     backflip) prior clip_backflip_cpu && policy imitation_backflip_cpu iterations=1500 &&
         policy imitation_backflip_single_cpu iterations=1500 ;;
     speed_baselines) policy target_speed_no_prior_cpu iterations=2540 &&
@@ -105,5 +107,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|walk_baselines|steer|getup|location|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|spinkick|walk_baselines|steer|getup|location|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
