@@ -14,6 +14,8 @@
 #                                       # single-timestep ablation, 1500 iterations each
 #          nohup scripts/long_runs.sh backflip &     # the same for the backflip
 #          nohup scripts/long_runs.sh spinkick &     # (c) spinkick imitation, 1500 iterations
+#          nohup scripts/long_runs.sh backflip_world &   # the backflip in world axes (the reference's
+#                                       # single-clip global_obs): its own world-frame clip prior, 1500 iterations
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh steer &    # (b) steering with the held-out locomotion prior at 29k, CPU sizes
@@ -89,6 +91,7 @@ case "${1:-}" in
     run_single) prior clip_run_cpu && policy imitation_run_single_cpu iterations=1500 ;;
     cartwheel) prior clip_cartwheel_cpu && policy imitation_cartwheel_cpu iterations=1500 &&
         policy imitation_cartwheel_single_cpu iterations=1500 ;;
+    backflip_world) prior clip_backflip_world_cpu && policy imitation_backflip_world_cpu iterations=1500 ;;
     spinkick) prior clip_spinkick_cpu && policy imitation_spinkick_cpu iterations=1500 ;;
     backflip) prior clip_backflip_cpu && policy imitation_backflip_cpu iterations=1500 &&
         policy imitation_backflip_single_cpu iterations=1500 ;;
@@ -107,5 +110,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|spinkick|walk_baselines|steer|getup|location|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac

@@ -44,6 +44,8 @@ EXPERIMENTS = [
     ("imitation_backflip_cpu", "Backflip imitation, clip prior (SMP)", "dtw_position_error", 0.069, ""),
     ("imitation_backflip_single_cpu", "Backflip imitation, single random timestep (ablation g)",
      "dtw_position_error", 0.195, ""),
+    ("imitation_backflip_world_cpu", "Backflip imitation, clip prior, world-frame features and observations "
+     "(the reference's global_obs)", "dtw_position_error", 0.069, ""),
     ("imitation_run", "Run imitation (SMP)", "dtw_position_error", 0.067, ""),
     ("ablation_run_single_timestep", "Run imitation, single random timestep", "dtw_position_error", 0.062, ""),
     ("steering_cpu", "Steering, locomotion prior without long_walk3, at 29k steps (SMP, CPU sizes)", "normalized_task_return", 0.914, ""),

@@ -172,6 +172,27 @@ def test_resume_continues_step_count(tmp_path, shared_data):
         train_prior(tiny_cfg(tmp_path / "a", steps=12, width=64))
 
 
+def test_world_frame_prior(tmp_path, shared_data):
+    """frame = "world": the prior trains on world-axis windows, says so in its checkpoint, and a
+    resume under the other frame is refused rather than mixing the two."""
+    from core.diffusion.checkpoint import load_prior
+    from core.motion.features import feature_layout
+    from core.motion.library import load_library
+
+    res = train_prior(tiny_cfg(tmp_path / "w", frame="world", holdout=0.0))
+    prior = load_prior(tmp_path / "w")
+    lib = load_library(DATASETS / "clip_walk.toml")
+    assert res.step == 3 and prior.layout == feature_layout(lib.spec, frame="world")
+    x = lib.windows(frame="world")[0]  # the normalizer was fitted on these, not on heading-frame windows
+    np.testing.assert_allclose(prior.normalizer.mean, x.reshape(-1, x.shape[-1]).mean(0), atol=1e-6)
+    h = lib.windows()[0]  # the walk keeps to heading ~0, so the frames differ little, but far beyond 1e-6
+    assert np.abs(h.reshape(-1, h.shape[-1]).mean(0) - prior.normalizer.mean).max() > 1e-3
+    with pytest.raises(ConfigError, match="'world'-frame features.*frame = 'heading'"):
+        train_prior(tiny_cfg(tmp_path / "w", steps=6))
+    with pytest.raises(ConfigError, match="feature frame must be one of heading, world"):
+        tiny_cfg(tmp_path / "x", frame="global")
+
+
 def test_bad_inputs(tiny, tmp_path):
     short = tmp_path / "short.toml"
     short.write_text('[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_walk.txt"\nend = 4\n')

@@ -18,7 +18,7 @@ from core.rl.trainer import TrainingError, train
 TINY_PPO = dict(actor_hidden=[32, 32], critic_hidden=[32, 32])
 
 
-def _save_tiny_prior(path, character_id=None):
+def _save_tiny_prior(path, character_id=None, frame="heading"):
     from core.character.humanoid import humanoid
     from core.diffusion.checkpoint import save_prior
     from core.diffusion.denoiser import Denoiser, DenoiserConfig
@@ -26,7 +26,7 @@ def _save_tiny_prior(path, character_id=None):
     from core.motion.features import FeatureNormalizer, feature_layout
 
     torch.manual_seed(0)
-    layout = feature_layout(humanoid())
+    layout = feature_layout(humanoid(), frame=frame)
     if character_id:
         layout = dataclasses.replace(layout, character_id=character_id)
     net = Denoiser(DenoiserConfig(width=32, layers=1, heads=2, mlp_ratio=2, time_channels=32)).eval()
@@ -162,6 +162,21 @@ def test_prior_for_another_character_is_refused(tmp_path):
     other = _save_tiny_prior(tmp_path / "other.safetensors", character_id="robot_v9")
     with pytest.raises(MismatchError, match="robot_v9"):
         train(_cfg(tmp_path / "run", prior=str(other)))
+
+
+def test_world_frame_prior_needs_global_obs(tmp_path):
+    """A prior of world-frame windows (single-clip imitation, the reference's global_obs) judges only
+    an env that makes them, and the other way round; each refusal says which setting to change."""
+    world = str(_save_tiny_prior(tmp_path / "world.safetensors", frame="world"))
+    with pytest.raises(MismatchError, match="global_obs = true"):
+        train(_cfg(tmp_path / "a", prior=world))
+    heading = str(_save_tiny_prior(tmp_path / "heading.safetensors"))
+    with pytest.raises(MismatchError, match='frame = "world"'):
+        train(_cfg(tmp_path / "b", prior=heading, global_obs=True))
+    run = train(_cfg(tmp_path / "c", prior=world, global_obs=True, iterations=1))
+    assert np.isfinite(run.last_metrics["smp_reward_mean"])
+    with pytest.raises(ConfigError, match="global_obs"):
+        _cfg(tmp_path / "d", global_obs="yes")
 
 
 # --- non-finite update ---------------------------------------------------------------------

@@ -32,6 +32,35 @@ def test_shapes_and_standing():
     env.close()
 
 
+def test_global_obs_keeps_world_axes():
+    """global_obs: the same states observed without the heading rotation. Joint channels, dof velocities
+    and the height agree with the heading-frame observation; the root's velocities are the heading-frame
+    ones turned back by the character's heading."""
+    from core.geom import quat
+
+    envs = [VecEnv(4, "imitation", seed=3, global_obs=g) for g in (False, True)]
+    rng = np.random.default_rng(0)
+    for env in envs:
+        env.reset(seed=5)
+    acts = rng.uniform(-1, 1, (6, 4, 28))
+    for a in acts:
+        (h, *_), (w, *_) = (env.step(a) for env in envs)
+    f = envs[0].frame
+    np.testing.assert_array_equal(envs[1].frame.root_pos, f.root_pos)  # the same physics
+    assert np.abs(quat.heading(f.root_rot)).max() > 0.05  # turned, so the two frames differ
+    j0, k0 = 13, 13 + 6 * 14 + 28
+    np.testing.assert_allclose(w[:, [0]], h[:, [0]])
+    np.testing.assert_allclose(w[:, j0:k0], h[:, j0:k0])
+    turn = quat.yaw_quat(quat.heading(f.root_rot))
+    np.testing.assert_allclose(w[:, 7:10], quat.rotate(turn, h[:, 7:10].astype(float)), atol=1e-5)
+    np.testing.assert_allclose(w[:, 1:7], quat.to_tan_norm(f.root_rot), atol=1e-6)
+    assert np.abs(w[:, 7:10] - h[:, 7:10]).max() > 1e-3
+    for env in envs:
+        env.close()
+    with pytest.raises(ConfigError, match="global_obs"):
+        VecEnv(1, "imitation", global_obs="yes")
+
+
 def test_fk_matches_mujoco():
     import mujoco
 

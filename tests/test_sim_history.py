@@ -2,16 +2,21 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from core.motion.features import WINDOW, window_features
 from core.sim.vec_env import VecEnv
 
 
-def test_cached_windows_equal_window_features():
+@pytest.mark.parametrize("global_obs", [False, True])
+def test_cached_windows_equal_window_features(global_obs):
     """A reference history kept here from ``env.frame`` alone: each step shifts in the new frame;
-    an env that finished (and was reset) restarts as 10 copies of its first frame."""
+    an env that finished (and was reset) restarts as 10 copies of its first frame. In the heading
+    frame and, with ``global_obs``, in world axes."""
     n = 5
-    env = VecEnv(n, "steering", seed=2)
+    frame = "world" if global_obs else "heading"
+    env = VecEnv(n, "steering", seed=2, global_obs=global_obs)
+    assert env.feature_layout.frame == frame
     env.reset()
     rep = lambda a: np.repeat(a[:, None], WINDOW, axis=1).copy()  # noqa: E731
     f = env.frame
@@ -26,7 +31,7 @@ def test_cached_windows_equal_window_features():
             h[:, :-1] = h[:, 1:].copy()
             h[:, -1] = v
             h[done] = rep(v[done])
-        want = window_features(env.spec, *ref)
+        want = window_features(env.spec, *ref, frame=frame)
         np.testing.assert_allclose(env.history.windows(), want, rtol=0, atol=1e-10)
         live = ~done  # the windows handed out are those before the resets
         np.testing.assert_allclose(info["windows"][live], want[live].astype(np.float32), rtol=1e-6, atol=1e-6)

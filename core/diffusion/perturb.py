@@ -1,7 +1,7 @@
 """Implausible variants of real feature windows, for checking that a prior tells them apart.
 
 Each function returns raw (unnormalized) feature windows ``(N, W, C)`` built with the same
-feature function as the training data, so a prior's SDS loss on them can be compared with
+feature function (and feature ``frame``) as the training data, so a prior's SDS loss on them can be compared with
 its loss on real held-out windows (tests, the prior inspector).
 """
 from __future__ import annotations
@@ -17,32 +17,34 @@ from core.motion.features import (FEATURE_FPS, WINDOW, FeatureLayout, feature_la
 ROOT_BLOCKS = ("root_pos", "root_rot", "root_vel", "root_ang")
 
 
-def _windows_from_index(states, idx: np.ndarray, spec: CharacterSpec) -> np.ndarray:
+def _windows_from_index(states, idx: np.ndarray, spec: CharacterSpec, frame: str = "heading") -> np.ndarray:
     if len(idx) == 0:  # a clip shorter than one window (a prior sample played twice as fast): no windows
         return np.zeros((0, idx.shape[1], feature_layout(spec).per_frame))
     bp, br, rv, ra = states
-    return window_features(spec, bp[idx], br[idx], rv[idx], ra[idx])
+    return window_features(spec, bp[idx], br[idx], rv[idx], ra[idx], frame)
 
 
 def _ends(T: int, span: int, stride: int) -> np.ndarray:
     return np.arange(span - 1, T, stride)
 
 
-def real_windows(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW) -> np.ndarray:
+def real_windows(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW,
+                 frame: str = "heading") -> np.ndarray:
     states = motion_frame_states(motion, spec, FEATURE_FPS)
     ends = _ends(len(states[0]), window, stride)
-    return _windows_from_index(states, ends[:, None] + np.arange(-window + 1, 1)[None], spec)
+    return _windows_from_index(states, ends[:, None] + np.arange(-window + 1, 1)[None], spec, frame)
 
 
-def time_warped(motion, spec: CharacterSpec, speed: float = 2.0, stride: int = 1, window: int = WINDOW) -> np.ndarray:
+def time_warped(motion, spec: CharacterSpec, speed: float = 2.0, stride: int = 1, window: int = WINDOW,
+                frame: str = "heading") -> np.ndarray:
     """Poses played ``speed`` times too fast (or slow), with the clip's real velocities."""
     states = motion_frame_states(motion, spec, FEATURE_FPS / speed)
     ends = _ends(len(states[0]), window, stride)
-    return _windows_from_index(states, ends[:, None] + np.arange(-window + 1, 1)[None], spec)
+    return _windows_from_index(states, ends[:, None] + np.arange(-window + 1, 1)[None], spec, frame)
 
 
 def frozen(motion, spec: CharacterSpec, frozen_frames: int = 5, stride: int = 1, window: int = WINDOW,
-           still: bool = False) -> np.ndarray:
+           still: bool = False, frame: str = "heading") -> np.ndarray:
     """The last ``frozen_frames`` frames of each window repeat the frame before them.
 
     By default the repeated frames keep that frame's root velocities (a playback hitch: the pose
@@ -53,7 +55,7 @@ def frozen(motion, spec: CharacterSpec, frozen_frames: int = 5, stride: int = 1,
     ends = _ends(len(states[0]), window, stride)
     idx = ends[:, None] + np.arange(-window + 1, 1)[None]
     idx[:, window - frozen_frames:] = idx[:, window - frozen_frames - 1:window - frozen_frames]
-    out = _windows_from_index(states, idx, spec)
+    out = _windows_from_index(states, idx, spec, frame)
     if still:
         layout = feature_layout(spec)
         for name in ("root_vel", "root_ang"):
@@ -61,11 +63,12 @@ def frozen(motion, spec: CharacterSpec, frozen_frames: int = 5, stride: int = 1,
     return out
 
 
-def wrong_mirror(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW) -> np.ndarray:
+def wrong_mirror(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW,
+                 frame: str = "heading") -> np.ndarray:
     """Left and right limbs swap rotations without reflecting them (a botched mirror)."""
     order = spec.mirror_index[1:] - 1
     m = replace(motion, joint_rot=motion.joint_rot[:, order])
-    return real_windows(m, spec, stride, window)
+    return real_windows(m, spec, stride, window, frame)
 
 
 def noisy(windows: np.ndarray, std: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:

@@ -28,7 +28,7 @@ from core.diffusion.prior import Prior
 from core.diffusion.schedule import NoiseSchedule
 from core.errors import ConfigError, DataError
 from core.files import read_toml
-from core.motion.features import FeatureNormalizer, feature_layout
+from core.motion.features import FeatureNormalizer, check_frame, feature_layout
 from core.torch_cpu import denormals_flushed
 
 
@@ -56,6 +56,7 @@ class TrainConfig:
     heads: int = 4
     mlp_ratio: int = 4
     diffusion_steps: int = 50
+    frame: str = "heading"        # feature axes: "heading" (task priors) or "world" (single-clip, the reference's global_obs)
     threads: int = 2              # torch CPU threads (0: leave as is)
     progress_bar: bool = True
 
@@ -69,6 +70,7 @@ class TrainConfig:
             raise ConfigError("cfg_dropout must be in [0, 1) and holdout in [0, 0.5)")
         if not 0.0 < self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay must be in (0, 1), got {self.ema_decay}")
+        check_frame(self.frame)
 
 
 def load_train_config(path: str | Path, **overrides) -> TrainConfig:
@@ -100,7 +102,7 @@ def prepare_windows(cfg: TrainConfig, library=None):
     from core.motion.library import load_library
 
     lib = library if library is not None else load_library(cfg.dataset)
-    x, clip, style = lib.windows()
+    x, clip, style = lib.windows(frame=cfg.frame)
     bad = ~np.isfinite(x).all(axis=(1, 2))
     if bad.any():
         c = lib.clips[int(clip[bad.argmax()])]
@@ -170,7 +172,7 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
     if train_m.sum() == 0:
         raise DataError(cfg.dataset, "no training windows left after the held-out split")
     styles = lib.styles
-    layout = feature_layout(lib.spec)
+    layout = feature_layout(lib.spec, frame=cfg.frame)
     schedule = NoiseSchedule(cfg.diffusion_steps)
     dcfg = DenoiserConfig(width=cfg.width, layers=cfg.layers, heads=cfg.heads, mlp_ratio=cfg.mlp_ratio,
                           num_styles=len(styles), window=x.shape[1], channels=x.shape[2])
@@ -188,6 +190,10 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
         if header["denoiser"] != dcfg.to_dict():
             raise ConfigError(f"{ckpt} holds a denoiser {header['denoiser']}, but this config builds "
                               f"{dcfg.to_dict()}; use another output folder to start afresh")
+        saved_frame = header.get("layout", {}).get("frame", "heading")
+        if saved_frame != cfg.frame:
+            raise ConfigError(f"{ckpt} holds a prior of '{saved_frame}'-frame features, but this config asks for "
+                              f"frame = '{cfg.frame}'; use another output folder to start afresh")
         if header.get("data", {}).get("sources") != lib.summary()["sources"]:
             warnings.warn(f"{ckpt} was trained on other clips; continuing on {cfg.dataset}")
         model = build_denoiser(ckpt, header, _subdict(tensors, "model"))

@@ -39,17 +39,18 @@ def loss_curves(prior, windows: dict[str, np.ndarray], timesteps=None, eps_fn=No
 def perturbed_sets(motion, prior, donor_motion=None, seed: int = 0) -> dict[str, np.ndarray]:
     spec = humanoid()
     rng = np.random.default_rng(seed)
-    real = motion_windows(motion, spec)
+    frame = prior.layout.frame  # the windows the prior was trained on: heading or world axes
+    real = motion_windows(motion, spec, frame=frame)
     sets = {
         "real": real,
         "noise (0.3 std)": perturb.noisy(real, prior.normalizer.std, 0.3, rng),
-        "time warp x2": perturb.time_warped(motion, spec, speed=2.0),
-        "frozen frames": perturb.frozen(motion, spec),
-        "frozen frames, still": perturb.frozen(motion, spec, still=True),
-        "wrong-side mirror": perturb.wrong_mirror(motion, spec),
+        "time warp x2": perturb.time_warped(motion, spec, speed=2.0, frame=frame),
+        "frozen frames": perturb.frozen(motion, spec, frame=frame),
+        "frozen frames, still": perturb.frozen(motion, spec, still=True, frame=frame),
+        "wrong-side mirror": perturb.wrong_mirror(motion, spec, frame=frame),
     }
     if donor_motion is not None:
-        sets["other clip's root motion"] = perturb.swapped_root(real, motion_windows(donor_motion, spec),
+        sets["other clip's root motion"] = perturb.swapped_root(real, motion_windows(donor_motion, spec, frame=frame),
                                                                 prior.layout, rng)
     return {k: v for k, v in sets.items() if len(v)}
 

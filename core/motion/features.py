@@ -15,6 +15,12 @@ Per frame t (114 numbers for the humanoid), in order:
   key_pos (3K)   key body positions relative to that frame's root, heading_inv(last)
   root_vel (3)   root linear velocity, heading_inv(last)
   root_ang (3)   root angular velocity, heading_inv(last)
+
+That is the "heading" frame of the task envs. The reference's single-clip imitation instead uses
+the "world" frame (its ``global_obs``): the same channels with no heading rotation, so the root
+rotation and every vector keep their world axes (positions still relative to the last root, z
+absolute). A clip that passes through a vertical pelvis (a backflip) has no steady heading: the
+heading frame turns by ~100 degrees between two frames there, and the world frame does not.
 """
 from __future__ import annotations
 
@@ -24,12 +30,13 @@ import numpy as np
 
 from core.character.humanoid import CharacterSpec
 from core.character.kinematics import local_rotations
-from core.errors import DataError, MismatchError
+from core.errors import ConfigError, DataError, MismatchError
 from core.geom import quat
 
 WINDOW = 10
 FEATURE_FPS = 30.0
 LAYOUT_VERSION = 1
+FRAMES = ("heading", "world")
 
 
 @dataclass(frozen=True)
@@ -41,6 +48,7 @@ class FeatureLayout:
     fps: float
     blocks: tuple[tuple[str, int, int], ...]  # (name, start, size) per frame
     version: int = LAYOUT_VERSION
+    frame: str = "heading"  # the axes of the window's vectors: one of FRAMES
 
     @property
     def per_frame(self) -> int:
@@ -58,17 +66,18 @@ class FeatureLayout:
 
     def to_dict(self) -> dict:
         return {"character_id": self.character_id, "window": self.window, "fps": self.fps,
-                "blocks": [list(b) for b in self.blocks], "version": self.version}
+                "blocks": [list(b) for b in self.blocks], "version": self.version, "frame": self.frame}
 
     @classmethod
     def from_dict(cls, d: dict) -> "FeatureLayout":
         return cls(character_id=str(d["character_id"]), window=int(d["window"]), fps=float(d["fps"]),
                    blocks=tuple((str(n), int(s), int(k)) for n, s, k in d["blocks"]),
-                   version=int(d.get("version", LAYOUT_VERSION)))
+                   version=int(d.get("version", LAYOUT_VERSION)),
+                   frame=check_frame(d.get("frame", "heading")))  # written before frames existed: heading
 
     def check_matches(self, other: "FeatureLayout", what: str = "prior") -> None:
         """Raise MismatchError saying which property differs."""
-        for attr in ("character_id", "window", "fps", "blocks", "version"):
+        for attr in ("character_id", "window", "fps", "blocks", "version", "frame"):
             a, b = getattr(self, attr), getattr(other, attr)
             if a != b:
                 raise MismatchError(f"the {what} was built for feature {attr} {a!r}, but this setup uses {b!r}")
@@ -112,7 +121,14 @@ class FeatureLayout:
         return out
 
 
-def feature_layout(spec: CharacterSpec, window: int = WINDOW, fps: float = FEATURE_FPS) -> FeatureLayout:
+def check_frame(frame) -> str:
+    if frame not in FRAMES:
+        raise ConfigError(f"feature frame must be one of {', '.join(FRAMES)}, got {frame!r}")
+    return frame
+
+
+def feature_layout(spec: CharacterSpec, window: int = WINDOW, fps: float = FEATURE_FPS,
+                   frame: str = "heading") -> FeatureLayout:
     blocks: list[tuple[str, int, int]] = []
     at = 0
 
@@ -135,7 +151,7 @@ def feature_layout(spec: CharacterSpec, window: int = WINDOW, fps: float = FEATU
     add("root_vel", 3)
     add("root_ang", 3)
     blocks += [("joint_rot", *joints), ("key_pos", *keys)]  # unions of the per-body blocks
-    return FeatureLayout(spec.character_id, window, float(fps), tuple(blocks))
+    return FeatureLayout(spec.character_id, window, float(fps), tuple(blocks), frame=check_frame(frame))
 
 
 def window_features(
@@ -144,18 +160,21 @@ def window_features(
     body_rot: np.ndarray,
     root_vel: np.ndarray,
     root_ang: np.ndarray,
+    frame: str = "heading",
 ) -> np.ndarray:
-    """Features of windows of frames.
+    """Features of windows of frames, in the last frame's heading frame or in world axes (``frame``).
 
     Inputs are world-frame, with the window axis second to last before the body axis:
     ``body_pos (..., W, B, 3)``, ``body_rot (..., W, B, 4)``, ``root_vel (..., W, 3)``,
     ``root_ang (..., W, 3)``. Returns ``(..., W, C)``.
     """
-    W = body_pos.shape[-3]
     root_p = body_pos[..., 0, :]  # (..., W, 3)
     root_q = body_rot[..., 0, :]
     last_q = root_q[..., -1:, :]  # (..., 1, 4)
-    hinv = np.broadcast_to(quat.heading_inv_quat(last_q), root_q.shape)  # (..., W, 4)
+    if check_frame(frame) == "world":
+        hinv = np.broadcast_to(quat.identity(), root_q.shape)
+    else:
+        hinv = np.broadcast_to(quat.heading_inv_quat(last_q), root_q.shape)  # (..., W, 4)
 
     rel = root_p - root_p[..., -1:, :]
     rp = quat.rotate(hinv, rel)
@@ -181,7 +200,7 @@ def motion_frame_states(motion, spec: CharacterSpec, fps: float = FEATURE_FPS):
 
 
 def motion_windows(motion, spec: CharacterSpec, window: int = WINDOW, fps: float = FEATURE_FPS,
-                   stride: int = 1) -> np.ndarray:
+                   stride: int = 1, frame: str = "heading") -> np.ndarray:
     """All windows of a clip, ``(N, window, C)``; window k ends at frame k + window - 1."""
     bp, br, rv, ra = motion_frame_states(motion, spec, fps)
     T = bp.shape[0]
@@ -190,7 +209,7 @@ def motion_windows(motion, spec: CharacterSpec, window: int = WINDOW, fps: float
                         f"the clip has {T} frames at {fps:g} Hz, fewer than one window of {window}")
     ends = np.arange(window - 1, T, stride)
     idx = ends[:, None] + np.arange(-window + 1, 1)[None, :]
-    return window_features(spec, bp[idx], br[idx], rv[idx], ra[idx])
+    return window_features(spec, bp[idx], br[idx], rv[idx], ra[idx], frame)
 
 
 @dataclass

@@ -76,12 +76,14 @@ class MotionLibrary:
     def total_seconds(self) -> float:
         return float(sum(c.motion.duration for c in self.clips))
 
-    def windows(self, window: int = WINDOW, stride: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every feature window of every clip: ``(N, window, C)``, clip index and style index (-1: none)."""
+    def windows(self, window: int = WINDOW, stride: int = 1,
+                frame: str = "heading") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every feature window of every clip (in the feature ``frame``): ``(N, window, C)``, clip index
+        and style index (-1: none)."""
         styles = self.styles
         xs, clip_ids, style_ids = [], [], []
         for i, c in enumerate(self.clips):
-            w = motion_windows(c.motion, self.spec, window=window, fps=self.fps, stride=stride)
+            w = motion_windows(c.motion, self.spec, window=window, fps=self.fps, stride=stride, frame=frame)
             xs.append(w)
             clip_ids.append(np.full(len(w), i))
             style_ids.append(np.full(len(w), styles.index(c.style) if c.style else -1))

@@ -36,7 +36,7 @@ def recipe_eps(recipe: Recipe, spec: CharacterSpec):
     if prior.character_id != spec.character_id:
         raise MismatchError(f"the prior {recipe.prior} was trained for character {prior.character_id!r}, "
                             f"not {spec.character_id!r}; choose a prior trained on this character's motions")
-    prior.layout.check_matches(feature_layout(spec))
+    prior.layout.check_matches(feature_layout(spec, frame=prior.layout.frame))  # samples of either frame preview
     missing = sorted(recipe_styles(recipe.root) - set(prior.styles))
     if missing:
         known = ", ".join(prior.styles) if prior.styles else "none (it is unconditional)"

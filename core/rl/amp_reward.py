@@ -72,12 +72,13 @@ class AMPRewardModel:
 
 
 # ==========================================================================================
-def demo_windows(dataset: str, spec) -> tuple[np.ndarray, np.ndarray]:
-    """Every feature window of a dataset's clips and a sampling weight for each (clip weight / its windows)."""
+def demo_windows(dataset: str, spec, frame: str = "heading") -> tuple[np.ndarray, np.ndarray]:
+    """Every feature window of a dataset's clips (in the feature ``frame``) and a sampling weight for
+    each (clip weight / its windows)."""
     from core.motion.library import load_library
 
     lib = load_library(dataset, spec)
-    x, clip, _ = lib.windows()
+    x, clip, _ = lib.windows(frame=frame)
     bad = ~np.isfinite(x).all(axis=(1, 2))
     if bad.any():
         c = lib.clips[int(clip[bad.argmax()])]
@@ -131,23 +132,20 @@ def _minibatch(cfg) -> int:
 
 @register_reward("amp")
 def _build_amp(cfg, env) -> RewardModel:
-    from core.motion.features import feature_layout
     from core.prior.amp import AMPReward
 
     if not cfg.motion_dataset:
         raise ConfigError("reward 'amp' trains its discriminator against mocap: set motion_dataset (a dataset TOML)")
-    x, w = demo_windows(cfg.motion_dataset, env.spec)
-    amp = AMPReward(feature_layout(env.spec), cfg.amp, demo_windows=x, demo_weights=w, seed=cfg.seed + 104729)
+    x, w = demo_windows(cfg.motion_dataset, env.spec, env.feature_layout.frame)
+    amp = AMPReward(env.feature_layout, cfg.amp, demo_windows=x, demo_weights=w, seed=cfg.seed + 104729)
     return AMPRewardModel(amp, _minibatch(cfg))
 
 
 @register_reward("amp_frozen")
 def _build_amp_frozen(cfg, env) -> RewardModel:
-    from core.motion.features import feature_layout
-
     if not cfg.discriminator:
         raise ConfigError("reward 'amp_frozen' reuses a trained discriminator: set discriminator to an AMP run "
                           "folder, one of its checkpoints, or a discriminator .safetensors file")
-    amp = read_discriminator(cfg.discriminator, feature_layout(env.spec), seed=cfg.seed + 104729)
+    amp = read_discriminator(cfg.discriminator, env.feature_layout, seed=cfg.seed + 104729)
     return AMPRewardModel(amp, _minibatch(cfg), source=str(cfg.discriminator))
 

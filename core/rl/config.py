@@ -57,6 +57,9 @@ class TrainerConfig:
     """w_s in r_smp = exp(-w_s mean_K L~_t)."""
     diffusion_steps: list[int] = field(default_factory=list)
     """Ensemble timesteps K; empty = {0.44N, 0.30N, 0.16N} = {22, 15, 8} for N = 50."""
+    global_obs: bool = False
+    """Policy observations and prior windows in world axes, not the heading frame (the reference's
+    single-clip imitation setting); the prior must then be trained with ``frame = "world"``."""
     random_single_timestep: bool = False
     """Ablation: one timestep per window, uniform in [min K, max K], instead of the ensemble."""
     reward_bf16: bool = False
@@ -115,7 +118,7 @@ class TrainerConfig:
                   "motion_dataset", "discriminator"):
             if not isinstance(getattr(self, k), str):
                 raise ConfigError(f"{k} must be a string, got {getattr(self, k)!r}")
-        for k in ("random_single_timestep", "reward_bf16", "overlap_reward"):
+        for k in ("global_obs", "random_single_timestep", "reward_bf16", "overlap_reward"):
             if not isinstance(getattr(self, k), bool):
                 raise ConfigError(f"{k} must be true or false, got {getattr(self, k)!r}")
         for k in ("seed", "max_rollbacks"):

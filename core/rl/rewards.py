@@ -89,7 +89,6 @@ def _build_none(cfg, env) -> RewardModel:
 def load_checked_prior(path: str, env):
     """Load a prior checkpoint and refuse it (MismatchError) if it was made for another character/layout."""
     from core.diffusion.checkpoint import load_prior
-    from core.motion.features import feature_layout
 
     if not path:
         raise ConfigError("reward 'smp' needs 'prior' (a prior checkpoint) or a 'recipe' that names one")
@@ -101,12 +100,15 @@ def load_checked_prior(path: str, env):
 
 
 def check_prior_matches(prior, env) -> None:
-    from core.motion.features import feature_layout
-
-    want = feature_layout(env.spec)
+    want = env.feature_layout
     if prior.character_id != env.spec.character_id:
         raise MismatchError(f"the prior was trained for character {prior.character_id!r}, but the env simulates "
                             f"{env.spec.character_id!r}; train a prior on this character's motions")
+    if prior.layout.frame != want.frame:
+        raise MismatchError(f"the prior judges '{prior.layout.frame}'-frame windows, but this env makes "
+                            f"'{want.frame}'-frame ones; " + ("set global_obs = true in the trainer config"
+                            if prior.layout.frame == "world" else "train the prior with frame = \"world\" "
+                            "or set global_obs = false"))
     prior.layout.check_matches(want)
     if (prior.window, prior.channels) != (want.window, want.per_frame):
         raise MismatchError(f"the prior's windows are {prior.window}x{prior.channels}, the env makes "

@@ -51,7 +51,7 @@ def build_env(cfg: TrainerConfig, num_envs: int | None = None, seed: int | None 
 
     return VecEnv(num_envs or cfg.num_envs, task=cfg.task, task_config=cfg.task_config or None,
                   seed=cfg.seed if seed is None else seed, substeps=cfg.substeps, timestep=1.0 / (30 * cfg.substeps),
-                  num_threads=cfg.threads, episode_seconds=cfg.episode_seconds)
+                  num_threads=cfg.threads, episode_seconds=cfg.episode_seconds, global_obs=cfg.global_obs)
 
 
 def reference_init(cfg: TrainerConfig, env):

@@ -5,7 +5,7 @@ whole history every step it recomputes each frame's joint rotations 10 times (15
 for 256 envs, half the physics time). This history therefore also caches, per frame, the parts
 that do not depend on the window's reference frame (joint tan-norms, key bodies relative to
 that frame's root in world axes), keeps of the rest only the root and its velocities, and
-only rotates into the last frame's heading per step.
+only rotates into the last frame's heading per step (in the "world" feature frame, not at all).
 
 Storage is a mirrored ring: every frame is written at slot ``k`` and ``k + W`` of ``2W`` slots,
 so the last W frames, oldest first, are always the contiguous slice ``[t, t + W)``. A push
@@ -29,7 +29,7 @@ class FeatureHistory:
     """The last ``window`` frames of every env, as what the features need: root position and
     rotation, joint tan-norms, and key bodies / root velocities to rotate into the heading frame."""
 
-    def __init__(self, spec: CharacterSpec, num_envs: int, window: int = WINDOW):
+    def __init__(self, spec: CharacterSpec, num_envs: int, window: int = WINDOW, frame: str = "heading"):
         N, W, J, K = num_envs, window, spec.num_joints, len(spec.key_bodies)
         self.spec, self.num_envs, self.window = spec, N, W
         self._keys = spec.key_body_indices
@@ -41,7 +41,9 @@ class FeatureHistory:
         # key bodies relative to the root, root linear and angular velocity: the vectors a window
         # rotates into its heading frame, in the order their features follow each other.
         self._vecs = np.zeros((N, 2 * W, K + 2, 3))
-        layout = feature_layout(spec, W)
+        layout = feature_layout(spec, W, frame=frame)
+        self.layout = layout
+        self._world = layout.frame == "world"
         self._cols = {name: layout.slice(name) for name in ("root_pos", "root_rot", "joint_rot", "key_pos")}
         self._vec_cols = slice(self._cols["key_pos"].start, layout.per_frame)
         self.num_features = layout.per_frame
@@ -106,12 +108,19 @@ class FeatureHistory:
         out = np.empty((self.num_envs, self.window, self.num_features), dtype)
         root_p = self._window(self._root_pos)
         root_q = self._window(self._root_rot)
-        hinv = quat.heading_inv_quat(root_q[:, -1:])  # (N, 1, 4): the last frame's heading
         c = self._cols
+        vecs = self._window(self._vecs)
+        vec_out = np.reshape(out[:, :, self._vec_cols], vecs.shape, copy=False)
+        out[:, :, c["joint_rot"]] = self._window(self._joint_tn)
+        if self._world:  # world axes: nothing to rotate
+            out[:, :, c["root_pos"]] = root_p - root_p[:, -1:]
+            out[:, :, c["root_pos"].start + 2] = root_p[..., 2]
+            quat.to_tan_norm(root_q, out=out[:, :, c["root_rot"]])
+            vec_out[...] = vecs
+            return out
+        hinv = quat.heading_inv_quat(root_q[:, -1:])  # (N, 1, 4): the last frame's heading
         rp = quat.rotate_yaw(hinv, root_p - root_p[:, -1:], out=out[:, :, c["root_pos"]])
         rp[..., 2] = root_p[..., 2]
         quat.to_tan_norm(quat.mul_yaw(hinv, root_q), out=out[:, :, c["root_rot"]])
-        out[:, :, c["joint_rot"]] = self._window(self._joint_tn)
-        vecs = self._window(self._vecs)
-        quat.rotate_yaw(hinv[:, :, None], vecs, out=np.reshape(out[:, :, self._vec_cols], vecs.shape, copy=False))
+        quat.rotate_yaw(hinv[:, :, None], vecs, out=vec_out)
         return out

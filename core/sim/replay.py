@@ -32,8 +32,9 @@ def replay_body_states(spec: CharacterSpec, motion, model=None):
     return body_states_from_mujoco(np.array(xpos), np.array(xquat), qpos, qvel)
 
 
-def replay_windows(spec: CharacterSpec, motion, stride: int = 1, window: int = WINDOW, model=None) -> np.ndarray:
-    """Feature windows of a clip (at its own frame rate) computed through MuJoCo."""
+def replay_windows(spec: CharacterSpec, motion, stride: int = 1, window: int = WINDOW, model=None,
+                   frame: str = "heading") -> np.ndarray:
+    """Feature windows of a clip (at its own frame rate, in the feature ``frame``) computed through MuJoCo."""
     bp, br, rv, ra = replay_body_states(spec, motion, model)
     idx = np.arange(window - 1, len(bp), stride)[:, None] + np.arange(-window + 1, 1)[None]
-    return window_features(spec, bp[idx], br[idx], rv[idx], ra[idx])
+    return window_features(spec, bp[idx], br[idx], rv[idx], ra[idx], frame)

@@ -46,7 +46,7 @@ class VecEnv:
                  seed: int = 0, substeps: int = 4, timestep: float = 1.0 / 120.0, num_threads: int = 2,
                  episode_seconds: float | None = None, mjcf_path: str | Path = MJCF_PATH,
                  allowed_contact_bodies: tuple[str, ...] | None = None, min_head_height: float | None | str = "task",
-                 state_init: StateInit | None = None, compute_windows: bool = True):
+                 state_init: StateInit | None = None, compute_windows: bool = True, global_obs: bool = False):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not isinstance(substeps, (int, np.integer)) or substeps < 1:
@@ -89,7 +89,13 @@ class VecEnv:
         self._row0[self.scene.qpos_index()] = self.model.qpos0
         self._states = np.tile(self._row0, (N, 1))
         self._steps = np.zeros(N, dtype=np.int64)
-        self.history = FeatureHistory(self.spec, N, WINDOW)
+        if not isinstance(global_obs, (bool, np.bool_)):
+            raise ConfigError(f"global_obs must be true or false, got {global_obs!r}")
+        # global_obs (the reference's single-clip setting): policy observations and prior windows in world
+        # axes instead of the heading frame; the prior must have been trained on world-frame windows.
+        self.global_obs = bool(global_obs)
+        self.history = FeatureHistory(self.spec, N, WINDOW, frame="world" if self.global_obs else "heading")
+        self.feature_layout = self.history.layout
         self._rest_frame = frame_from_states(self.scene, self._row0[None])
         self._frame: SimFrame = frame_from_states(self.scene, self._states)
 
@@ -262,7 +268,7 @@ class VecEnv:
         if rows is not None:
             f, goal = f.select(rows), goal[rows]
         out = np.empty((f.num_envs, self.obs_size), dtype=np.float32)
-        char_obs(self.spec, f, out=out[:, :self.char_obs_size])
+        char_obs(self.spec, f, out=out[:, :self.char_obs_size], world=self.global_obs)
         out[:, self.char_obs_size:] = goal
         return out
 
