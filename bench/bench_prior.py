@@ -223,11 +223,11 @@ def _held_out_judge(judged, donor, spec, moving: bool = False):
     from core.eval.inspect_prior import perturbed_sets
     from core.motion.features import motion_windows
 
-    real_lw3 = motion_windows(judged, spec)
     g = torch.Generator()
 
     def judge(prior) -> dict:
         sets = {k: v[::2] for k, v in perturbed_sets(judged, prior, donor_motion=donor, seed=0).items()}
+        real_lw3 = motion_windows(judged, spec, frame=prior.layout.frame)
         g.manual_seed(0)
         sc = {k: sds_losses(prior, prior.normalize(torch.as_tensor(v, dtype=torch.float32)),
                             generator=g).mean(1).numpy() for k, v in sets.items()}
@@ -458,7 +458,8 @@ def _excess_channels(prior, spec, held, seen, top: int = 6) -> str:
             names[start + i] = names[start + i] or f"{b}[{i}]"
     per = []
     for motion in (held, seen):
-        x = prior.normalize(torch.as_tensor(motion_windows(motion, spec)[::2], dtype=torch.float32))
+        x = prior.normalize(torch.as_tensor(motion_windows(motion, spec, frame=prior.layout.frame)[::2],
+                                            dtype=torch.float32))
         per.append(sds_residuals(prior, x, generator=torch.Generator().manual_seed(0)).mean(dim=(0, 1, 2)).numpy())
     excess = per[0] - per[1]
     order = np.argsort(-excess)[:top]

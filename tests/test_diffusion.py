@@ -17,7 +17,7 @@ from core.diffusion.denoiser import Denoiser, DenoiserConfig
 from core.diffusion.sampling import ddim_sample, ddpm_sample, sample_windows
 from core.diffusion.schedule import NoiseSchedule
 from core.diffusion.sds import sds_losses
-from core.diffusion.train import TrainConfig, prepare_windows, train_prior
+from core.diffusion.train import TrainConfig, load_train_config, prepare_windows, train_prior
 from core.errors import ConfigError, DataError, MismatchError
 from core.eval.separation import roc_auc
 from core.files import SaveError
@@ -187,10 +187,23 @@ def test_world_frame_prior(tmp_path, shared_data):
     np.testing.assert_allclose(prior.normalizer.mean, x.reshape(-1, x.shape[-1]).mean(0), atol=1e-6)
     h = lib.windows()[0]  # the walk keeps to heading ~0, so the frames differ little, but far beyond 1e-6
     assert np.abs(h.reshape(-1, h.shape[-1]).mean(0) - prior.normalizer.mean).max() > 1e-3
+    # The inspector perturbs windows in the prior's own frame.
+    from core.eval.inspect_prior import perturbed_sets
+    from core.motion.features import motion_windows
+    clip = lib.clips[0].motion
+    sets = perturbed_sets(clip, prior)
+    np.testing.assert_allclose(sets["real"], motion_windows(clip, lib.spec, frame="world"))
+    from core.diffusion import perturb
+    np.testing.assert_allclose(sets["time warp x2"], perturb.time_warped(clip, lib.spec, 2.0, frame="world"))
+    assert np.abs(sets["time warp x2"] - perturb.time_warped(clip, lib.spec, 2.0)).max() > 1e-3
     with pytest.raises(ConfigError, match="'world'-frame features.*frame = 'heading'"):
         train_prior(tiny_cfg(tmp_path / "w", steps=6))
-    with pytest.raises(ConfigError, match="feature frame must be one of heading, world"):
+    with pytest.raises(ConfigError, match='frame must be "heading" or "world"'):
         tiny_cfg(tmp_path / "x", frame="global")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('dataset = "x.toml"\nframe = "local"\n')
+    with pytest.raises(ConfigError, match=f'{bad}: frame must be "heading" or "world", got .local.'):
+        load_train_config(bad)
 
 
 def test_bad_inputs(tiny, tmp_path):

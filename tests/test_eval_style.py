@@ -54,6 +54,14 @@ def test_evaluate_reports_style_accuracy_of_the_policys_windows(tmp_path, monkey
                                       sc.ClassifierConfig(epochs=1, threads=1)).save(tmp_path / "short.safetensors")
     with pytest.raises(MismatchError, match=r"short.safetensors.*8 x 114.*10 x 114"):
         evaluate(cfg.out, episodes=2, num_envs=2, style_classifier=short, style="wild", write=False)
+    # A classifier knows the frame of the windows it learned from (heading unless said), and
+    # refuses a run whose windows are in the other one.
+    assert sc.StyleClassifier.load(clf_path).frame == "heading"
+    clf.frame = "world"
+    world = clf.save(tmp_path / "world.safetensors")
+    assert sc.StyleClassifier.load(world).frame == "world"
+    with pytest.raises(MismatchError, match=r"world.safetensors.*'world'-frame windows.*'heading'-frame.*global_obs = false"):
+        evaluate(cfg.out, episodes=2, num_envs=2, style_classifier=world, style="wild", write=False)
 
 
 def test_run_style_follows_what_training_rewarded(tmp_path):

@@ -63,10 +63,14 @@ def test_world_frame_keeps_world_axes(shared_data):
     turned = replace(m, root_pos=quat.rotate(turn, m.root_pos) + np.array([3.0, -2.0, 0.0]),
                      root_rot=quat.mul(np.broadcast_to(turn, m.root_rot.shape), m.root_rot))
     a, b = motion_windows(m, spec, frame="world"), motion_windows(turned, spec, frame="world")
-    for name in ("joint_rot",):
-        np.testing.assert_allclose(b[..., layout.slice(name)], a[..., layout.slice(name)], atol=1e-9)
+    np.testing.assert_allclose(b[..., layout.slice("joint_rot")], a[..., layout.slice("joint_rot")], atol=1e-9)
     np.testing.assert_allclose(b[..., layout.slice("root_pos").start + 2], a[..., layout.slice("root_pos").start + 2],
                                atol=1e-9)
+    xy = lambda w: np.concatenate([w[..., :2], np.zeros(w.shape[:-1] + (1,))], -1)  # noqa: E731
+    rp = layout.slice("root_pos")
+    np.testing.assert_allclose(xy(b[..., rp]), quat.rotate(turn, xy(a[..., rp])), atol=1e-7)
+    kb, ka = (w[..., layout.slice("key_pos")].reshape(w.shape[:2] + (-1, 3)) for w in (b, a))
+    np.testing.assert_allclose(kb, quat.rotate(turn, ka), atol=1e-7)
     for name in ("root_vel", "root_ang"):
         np.testing.assert_allclose(b[..., layout.slice(name)], quat.rotate(turn, a[..., layout.slice(name)]), atol=1e-7)
     assert np.abs(b[..., layout.slice("root_rot")] - a[..., layout.slice("root_rot")]).max() > 0.5

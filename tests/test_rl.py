@@ -166,17 +166,38 @@ def test_prior_for_another_character_is_refused(tmp_path):
 
 def test_world_frame_prior_needs_global_obs(tmp_path):
     """A prior of world-frame windows (single-clip imitation, the reference's global_obs) judges only
-    an env that makes them, and the other way round; each refusal says which setting to change."""
+    an env that makes them, and the other way round; each refusal says which setting to change. A
+    global_obs run evaluates in the env it trained in, and AMP reads its demos in the env's frame."""
+    from core.rl.amp_reward import demo_windows
+    from core.rl.evaluate import evaluate
+    from core.rl.rewards import build_reward
+
+    ds = tmp_path / "walk.toml"
+    ds.write_text('name = "walk"\n[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\n')
+    imit = dict(task="imitation", state_init="reference", motion_dataset=str(ds), episode_seconds=1.0)
     world = str(_save_tiny_prior(tmp_path / "world.safetensors", frame="world"))
     with pytest.raises(MismatchError, match="global_obs = true"):
-        train(_cfg(tmp_path / "a", prior=world))
+        train(_cfg(tmp_path / "a", prior=world, **imit))
     heading = str(_save_tiny_prior(tmp_path / "heading.safetensors"))
     with pytest.raises(MismatchError, match='frame = "world"'):
-        train(_cfg(tmp_path / "b", prior=heading, global_obs=True))
-    run = train(_cfg(tmp_path / "c", prior=world, global_obs=True, iterations=1))
+        train(_cfg(tmp_path / "b", prior=heading, global_obs=True, **imit))
+    run = train(_cfg(tmp_path / "c", prior=world, global_obs=True, iterations=1, **imit))
     assert np.isfinite(run.last_metrics["smp_reward_mean"])
+    out = evaluate(tmp_path / "c", episodes=2, num_envs=2, dtw_envs=1)
+    assert 0 < out["dtw_position_error"] < 1.0
     with pytest.raises(ConfigError, match="global_obs"):
         _cfg(tmp_path / "d", global_obs="yes")
+    with pytest.raises(ConfigError, match="goal observation"):  # target speed observes its goal by heading
+        train(_cfg(tmp_path / "e", prior=world, global_obs=True))
+    cfg = _cfg(tmp_path / "f", reward="amp", global_obs=True, **imit)
+    from core.rl.trainer import build_env
+    env = build_env(cfg, num_envs=2)
+    amp = build_reward(cfg, env).amp
+    x_world, _ = demo_windows(str(ds), env.spec, "world")
+    assert amp.layout.frame == "world"
+    np.testing.assert_allclose(amp.demo.numpy(), amp._slice(x_world), atol=1e-6)
+    assert np.abs(amp._slice(demo_windows(str(ds), env.spec)[0]) - amp.demo.numpy()).max() > 1e-3
+    env.close()
 
 
 # --- non-finite update ---------------------------------------------------------------------

@@ -52,7 +52,10 @@ def test_global_obs_keeps_world_axes():
     np.testing.assert_allclose(w[:, [0]], h[:, [0]])
     np.testing.assert_allclose(w[:, j0:k0], h[:, j0:k0])
     turn = quat.yaw_quat(quat.heading(f.root_rot))
-    np.testing.assert_allclose(w[:, 7:10], quat.rotate(turn, h[:, 7:10].astype(float)), atol=1e-5)
+    for cols in (slice(7, 10), slice(10, 13)):  # root linear and angular velocity
+        np.testing.assert_allclose(w[:, cols], quat.rotate(turn, h[:, cols].astype(float)), atol=1e-5)
+    keys_w, keys_h = w[:, k0:k0 + 15].reshape(4, 5, 3), h[:, k0:k0 + 15].reshape(4, 5, 3).astype(float)
+    np.testing.assert_allclose(keys_w, quat.rotate(turn[:, None], keys_h), atol=1e-5)
     np.testing.assert_allclose(w[:, 1:7], quat.to_tan_norm(f.root_rot), atol=1e-6)
     assert np.abs(w[:, 7:10] - h[:, 7:10]).max() > 1e-3
     for env in envs:

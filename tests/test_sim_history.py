@@ -8,14 +8,14 @@ from core.motion.features import WINDOW, window_features
 from core.sim.vec_env import VecEnv
 
 
-@pytest.mark.parametrize("global_obs", [False, True])
-def test_cached_windows_equal_window_features(global_obs):
+@pytest.mark.parametrize("task,global_obs", [("steering", False), ("imitation", True)])
+def test_cached_windows_equal_window_features(task, global_obs):
     """A reference history kept here from ``env.frame`` alone: each step shifts in the new frame;
     an env that finished (and was reset) restarts as 10 copies of its first frame. In the heading
     frame and, with ``global_obs``, in world axes."""
     n = 5
     frame = "world" if global_obs else "heading"
-    env = VecEnv(n, "steering", seed=2, global_obs=global_obs)
+    env = VecEnv(n, task, seed=2, global_obs=global_obs)
     assert env.feature_layout.frame == frame
     env.reset()
     rep = lambda a: np.repeat(a[:, None], WINDOW, axis=1).copy()  # noqa: E731

@@ -26,7 +26,7 @@ from safetensors.torch import save as st_save
 
 from core.errors import ConfigError, DataError
 from core.files import atomic_write_bytes
-from core.motion.features import FeatureNormalizer
+from core.motion.features import FeatureNormalizer, check_frame
 from core.torch_cpu import denormals_flushed
 
 FORMAT = "smp-style-classifier"
@@ -90,6 +90,7 @@ class StyleClassifier:
     channels: int
     config: ClassifierConfig = field(default_factory=ClassifierConfig)
     metrics: dict = field(default_factory=dict)  # validation accuracy etc., from training
+    frame: str = "heading"  # the feature frame of the windows it was trained on (core.motion.features.FRAMES)
 
     # --- inputs --------------------------------------------------------------------------
     def _check(self, windows) -> np.ndarray:
@@ -159,7 +160,7 @@ class StyleClassifier:
         tensors["normalizer.mean"] = torch.as_tensor(self.normalizer.mean, dtype=torch.float64)
         tensors["normalizer.std"] = torch.as_tensor(self.normalizer.std, dtype=torch.float64)
         header = {"styles": self.styles, "window": self.window, "channels": self.channels,
-                  "config": asdict(self.config), "metrics": self.metrics}
+                  "config": asdict(self.config), "metrics": self.metrics, "frame": self.frame}
         meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "header": json.dumps(header)}
         atomic_write_bytes(path, st_save(tensors, metadata=meta))
         return path
@@ -189,11 +190,13 @@ class StyleClassifier:
             net = _mlp(int(h["window"]) * int(h["channels"]), cfg, len(h["styles"]))
             net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
             norm = FeatureNormalizer(tensors["normalizer.mean"].numpy(), tensors["normalizer.std"].numpy())
+            frame = check_frame(h.get("frame", "heading"))  # written before frames existed: heading
         except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # a damaged or hand-edited file
             raise DataError(path, f"the style classifier's header or weights are incomplete ({type(exc).__name__}: "
                             f"{str(exc)[:120]})") from None
         net.eval()
-        return cls(net, norm, list(h["styles"]), int(h["window"]), int(h["channels"]), cfg, h.get("metrics", {}))
+        return cls(net, norm, list(h["styles"]), int(h["window"]), int(h["channels"]), cfg, h.get("metrics", {}),
+                   frame)
 
 
 @denormals_flushed()

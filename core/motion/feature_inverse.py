@@ -16,7 +16,7 @@ def windows_to_poses(spec: CharacterSpec, layout, windows: np.ndarray):
     """Root positions ``(n, W, 3)``, root rotations ``(n, W, 4)`` and joint rotations ``(n, W, J, 4)``.
 
     Coordinates are those of the window's own frame: the last frame's root stands above the
-    origin with heading 0.
+    origin, with heading 0 for heading-frame windows and its world heading for world-frame ones.
     """
     w = np.asarray(windows, dtype=float)
     root_pos = w[..., layout.slice("root_pos")].copy()

@@ -378,7 +378,9 @@ def _check_description(d, source, layout) -> dict:
     try:
         saved.check_matches(layout, what="discriminator")
     except MismatchError as exc:
-        raise MismatchError(f"{source}: {exc}; train an AMP run on this character and feature layout") from None
+        hint = ("; its AMP run and this one must agree on global_obs (world-frame windows)"
+                if saved.frame != layout.frame else "")
+        raise MismatchError(f"{source}: {exc}{hint}; train an AMP run on this character and feature layout") from None
     if cfg.frames > layout.window:
         raise DataError(source, f"the discriminator reads {cfg.frames} frames, more than the window of {layout.window}")
     return {"frames": cfg.frames, "hidden": cfg.hidden, "reward_scale": cfg.reward_scale}

@@ -77,6 +77,9 @@ def _style_judge(cfg: TrainerConfig, checkpoint: Path, classifier_path, style: s
     if (clf.window, clf.channels) != shape:
         raise MismatchError(f"{classifier_path}: the classifier reads windows of {clf.window} x {clf.channels} "
                             f"features, this run's character makes {shape[0]} x {shape[1]}")
+    if clf.frame != env.feature_layout.frame:
+        raise MismatchError(f"{classifier_path}: the classifier was trained on '{clf.frame}'-frame windows, this run "
+                            f"makes '{env.feature_layout.frame}'-frame ones (global_obs = {str(env.global_obs).lower()})")
     return clf, want
 
 

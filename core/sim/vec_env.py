@@ -49,12 +49,20 @@ class VecEnv:
                  state_init: StateInit | None = None, compute_windows: bool = True, global_obs: bool = False):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ConfigError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if not isinstance(global_obs, (bool, np.bool_)):
+            raise ConfigError(f"global_obs must be true or false, got {global_obs!r}")
+        # global_obs (the reference's single-clip setting): policy observations and prior windows in world
+        # axes instead of the heading frame; the prior must have been trained on world-frame windows.
+        self.global_obs = bool(global_obs)
         if not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ConfigError(f"substeps must be a positive integer, got {substeps!r}")
         if abs(substeps * timestep - 1.0 / FEATURE_FPS) > 1e-6:
             raise ConfigError(f"substeps x timestep must be one 30 Hz control step (1/30 s), got "
                               f"{substeps} x {timestep:g} = {substeps * timestep:g} s; e.g. 4 x 1/120 or 10 x 1/300")
         self.task: Task = task if isinstance(task, Task) else make_task(task, **(task_config or {}))
+        if self.global_obs and self.task.goal_dim:
+            raise ConfigError(f"global_obs is for tasks without a goal observation (imitation, getup): task "
+                              f"{self.task.name!r} observes its goal in the heading frame")
         if isinstance(task, Task) and task_config:
             raise ConfigError("pass task_config only with a task name, not with a Task instance")
         self.num_envs = int(num_envs)
@@ -89,11 +97,6 @@ class VecEnv:
         self._row0[self.scene.qpos_index()] = self.model.qpos0
         self._states = np.tile(self._row0, (N, 1))
         self._steps = np.zeros(N, dtype=np.int64)
-        if not isinstance(global_obs, (bool, np.bool_)):
-            raise ConfigError(f"global_obs must be true or false, got {global_obs!r}")
-        # global_obs (the reference's single-clip setting): policy observations and prior windows in world
-        # axes instead of the heading frame; the prior must have been trained on world-frame windows.
-        self.global_obs = bool(global_obs)
         self.history = FeatureHistory(self.spec, N, WINDOW, frame="world" if self.global_obs else "heading")
         self.feature_layout = self.history.layout
         self._rest_frame = frame_from_states(self.scene, self._row0[None])
