@@ -19,7 +19,8 @@
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
 #                                       # each capped at the SMP run's evaluated budget (1500 iterations)
 #          nohup scripts/long_runs.sh steer &    # (b) steering with the held-out locomotion prior at 29k, CPU sizes
-#          nohup scripts/long_runs.sh getup &    # (d) getup from fallen states, the same prior, 1500 iterations
+#          nohup scripts/long_runs.sh getup &    # (d) getup from fallen states, the same prior, 3000 iterations
+#                                       # (evaluated at 1500 on the way: return 0.665, still rising)
 #          nohup scripts/long_runs.sh location &   # (b) target location, the same prior, 1500 iterations
 #          nohup scripts/long_runs.sh dodgeball &  # (b) dodgeball, the same prior, 1500 iterations
 #          nohup scripts/long_runs.sh style_walk &   # (e) a walk in the 'old' style by CFG on the style prior,
@@ -101,7 +102,7 @@ case "${1:-}" in
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     steer) frozen_prior locomotion_holdout_cpu 29000 && policy steering_cpu ;;
-    getup) frozen_prior locomotion_holdout_cpu 29000 && policy getup_cpu iterations=1500 ;;
+    getup) frozen_prior locomotion_holdout_cpu 29000 && policy getup_cpu iterations=3000 ;;
     location) frozen_prior locomotion_holdout_cpu 29000 && policy location_cpu iterations=1500 ;;
     dodgeball) frozen_prior locomotion_holdout_cpu 29000 && policy dodgeball_cpu iterations=1500 ;;
     style_walk) prior styles_bandai_cpu && train_run style_old_walk_cpu iterations=2580 &&
