@@ -202,7 +202,7 @@ def test_world_frame_prior(tmp_path, shared_data):
         tiny_cfg(tmp_path / "x", frame="global")
     bad = tmp_path / "bad.toml"
     bad.write_text('dataset = "x.toml"\nframe = "local"\n')
-    with pytest.raises(ConfigError, match=f'{bad}: frame must be "heading" or "world", got .local.'):
+    with pytest.raises(ConfigError, match=f'{bad}: frame must be "heading" or "world".*got .local.'):
         load_train_config(bad)
 
 

@@ -107,7 +107,7 @@ def test_layout_frame_round_trip_and_checks():
     assert FeatureLayout.from_dict(old) == feature_layout(spec)
     with pytest.raises(MismatchError, match="frame"):
         world.check_matches(feature_layout(spec))
-    with pytest.raises(ConfigError, match="heading, world"):
+    with pytest.raises(ConfigError, match='frame must be "heading" or "world"'):
         feature_layout(spec, frame="local")
     with pytest.raises(ConfigError, match="frame"):
         FeatureLayout.from_dict({**world.to_dict(), "frame": 3})

@@ -28,7 +28,7 @@ from core.diffusion.prior import Prior
 from core.diffusion.schedule import NoiseSchedule
 from core.errors import ConfigError, DataError
 from core.files import read_toml
-from core.motion.features import FRAMES, FeatureNormalizer, feature_layout
+from core.motion.features import FeatureNormalizer, check_frame, feature_layout
 from core.torch_cpu import denormals_flushed
 
 
@@ -70,8 +70,7 @@ class TrainConfig:
             raise ConfigError("cfg_dropout must be in [0, 1) and holdout in [0, 0.5)")
         if not 0.0 < self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay must be in (0, 1), got {self.ema_decay}")
-        if self.frame not in FRAMES:
-            raise ConfigError(f'frame must be "heading" or "world", got {self.frame!r}')
+        check_frame(self.frame)
 
 
 def load_train_config(path: str | Path, **overrides) -> TrainConfig:

@@ -123,7 +123,7 @@ class FeatureLayout:
 
 def check_frame(frame) -> str:
     if frame not in FRAMES:
-        raise ConfigError(f"feature frame must be one of {', '.join(FRAMES)}, got {frame!r}")
+        raise ConfigError(f'frame must be "heading" or "world" (the axes of the feature vectors), got {frame!r}')
     return frame
 
 
