@@ -28,7 +28,7 @@
 #          nohup scripts/long_runs.sh prior_long &   # the held-out locomotion prior bench part f judges
 #          nohup scripts/long_runs.sh style_long &   # the style prior bench part e judges with --style-prior
 #          scripts/long_runs.sh stand   # two 300-iteration balance checks (std 0.05 vs 0.02), minutes each
-#          scripts/long_runs.sh eval    # evaluate the newest checkpoint of each policy run so far,
+#          scripts/long_runs.sh eval    # evaluate the newest checkpoint of each policy run so far (once),
 #                                       # then regenerate docs/results.md (safe while they train)
 # Run folders live under runs/ (not in git) and go with the machine; docs/runs/<run>.json, the
 # record make_results.py keeps of each, is what outlives them: commit it with docs/results.md.
@@ -73,9 +73,10 @@ classifier() {  # the Bandai style classifier, once
 styled_eval() {  # $1 = a styled run folder: its newest checkpoint with the style accuracy
     classifier && $py main.py eval "$1" --checkpoint latest --style-classifier $CLF >>"$1/log.txt" 2>&1
 }
-evaluate() {  # the newest checkpoint of every policy run that has one
+evaluate() {  # the newest checkpoint of every policy run that has one, unless it is evaluated already
     for run in runs/train/*/; do
         [ -d "$run/checkpoints" ] || continue
+        evaluated "$run" && { echo "$run: its newest checkpoint is evaluated already"; continue; }
         case "$(basename "$run")" in
             style_*) styled_eval "$run" && echo "evaluated $run (with style accuracy)" ;;
             *) $py main.py eval "$run" --checkpoint latest >>"$run/log.txt" 2>&1 && echo "evaluated $run" ;;
