@@ -87,6 +87,7 @@ evaluate() {  # the newest checkpoint of every policy run that has one, unless i
 case "${1:-}" in
     speed) prior walk_jog_run_cpu && policy target_speed_cpu ;;
     speed_kl) prior walk_jog_run_cpu && policy target_speed_kl_cpu ;;
+    speed_task08) prior walk_jog_run_cpu && policy target_speed_task08_cpu iterations=3660 ;;
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
     run) prior clip_run_cpu && policy imitation_run_cpu iterations=1500 ;;
     crawl) prior clip_crawl_cpu && policy imitation_crawl_cpu iterations=1500 ;;
@@ -103,7 +104,7 @@ case "${1:-}" in
     walk_baselines) policy imitation_walk_amp_cpu iterations=1500 &&
         policy imitation_walk_amp_frozen_cpu iterations=1500 ;;
     steer) frozen_prior locomotion_holdout_cpu 29000 && policy steering_cpu ;;
-    getup) frozen_prior locomotion_holdout_cpu 29000 && policy getup_cpu iterations=3000 ;;
+    getup) frozen_prior locomotion_holdout_cpu 29000 && policy getup_cpu iterations=6000 ;;
     location) frozen_prior locomotion_holdout_cpu 29000 && policy location_cpu iterations=1500 ;;
     dodgeball) frozen_prior locomotion_holdout_cpu 29000 && policy dodgeball_cpu iterations=1500 ;;
     style_walk) prior styles_bandai_cpu && train_run style_old_walk_cpu iterations=2580 &&
@@ -112,5 +113,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
