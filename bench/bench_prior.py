@@ -467,6 +467,34 @@ def _excess_channels(prior, spec, held, seen, top: int = 6) -> str:
         f" (of a mean {per[0].mean():.3f} vs {per[1].mean():.3f}; {excess[order].sum() / excess.sum():.0%} of the excess)"
 
 
+def _stillness_table(prior, spec, clips: dict) -> tuple[str, str]:
+    """Each clip's real windows against the same clip held still (perturb.held_pose): the mean
+    ensemble SDS loss of both and the AUC of held vs real (below 0.5: the prior scores standing in
+    the clip's poses as more natural than the clip's own motion). Also a sentence naming the real
+    clips that score worse than standing in the walk's poses: motions a policy is paid less for
+    making, even done perfectly, than for standing in a walking stance."""
+    from core.diffusion import perturb
+    from core.diffusion.sds import sds_losses
+
+    rows, mean = [], {}
+    g = torch.Generator().manual_seed(0)
+    for name, (motion, seen) in clips.items():
+        sc = []
+        for w in (perturb.real_windows(motion, spec, stride=2, frame=prior.layout.frame),
+                  perturb.held_pose(motion, spec, stride=2, frame=prior.layout.frame)):
+            x = prior.normalize(torch.as_tensor(w, dtype=torch.float32)).repeat(2, 1, 1)
+            sc.append(sds_losses(prior, x, generator=g).mean(1).view(2, -1).mean(0).numpy())
+        mean[name] = (float(sc[0].mean()), float(sc[1].mean()))
+        rows.append([name, "yes" if seen else "no", _f(mean[name][0], 3), _f(mean[name][1], 3),
+                     f"{mean[name][1] / mean[name][0]:.2f}", _f(auc(sc[0], sc[1]), 3)])
+    still = mean["walk"][1]
+    worse = [f"{k} ({v[0]:.3f})" for k, v in mean.items() if k != "walk" and v[0] > still]
+    line = (f"Standing in the walk's poses scores {still:.3f}; real clips that score worse: "
+            + (", ".join(worse) if worse else "none") + ".")
+    head = ["clip", "trained on", "real: mean loss", "held pose: mean loss", "held / real", "AUC, held vs real"]
+    return table(rows, head), line
+
+
 def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     from core.diffusion.checkpoint import load_prior
     from core.diffusion.sampling import sample_windows
@@ -493,6 +521,10 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     block_table = _block_table(prior, judged, donor)
     timestep_table = _timestep_table(prior, {"long_walk3": judged, "long_walk1": seen}, donor)
     excess = _excess_channels(prior, full.spec, judged, seen)
+    clip = {k: next(c.motion for c in full.clips if f"humanoid3d_{k}.txt" in c.source)
+            for k in ("walk", "jog", "run", "zombie_walk")}
+    stillness, still_line = _stillness_table(prior, full.spec, {k: (m, True) for k, m in clip.items()}
+                                             | {"long_walk1": (seen, True), "long_walk3": (judged, False)})
     tds = Path(tempfile.mkdtemp(prefix="bench_prior_")) / "locomotion_without_long_walk3.toml"
     lib = load_library(_toml_without(DATASETS / "locomotion.toml", "long_walk3", tds))
     x, _, _ = lib.windows()
@@ -534,6 +566,14 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
             "ensemble loss (its channels only; the header gives its share of a frame's channels, i.e. its weight "
             "in the loss). 'all' is the ensemble loss (on another noise draw, so it can differ from the table "
             "above in the third digit).\n\n" + block_table
+            + "\n\nThe pull toward standing: each clip against itself held still, every window its last frame "
+            "with the root not moving (the 'held pose' row above). On its training clips the prior tells a held "
+            "pose from the motion, but the scale differs by clip: standing in a walking stance scores below the "
+            "real run and jog, the motions a target-speed policy has to make, and a policy's own attempts score "
+            "worse than the real clips. A policy earns the SMP reward for the windows it makes, so stopping in a "
+            "walking pose can pay it more than running does: the task policies trained under this prior at "
+            "prior weight 0.5 (target location, dodgeball, steering) stand or shuffle (docs/results.md). Held out, a held pose scores "
+            "about what the real motion does. " + still_line + "\n\n" + stillness
             + f"\n\n{n} DDPM samples (50 steps, {time.perf_counter() - t0:.1f} s) vs real training windows "
             "(goal: each metric <= 2x real):\n\n"
             + table(_quality_rows(qr, qs), ["metric", "real", "samples", "samples / real", "≤ 2x"])

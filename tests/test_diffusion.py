@@ -329,6 +329,29 @@ def test_frozen_frames_hold_the_pose_and_still_zeroes_root_velocity(shared_data)
     np.testing.assert_array_equal(still[..., ~vel], hitch[..., ~vel])
 
 
+def test_held_pose_is_one_frame_of_the_clip_standing_still(shared_data):
+    from core.diffusion import perturb as P
+    from core.motion.features import feature_layout
+    from core.motion.library import load_library
+    from core.motion.loaders import load_any
+
+    spec = load_library(DATASETS / "clip_walk.toml").spec
+    m = load_any(shared_data / "motions/deepmimic/motions/humanoid3d_walk.txt", spec, None)
+    real, held = P.real_windows(m, spec, stride=4), P.held_pose(m, spec, stride=4)
+    layout = feature_layout(spec)
+    assert held.shape == real.shape
+    still = np.zeros(layout.per_frame, dtype=bool)
+    for name in ("root_vel", "root_ang"):
+        still[layout.slice(name)] = True
+    np.testing.assert_array_equal(held[..., still], 0.0)
+    # Every frame is the real window's last one (its velocities aside): the pose, height and key
+    # bodies where the walker was at that instant, and the root not moving over the window.
+    np.testing.assert_allclose(held[..., ~still], np.repeat(real[:, -1:, ~still], real.shape[1], axis=1), atol=1e-9)
+    assert np.abs(real[:, :-1, layout.slice("joint_rot")] - real[:, -1:, layout.slice("joint_rot")]).max() > 0.1
+    world = P.held_pose(m, spec, stride=4, frame="world")
+    np.testing.assert_allclose(world[:, :, layout.slice("root_pos")][..., :2], 0.0, atol=1e-12)
+
+
 def test_small_prior_separates_real_from_perturbed(tmp_path, shared_data):
     """Trained on walk, run and two long walks; judged on long_walk3, a clip it never saw."""
     from core.diffusion import perturb as P

@@ -63,6 +63,22 @@ def frozen(motion, spec: CharacterSpec, frozen_frames: int = 5, stride: int = 1,
     return out
 
 
+def held_pose(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW,
+              frame: str = "heading") -> np.ndarray:
+    """Each window's last frame held for the whole window, root velocities zero.
+
+    A character standing still in a pose of the clip: mid-stride for a walk, which no walker
+    holds. A prior that scores these below its real windows pays a policy to stop and stand
+    (the pull that the SMP reward's task runs have to overcome)."""
+    states = motion_frame_states(motion, spec, FEATURE_FPS)
+    ends = _ends(len(states[0]), window, stride)
+    out = _windows_from_index(states, np.repeat(ends[:, None], window, axis=1), spec, frame)
+    layout = feature_layout(spec)
+    for name in ("root_vel", "root_ang"):
+        out[..., layout.slice(name)] = 0.0
+    return out
+
+
 def wrong_mirror(motion, spec: CharacterSpec, stride: int = 1, window: int = WINDOW,
                  frame: str = "heading") -> np.ndarray:
     """Left and right limbs swap rotations without reflecting them (a botched mirror)."""

@@ -47,6 +47,7 @@ def perturbed_sets(motion, prior, donor_motion=None, seed: int = 0) -> dict[str,
         "time warp x2": perturb.time_warped(motion, spec, speed=2.0, frame=frame),
         "frozen frames": perturb.frozen(motion, spec, frame=frame),
         "frozen frames, still": perturb.frozen(motion, spec, still=True, frame=frame),
+        "held pose": perturb.held_pose(motion, spec, frame=frame),
         "wrong-side mirror": perturb.wrong_mirror(motion, spec, frame=frame),
     }
     if donor_motion is not None:
