@@ -15,6 +15,9 @@ by training the same CPU-size prior for the same number of steps on four dataset
   bandai       base, plus the 45 Bandai Namco walks, runs and dashes, retargeted (their style
                labels dropped: the prior is unconditional, as base's)
   bandai+off   both: base and Bandai, each clip with two offset copies
+  speeds       base, plus every clip played at 0.8, 0.9, 1.1 and 1.25 times its speed (the
+               dataset's [augment] speeds): the same poses at other speeds, so that a window's
+               speed has to be read from how far the body moves rather than from its poses
 
 Each row: the unseen clip's loss, the AUC of every perturbation on it, and the same
 perturbations' AUC on long_walk1 (a training clip). Variants train in parallel processes, one
@@ -40,6 +43,7 @@ VARIANTS = {
     "offsets": {"bandai": False, "augment": {"joint_offset_deg": 8.0, "copies": 2, "seed": 0}},
     "bandai": {"bandai": True, "augment": None},
     "bandai+off": {"bandai": True, "augment": {"joint_offset_deg": 8.0, "copies": 2, "seed": 0}},
+    "speeds": {"bandai": False, "augment": {"speeds": [0.8, 0.9, 1.1, 1.25]}},
 }
 
 
@@ -150,12 +154,13 @@ def main() -> None:
     rows = [kept[v] for v in names]
     for r in rows:
         print(json.dumps(r), flush=True)
-    kinds = [k[4:-1] for k in rows[0]["held"] if k.startswith("auc[")]
+    # Every perturbation any row has, in the judge's order; a row judged before one was added shows "—".
+    kinds = list(dict.fromkeys(k[4:-1] for r in rows for k in r["held"] if k.startswith("auc[")))
     held = [[r["variant"], str(r["clips"]), f"{r['seconds']:.0f}", _f(r["held"]["long_walk3_loss"], 4)]
-            + [_f(r["held"][f"auc[{k}]"], 3) for k in kinds] for r in rows]
-    seen = [[r["variant"], _f(r["seen"]["long_walk3_loss"], 4)] + [_f(r["seen"][f"auc[{k}]"], 3) for k in kinds]
+            + [_f(r["held"].get(f"auc[{k}]"), 3) for k in kinds] for r in rows]
+    seen = [[r["variant"], _f(r["seen"]["long_walk3_loss"], 4)] + [_f(r["seen"].get(f"auc[{k}]"), 3) for k in kinds]
             for r in rows]
-    paired_kinds = [k[7:-1] for k in rows[0]["held"] if k.startswith("paired[")]
+    paired_kinds = list(dict.fromkeys(k[7:-1] for r in rows for k in r["held"] if k.startswith("paired[")))
     paired = [[r["variant"]] + [_f(r[side].get(f"paired[{k}]"), 3) for side in ("held", "seen") for k in paired_kinds]
               for r in rows]
     body = (f"CPU-size prior (128x1, batch 512, lr 5e-4, one torch thread), **{a.steps} steps** on each dataset "

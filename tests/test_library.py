@@ -42,6 +42,10 @@ def test_toml_and_yaml_datasets(shared_data, tmp_path):
     ('[augment]\njitter = 1\n[[clips]]\nfile = "x.txt"\n', "jitter"),
     ('augment = 3\n[[clips]]\nfile = "x.txt"\n', "augment"),
     ('[augment]\ncopies = 2\n[[clips]]\nfile = "x.txt"\n', "joint_offset_deg"),
+    ('[augment]\nspeeds = [1.0]\n[[clips]]\nfile = "x.txt"\n', "speeds"),
+    ('[augment]\nspeeds = [3.0]\n[[clips]]\nfile = "x.txt"\n', "speeds"),
+    ('[augment]\nspeeds = 1.2\n[[clips]]\nfile = "x.txt"\n', "speeds"),
+    ('[augment]\nspeeds = [true]\n[[clips]]\nfile = "x.txt"\n', "speeds"),
 ])
 def test_bad_dataset_files(tmp_path, text, needle):
     p = tmp_path / "bad.toml"
@@ -80,3 +84,23 @@ def test_offset_copies_turn_each_ball_joint_by_one_constant_rotation(shared_data
     np.testing.assert_allclose(same.joint_rot, walk.joint_rot, atol=1e-12)
     # Seeded: the same file gives the same copies.
     np.testing.assert_array_equal(load_library(ds).clips[2].motion.joint_rot, copy.joint_rot)
+
+
+def test_speed_copies_play_each_clip_faster_and_slower(shared_data, tmp_path):
+    ds = tmp_path / "ds.toml"
+    ds.write_text('[augment]\nspeeds = [0.8, 1.25]\n'
+                  '[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_walk.txt"\nmirror = true\n')
+    lib = load_library(ds)
+    assert len(lib.clips) == 6  # the walk and its mirror, each at two more speeds
+    assert [c.source.rsplit("#", 1)[-1] for c in lib.clips[2:]] == ["speed0.8", "speed1.25"] * 2
+    walk, slow, fast = lib.clips[0].motion, lib.clips[2].motion, lib.clips[3].motion
+    assert slow.fps == fast.fps == 30.0
+    assert abs(slow.duration - walk.duration / 0.8) < 1.5 / 30 and abs(fast.duration - walk.duration / 1.25) < 1.5 / 30
+    # The same poses at other times: frame k of the fast copy is the walk at time 1.25 k / 30.
+    k = np.arange(0, fast.num_frames, 7)
+    _, _, jrot = walk.sample(1.25 * k / 30.0)
+    np.testing.assert_allclose(np.abs(np.sum(fast.joint_rot[k] * jrot, axis=-1)), 1.0, atol=1e-9)
+    # Velocities scale with the speed: the same distance covered in less time.
+    v = [np.linalg.norm(m.root_velocity()[:, :2], axis=-1).mean() for m in (walk, slow, fast)]
+    assert abs(v[1] / v[0] - 0.8) < 0.03 and abs(v[2] / v[0] - 1.25) < 0.03, v
+    assert lib.clips[4].motion.root_pos[:, 1].mean() == pytest.approx(-lib.clips[2].motion.root_pos[:, 1].mean())

@@ -47,12 +47,14 @@ def perturbed_sets(motion, prior, donor_motion=None, seed: int = 0) -> dict[str,
         "time warp x2": perturb.time_warped(motion, spec, speed=2.0, frame=frame),
         "frozen frames": perturb.frozen(motion, spec, frame=frame),
         "frozen frames, still": perturb.frozen(motion, spec, still=True, frame=frame),
-        "held pose": perturb.held_pose(motion, spec, frame=frame),
         "wrong-side mirror": perturb.wrong_mirror(motion, spec, frame=frame),
     }
     if donor_motion is not None:
         sets["other clip's root motion"] = perturb.swapped_root(real, motion_windows(donor_motion, spec, frame=frame),
                                                                 prior.layout, rng)
+    # Last, so that adding it left the noise draws of the sets before it (and the rows that
+    # bench_heldout saved from them) as they were.
+    sets["held pose"] = perturb.held_pose(motion, spec, frame=frame)
     return {k: v for k, v in sets.items() if len(v)}
 
 

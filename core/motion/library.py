@@ -8,6 +8,7 @@ A dataset file (TOML, or YAML with the same fields) lists clips:
     joint_offset_deg = 6.0    # each ball joint turned by a constant random rotation (per-axis std, degrees)
     copies = 2                # copies per clip (and per mirror image)
     seed = 0
+    speeds = [0.8, 1.25]      # and a copy of every clip (mirrors and offset copies too) played at each speed
 
     [[clips]]
     file = "data:motions/deepmimic/motions/humanoid3d_walk.txt"   # data: = the shared corpus
@@ -20,7 +21,9 @@ A dataset file (TOML, or YAML with the same fields) lists clips:
 An offset copy is the clip as another capture session's calibration would have recorded it
 (each long walk in the corpus holds its feet at its own angle); a prior trained with them
 scores an unseen clip closer to the clips it saw (bench.bench_heldout: a lower held-out loss;
-it does not teach the prior to see a held pose).
+it does not teach the prior to see a held pose). A speed copy is the clip played faster or slower,
+its velocities scaled with it: the same poses at other speeds, so that a prior cannot read a
+window's speed off its poses alone and has to match it to how far the body moves.
 
 Relative paths are relative to the dataset file; ``data:`` paths to ``$SMP_DATA_DIR``;
 ``embedded:`` paths to the clips shipped inside the pybullet wheel.
@@ -41,7 +44,8 @@ from core.motion.motion import Motion
 
 _CLIP_KEYS = {"file", "weight", "style", "content", "mirror", "map", "name", "start", "end"}
 _TOP_KEYS = {"name", "description", "clips", "fps", "augment"}
-_AUGMENT_KEYS = {"joint_offset_deg", "copies", "seed"}
+_AUGMENT_KEYS = {"joint_offset_deg", "copies", "seed", "speeds"}
+SPEED_RANGE = (0.5, 2.0)
 
 
 @dataclass(frozen=True)
@@ -184,6 +188,12 @@ def _check_augment(path: Path, aug) -> None:
     if deg == 0 and ("copies" in aug or "seed" in aug):
         raise DataError(path, "'copies' and 'seed' make offset copies only with 'joint_offset_deg' > 0",
                         where="table 'augment'")
+    speeds = aug.get("speeds", [])
+    lo, hi = SPEED_RANGE
+    if not isinstance(speeds, list) or len(speeds) > 8 or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and lo <= v <= hi and v != 1 for v in speeds):
+        raise DataError(path, f"'speeds' must be a list of at most 8 playback speeds in [{lo:g}, {hi:g}], none of "
+                        f"them 1, got {speeds!r}", where="table 'augment'")
     for k, lo, hi in (("copies", 1, 16), ("seed", 0, 2**32 - 1)):
         v = aug.get(k, lo)
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -207,6 +217,17 @@ def offset_copies(entries: list[ClipEntry], spec: CharacterSpec, deg: float, cop
             m = e.motion.with_joint_offsets(quat.from_expmap(axis_angle))
             m = m.raised(floor - m.floor_height(spec))  # the original's floor, not a new one
             out.append(replace(e, motion=m, source=f"{e.source}#offset{k + 1}"))
+    return out
+
+
+def speed_copies(entries: list[ClipEntry], speeds, fps: float = FEATURE_FPS) -> list[ClipEntry]:
+    """A copy of every entry played at each of ``speeds`` (1.25: a quarter faster), resampled to
+    ``fps``. Root velocities are finite differences of the poses, so they scale with the speed."""
+    out = []
+    for e in entries:
+        for s in speeds:
+            m = replace(e.motion, fps=e.motion.fps * float(s)).resampled(fps)
+            out.append(replace(e, motion=m, source=f"{e.source}#speed{float(s):g}"))
     return out
 
 
@@ -235,4 +256,6 @@ def load_library(path: str | Path, spec: CharacterSpec | None = None, fps: float
     if aug and aug.get("joint_offset_deg", 0.0) > 0:
         entries += offset_copies(entries, spec, float(aug["joint_offset_deg"]), int(aug.get("copies", 1)),
                                  int(aug.get("seed", 0)))
+    if aug and aug.get("speeds"):
+        entries += speed_copies(entries, aug["speeds"], fps)
     return MotionLibrary(name=str(doc.get("name", path.stem)), clips=entries, spec=spec, fps=fps)
