@@ -156,6 +156,36 @@ def noise_check_section(recs: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def reward_by_speed_section(recs: dict) -> str:
+    """For every run whose latest evaluation has it: the share, SDS loss and SMP reward of the
+    policy's windows by speed (core/eval/reward_by_speed.py). Empty when no run has it."""
+    bins = ("still", "slow", "moving")
+    rows = []
+    for name in sorted(recs):
+        ev = recs[name]["evals"][-1] if recs[name]["evals"] else {}
+        if "prior_windows_still" not in ev:
+            continue
+
+        def cell(b: str) -> str:
+            share, loss, r = (ev.get(f"prior_{k}_{b}") for k in ("windows", "sds_loss", "reward"))
+            if not share:
+                return "none"
+            return f"{share:.0%}: {loss:.3f}" + ("" if r is None else f", r {r:.3f}")
+
+        rows.append(f"| `{name}` | {ev['iteration']} | " + " | ".join(cell(b) for b in bins) + " |")
+    if not rows:
+        return ""
+    return "\n".join([
+        "## What the SMP reward pays for, by speed", "",
+        "The windows each SMP run's policy made in its latest evaluation (every third step), by the root's mean "
+        "horizontal speed over the window: still (< 0.1 m/s), slow (0.1-0.8 m/s), moving (>= 0.8 m/s). Each "
+        "cell: the share of the windows, their mean ensemble SDS loss under the run's prior and, after r, the "
+        "mean SMP reward they earn under the run's running loss means (the single-timestep ablations report "
+        "the loss only). Where the still windows score the lowest loss, standing is what the prior pays the "
+        "policy best for; bench_prior's full-prior part sets these losses beside the real clips'.", "",
+        "| run | iteration | still | slow | moving |", "|---|---|---|---|---|", *rows]) + "\n"
+
+
 def _hours(h) -> str:
     return "—" if h is None else f"{h:.2f}"
 
@@ -334,8 +364,9 @@ def main(argv=None) -> int:
     except (SMPError, OSError) as exc:
         print(f"make_results: {exc}", file=sys.stderr)
         return 2
+    by_speed = reward_by_speed_section(recs)
     text = (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + noise_check_section(recs) + "\n"
-            + progress_section(recs, Path(a.out).parent) + "\n" + records_section(recs, fresh, Path(a.out).parent))
+            + (by_speed + "\n" if by_speed else "") + progress_section(recs, Path(a.out).parent) + "\n" + records_section(recs, fresh, Path(a.out).parent))
     atomic_write_text(a.out, text)
     print(text)
     return 0

@@ -14,7 +14,10 @@ DTW-aligned body-position error (``core.rl.dtw``) of each env's first episode, a
 ``dtw_standing_still``: what holding the rest pose for as long scores. Given a style
 classifier (``core.eval.style_classifier``), it reports the style accuracy: the fraction of the
 policy's feature windows (the windows the SMP reward scores, every ``STYLE_STRIDE`` steps, none
-that reaches back past a reset) that the classifier labels with the run's style. Results go
+that reaches back past a reset) that the classifier labels with the run's style. For a run
+trained with the SMP reward it reports what that reward pays the policy for, by speed
+(``core.eval.reward_by_speed``: the same windows binned still / slow / moving, each bin's share,
+SDS loss and reward under the run's running means). Results go
 to ``<run>/eval.json`` (atomic write) and one more line of ``<run>/evals.jsonl``, the run's history.
 """
 from __future__ import annotations
@@ -125,6 +128,24 @@ def gsi_init(cfg: TrainerConfig, env, seed: int, size: int = 256):
     return GSIBuffer.for_env(prior, env, eps_fn=smp_eps_fn(cfg, prior, env), size=size, seed=seed)
 
 
+def _run_reward(cfg: TrainerConfig, header: dict, env):
+    """The run's SMP reward as the checkpoint left it (its running loss means), or None with the
+    reason when the run has no SMP reward or its prior cannot be loaded (the rest still counts)."""
+    if cfg.reward != "smp":
+        return None, None
+    from core.errors import SMPError
+    from core.rl.rewards import build_reward
+
+    try:
+        model = build_reward(cfg, env)
+    except (SMPError, OSError) as exc:
+        return None, f"skipped: {exc}"
+    state = header.get("reward_state")
+    if state:
+        model.load_state(state, {})
+    return model, None
+
+
 @denormals_flushed()
 def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, num_envs: int | None = None,
              seed: int = 12345, max_steps: int | None = None, dtw_envs: int = 4, write: bool = True,
@@ -139,12 +160,13 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     cfg = TrainerConfig.from_dict(header["config"], str(path))
     if style is not None and style_classifier is None:
         raise ConfigError("a style to judge (--style) needs a style classifier (--style-classifier)")
-    styled: list[np.ndarray] = []
+    styled: list[np.ndarray] = []  # the policy's windows, for the style judge and the SMP reward
     torch.set_num_threads(cfg.torch_threads)
     n = int(num_envs or min(cfg.num_envs, episodes))
     env = build_env(cfg, num_envs=n, seed=seed)
     try:
         judge = _style_judge(cfg, path, style_classifier, style, env) if style_classifier is not None else None
+        smp, smp_skipped = _run_reward(cfg, header, env)
     except BaseException:
         env.close()
         raise
@@ -174,7 +196,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
             obs, r, term, trunc, info = env.step(a)
             task_sum += r
             length += 1
-            if judge is not None and step % STYLE_STRIDE == 0:
+            if (judge is not None or smp is not None) and step % STYLE_STRIDE == 0:
                 # windows within one episode, none holding a state replaced after a blow-up
                 full = (length >= env.history.window) & (count < per_env) & ~info["nonfinite"]
                 styled.append(info["windows"][full])
@@ -217,9 +239,17 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
         out["dtw_position_error_per_env"] = errs
         lengths = [len(t) for t in traj_pos if len(t) >= 2]
         out["dtw_standing_still"] = _standing_still_error(cfg, ref, lengths, seed) if lengths else None
+    shape = (env.history.window, env.history.num_features)
+    windows = np.concatenate(styled) if styled else np.zeros((0, *shape), np.float32)
+    if smp is not None:
+        from core.eval.reward_by_speed import reward_by_speed
+
+        # The ablation's reward uses one timestep and means of its own: only its losses read here.
+        out |= reward_by_speed(smp.inner, windows, env.feature_layout, with_reward=not cfg.random_single_timestep)
+    elif smp_skipped:
+        out["prior_by_speed"] = smp_skipped
     if judge is not None:
         clf, want = judge
-        windows = np.concatenate(styled) if styled else np.zeros((0, clf.window, clf.channels), np.float32)
         if len(windows):
             out |= clf.style_report(windows, want)
         else:  # every episode ended within a window's length: nothing to judge, the rest still counts
