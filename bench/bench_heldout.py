@@ -5,7 +5,7 @@
 Issue 3's goal is a ROC-AUC >= 0.95 of the ensemble SDS loss on windows of a clip the prior
 never saw (long_walk3) against their perturbations. bench_prior part f finds the held-out
 prior far weaker than on a training clip. This script asks whether that is a shortage of data,
-by training the same CPU-size prior for the same number of steps on four datasets:
+by training the same CPU-size prior for the same number of steps on five datasets:
 
   base         locomotion.toml without long_walk3 (the prior of bench_prior parts c and f)
   offsets      base, plus two copies of every clip with each ball joint turned by a constant

@@ -471,7 +471,7 @@ def _stillness_table(prior, spec, clips: dict) -> tuple[str, str]:
     """Each clip's real windows against the same clip held still (perturb.held_pose): the mean
     ensemble SDS loss of both and the AUC of held vs real (below 0.5: the prior scores standing in
     the clip's poses as more natural than the clip's own motion). Also a sentence naming the real
-    clips that score worse than standing in the walk's poses: motions a policy is paid less for
+    training clips that score worse than standing in the walk's poses: motions a policy is paid less for
     making, even done perfectly, than for standing in a walking stance."""
     from core.diffusion import perturb
     from core.diffusion.sds import sds_losses
@@ -488,8 +488,8 @@ def _stillness_table(prior, spec, clips: dict) -> tuple[str, str]:
         rows.append([name, "yes" if seen else "no", _f(mean[name][0], 3), _f(mean[name][1], 3),
                      f"{mean[name][1] / mean[name][0]:.2f}", _f(auc(sc[0], sc[1]), 3)])
     still = mean["walk"][1]
-    worse = [f"{k} ({v[0]:.3f})" for k, v in mean.items() if k != "walk" and v[0] > still]
-    line = (f"Standing in the walk's poses scores {still:.3f}; real clips that score worse: "
+    worse = [f"{k} ({v[0]:.3f})" for k, v in mean.items() if k != "walk" and clips[k][1] and v[0] > still]
+    line = (f"Standing in the walk's poses scores {still:.3f}; the training clips whose real windows score worse: "
             + (", ".join(worse) if worse else "none") + ".")
     head = ["clip", "trained on", "real: mean loss", "held pose: mean loss", "held / real", "AUC, held vs real"]
     return table(rows, head), line
@@ -521,10 +521,10 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     block_table = _block_table(prior, judged, donor)
     timestep_table = _timestep_table(prior, {"long_walk3": judged, "long_walk1": seen}, donor)
     excess = _excess_channels(prior, full.spec, judged, seen)
-    clip = {k: next(c.motion for c in full.clips if f"humanoid3d_{k}.txt" in c.source)
-            for k in ("walk", "jog", "run", "zombie_walk")}
-    stillness, still_line = _stillness_table(prior, full.spec, {k: (m, True) for k, m in clip.items()}
-                                             | {"long_walk1": (seen, True), "long_walk3": (judged, False)})
+    names = ("walk", "jog", "run", "zombie_walk", "long_walk1", "long_walk3")
+    stillness, still_line = _stillness_table(prior, full.spec, {
+        k: (next(c.motion for c in full.clips if f"humanoid3d_{k}.txt" in c.source),
+            any(f"humanoid3d_{k}.txt" in src for src in sources)) for k in names})
     tds = Path(tempfile.mkdtemp(prefix="bench_prior_")) / "locomotion_without_long_walk3.toml"
     lib = load_library(_toml_without(DATASETS / "locomotion.toml", "long_walk3", tds))
     x, _, _ = lib.windows()
@@ -568,12 +568,11 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
             "above in the third digit).\n\n" + block_table
             + "\n\nThe pull toward standing: each clip against itself held still, every window its last frame "
             "with the root not moving (the 'held pose' row above). On its training clips the prior tells a held "
-            "pose from the motion, but the scale differs by clip: standing in a walking stance scores below the "
-            "real run and jog, the motions a target-speed policy has to make, and a policy's own attempts score "
-            "worse than the real clips. A policy earns the SMP reward for the windows it makes, so stopping in a "
-            "walking pose can pay it more than running does: the task policies trained under this prior at "
-            "prior weight 0.5 (target location, dodgeball, steering) stand or shuffle (docs/results.md). Held out, a held pose scores "
-            "about what the real motion does. " + still_line + "\n\n" + stillness
+            "pose from the motion, but its scale differs from clip to clip. " + still_line + " A policy's own "
+            "windows score worse than the real clips: docs/results.md ('What the SMP reward pays for, by speed') "
+            "has each evaluated SMP run's still, slow and moving windows under its prior. Where a policy's still "
+            "windows score far below its moving ones, stopping pays it more than moving does, whatever the task "
+            "adds. Held out, the held pose against the real clip is the long_walk3 row.\n\n" + stillness
             + f"\n\n{n} DDPM samples (50 steps, {time.perf_counter() - t0:.1f} s) vs real training windows "
             "(goal: each metric <= 2x real):\n\n"
             + table(_quality_rows(qr, qs), ["metric", "real", "samples", "samples / real", "≤ 2x"])

@@ -170,7 +170,7 @@ def reward_by_speed_section(recs: dict) -> str:
             share, loss, r = (ev.get(f"prior_{k}_{b}") for k in ("windows", "sds_loss", "reward"))
             if not share:
                 return "none"
-            return f"{share:.0%}: {loss:.3f}" + ("" if r is None else f", r {r:.3f}")
+            return (f"{share:.0%}" if share >= 0.005 else "<1%") + f": {loss:.3f}" + ("" if r is None else f", r {r:.3f}")
 
         rows.append(f"| `{name}` | {ev['iteration']} | " + " | ".join(cell(b) for b in bins) + " |")
     if not rows:
@@ -182,7 +182,9 @@ def reward_by_speed_section(recs: dict) -> str:
         "cell: the share of the windows, their mean ensemble SDS loss under the run's prior and, after r, the "
         "mean SMP reward they earn under the run's running loss means (the single-timestep ablations report "
         "the loss only). Where the still windows score the lowest loss, standing is what the prior pays the "
-        "policy best for; bench_prior's full-prior part sets these losses beside the real clips'.", "",
+        "policy best for; bench_prior's full-prior part sets these losses beside the real clips'. A run "
+        "evaluated before evaluation reported this has no row: `python main.py eval RUN --checkpoint latest` "
+        "adds one.", "",
         "| run | iteration | still | slow | moving |", "|---|---|---|---|---|", *rows]) + "\n"
 
 

@@ -46,6 +46,7 @@ def test_toml_and_yaml_datasets(shared_data, tmp_path):
     ('[augment]\nspeeds = [3.0]\n[[clips]]\nfile = "x.txt"\n', "speeds"),
     ('[augment]\nspeeds = 1.2\n[[clips]]\nfile = "x.txt"\n', "speeds"),
     ('[augment]\nspeeds = [true]\n[[clips]]\nfile = "x.txt"\n', "speeds"),
+    ('[augment]\nspeeds = [2, 2.0]\n[[clips]]\nfile = "x.txt"\n', "distinct"),
 ])
 def test_bad_dataset_files(tmp_path, text, needle):
     p = tmp_path / "bad.toml"
@@ -104,3 +105,8 @@ def test_speed_copies_play_each_clip_faster_and_slower(shared_data, tmp_path):
     v = [np.linalg.norm(m.root_velocity()[:, :2], axis=-1).mean() for m in (walk, slow, fast)]
     assert abs(v[1] / v[0] - 0.8) < 0.03 and abs(v[2] / v[0] - 1.25) < 0.03, v
     assert lib.clips[4].motion.root_pos[:, 1].mean() == pytest.approx(-lib.clips[2].motion.root_pos[:, 1].mean())
+    # A copy too short for one window is refused, naming the dataset, the speed and the clip.
+    ds.write_text('[augment]\nspeeds = [1.25]\n'
+                  '[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_walk.txt"\nend = 12\n')
+    with pytest.raises(DataError, match=r"ds.toml.*speed 1.25 leaves 9 frames of humanoid3d_walk.txt"):
+        load_library(ds)

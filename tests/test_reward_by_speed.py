@@ -76,6 +76,16 @@ def test_evaluation_reports_what_the_reward_paid_and_the_record_keeps_it(tmp_pat
     gone = evaluate(cfg.out, episodes=2, num_envs=2, write=False)
     assert gone["normalized_task_return"] is not None and "prior_windows_still" not in gone
     assert gone["prior_by_speed"].startswith("skipped:") and "prior.safetensors" in gone["prior_by_speed"]
+    # A run that starts its episodes from its prior's samples cannot be evaluated without it: said plainly.
+    shutil.move(tmp_path / "elsewhere.safetensors", prior)
+    gsi = TrainerConfig(**{**cfg.to_dict(), "out": str(tmp_path / "runs" / "gsi"), "state_init": "gsi",
+                           "gsi_size": 16})
+    train(gsi)
+    shutil.move(prior, tmp_path / "elsewhere.safetensors")
+    from core.errors import DataError
+
+    with pytest.raises(DataError, match=r'gsi.*state_init = "gsi"\), and the prior cannot be loaded:.*prior'):
+        evaluate(gsi.out, episodes=2, num_envs=2, write=False)
     none = TrainerConfig(**{**cfg.to_dict(), "out": str(tmp_path / "runs" / "none"), "reward": "none"})
     train(none)
     assert not any(k.startswith("prior_") for k in evaluate(none.out, episodes=2, num_envs=2, write=False))

@@ -2,7 +2,7 @@
 
 The windows a policy makes in evaluation, binned by the root's mean horizontal speed over the
 window: each bin's share of the windows, their mean ensemble SDS loss, and the mean SMP reward
-they earn under the run's own running loss means (what the last training iteration paid). A
+they earn under the evaluated checkpoint's running loss means (as training paid them then). A
 policy that stands because standing is what its prior pays best for shows it here: its still
 windows score a lower loss, and so a higher reward, than its moving ones, however far below
 the real clips both are. The keys are flat scalars, so the run record (docs/runs) keeps them.

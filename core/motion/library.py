@@ -8,7 +8,8 @@ A dataset file (TOML, or YAML with the same fields) lists clips:
     joint_offset_deg = 6.0    # each ball joint turned by a constant random rotation (per-axis std, degrees)
     copies = 2                # copies per clip (and per mirror image)
     seed = 0
-    speeds = [0.8, 1.25]      # and a copy of every clip (mirrors and offset copies too) played at each speed
+    speeds = [0.8, 1.25]      # and a copy of every clip (mirrors and offset copies too) played at each
+                              # speed: at most 8 distinct speeds in [0.5, 2], none of them 1
 
     [[clips]]
     file = "data:motions/deepmimic/motions/humanoid3d_walk.txt"   # data: = the shared corpus
@@ -190,10 +191,11 @@ def _check_augment(path: Path, aug) -> None:
                         where="table 'augment'")
     speeds = aug.get("speeds", [])
     lo, hi = SPEED_RANGE
-    if not isinstance(speeds, list) or len(speeds) > 8 or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and lo <= v <= hi and v != 1 for v in speeds):
-        raise DataError(path, f"'speeds' must be a list of at most 8 playback speeds in [{lo:g}, {hi:g}], none of "
-                        f"them 1, got {speeds!r}", where="table 'augment'")
+    ok = isinstance(speeds, list) and len(speeds) <= 8 and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and lo <= v <= hi and v != 1 for v in speeds)
+    if not ok or len({float(v) for v in speeds}) < len(speeds):
+        raise DataError(path, f"'speeds' must be a list of at most 8 distinct playback speeds in [{lo:g}, {hi:g}], "
+                        f"none of them 1, got {speeds!r}", where="table 'augment'")
     for k, lo, hi in (("copies", 1, 16), ("seed", 0, 2**32 - 1)):
         v = aug.get(k, lo)
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
@@ -257,5 +259,11 @@ def load_library(path: str | Path, spec: CharacterSpec | None = None, fps: float
         entries += offset_copies(entries, spec, float(aug["joint_offset_deg"]), int(aug.get("copies", 1)),
                                  int(aug.get("seed", 0)))
     if aug and aug.get("speeds"):
-        entries += speed_copies(entries, aug["speeds"], fps)
+        copies = speed_copies(entries, aug["speeds"], fps)
+        short = next((c for c in copies if c.motion.num_frames < WINDOW), None)
+        if short is not None:
+            raise DataError(path, f"speed {short.source.rsplit('#speed', 1)[1]} leaves {short.motion.num_frames} "
+                            f"frames of {Path(short.source.split('#')[0]).name}, fewer than one window of {WINDOW}; "
+                            "drop that speed or lengthen the clip", where="table 'augment'")
+        entries += copies
     return MotionLibrary(name=str(doc.get("name", path.stem)), clips=entries, spec=spec, fps=fps)

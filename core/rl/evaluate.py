@@ -138,11 +138,13 @@ def _run_reward(cfg: TrainerConfig, header: dict, env):
 
     try:
         model = build_reward(cfg, env)
+        state = header.get("reward_state")
+        if state:
+            model.load_state(state, {})
     except (SMPError, OSError) as exc:
         return None, f"skipped: {exc}"
-    state = header.get("reward_state")
-    if state:
-        model.load_state(state, {})
+    except (KeyError, TypeError, ValueError) as exc:  # a reward state this version cannot read
+        return None, f"skipped: the checkpoint's reward state does not fit the run's reward ({exc!r})"
     return model, None
 
 
@@ -167,13 +169,17 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     try:
         judge = _style_judge(cfg, path, style_classifier, style, env) if style_classifier is not None else None
         smp, smp_skipped = _run_reward(cfg, header, env)
+        if cfg.state_init == "reference":
+            env.state_init = reference_init(cfg, env)
+        elif cfg.state_init == "gsi":  # start where training started: states sampled from the run's prior
+            try:
+                env.state_init = gsi_init(cfg, env, seed)
+            except (DataError, OSError) as exc:
+                raise DataError(path, "the run starts its episodes in states sampled from its prior "
+                                f"(state_init = \"gsi\"), and the prior cannot be loaded: {exc}") from None
     except BaseException:
         env.close()
         raise
-    if cfg.state_init == "reference":
-        env.state_init = reference_init(cfg, env)
-    elif cfg.state_init == "gsi":  # start where training started: states sampled from the run's prior
-        env.state_init = gsi_init(cfg, env, seed)
     per_env = math.ceil(episodes / n)
     limit = max_steps or (per_env + 1) * env.max_steps
     ref = _reference_clip(cfg, env.spec) if cfg.task == "imitation" else None
