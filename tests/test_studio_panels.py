@@ -167,3 +167,31 @@ def test_prior_editor_builds_saves_and_loads_recipes(qtbot, settings, tmp_path):
     assert "Choose a prior" in panel.status.text()
     with qtbot.waitSignal(panel.error):
         assert panel.save(tmp_path / "bad.json") is False
+
+
+# --- checkpoints ------------------------------------------------------------------------------
+
+def test_checkpoint_browser_shows_each_checkpoints_evaluation(qtbot, settings, tmp_path):
+    """A real tiny run, its iteration-1 checkpoint evaluated: that row and the run's row show the
+    evaluation (headline in the Eval column, the rest in its tooltip); the unevaluated one shows none."""
+    from app.panels.checkpoints import CheckpointsPanel
+    from core.rl.evaluate import evaluate
+    from studio_helpers import tiny_prior, tiny_run
+
+    run = tiny_run(tmp_path, tiny_prior(tmp_path), episode_seconds=1.0)
+    ev = evaluate(run, checkpoint=str(run / "checkpoints" / "iter_000001.safetensors"), episodes=2)
+    panel = CheckpointsPanel(settings)
+    qtbot.addWidget(panel)
+    panel.set_root(run.parent)
+    col = [panel.tree.headerItem().text(i) for i in range(panel.tree.columnCount())].index("Eval")
+    rows = {it.text(0): it for it in panel.checkpoint_items() if not it.parent().text(0).startswith("demo/")}
+    one, two = rows["iter 1"], rows["iter 2"]
+    assert one.text(col) == f"return {ev['normalized_task_return']:.3f}, falls {ev['fall_rate']:.0%}"
+    assert two.text(col) == "" and two.toolTip(col) == ""
+    tip = one.toolTip(col)
+    assert tip.startswith("Evaluated at iteration 1") and f"episodes: {ev['episodes']}" in tip
+    assert "SMP reward by speed" in tip  # the run's reward is SMP: what it paid, still / slow / moving
+    shown = [b for b in ("still", "slow", "moving") if ev[f"prior_windows_{b}"]]
+    assert shown and all(f"  {b} {ev[f'prior_windows_{b}']:.0%}" in tip for b in shown)
+    top = one.parent()
+    assert top.text(col) == one.text(col) + " (iter 1)" and top.toolTip(col) == tip

@@ -1,5 +1,10 @@
 """Checkpoints dock: a runs folder, its runs, each run's checkpoints with the metrics at that iteration.
 
+A checkpoint that ``python main.py eval`` evaluated shows the evaluation's headline (the
+imitation's DTW error, the task's normalized return, success or style accuracy, and the fall
+rate) in the Eval column, with the rest in its tooltip, including what the SMP reward paid the
+policy for by speed; a run's row shows its latest evaluation.
+
 Architecture: reads run folders only through ``core.jobs.run_dir.RunDir``. Activating a
 checkpoint emits ``play_requested(path)``; the main window plays it (``app.policy_player``)
 and feeds the live plots. Activating a run emits ``run_opened(path)`` (its training curves).
@@ -63,6 +68,57 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else ""
 
 
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def eval_headline(ev: dict) -> str:
+    """One line for the Eval column: the metric the experiment is judged by, and the falls."""
+    parts = []
+    if _num(ev.get("dtw_position_error")):
+        parts.append(f"DTW {ev['dtw_position_error']:.3f} m")
+    elif _num(ev.get("normalized_task_return")):
+        parts.append(f"return {ev['normalized_task_return']:.3f}")
+    if _num(ev.get("success_rate")):
+        parts.append(f"success {ev['success_rate']:.0%}")
+    if _num(ev.get("style_accuracy")):
+        parts.append(f"style {ev['style_accuracy']:.0%}")
+    if _num(ev.get("fall_rate")):
+        parts.append(f"falls {ev['fall_rate']:.0%}")
+    return ", ".join(parts)
+
+
+def eval_details(ev: dict) -> str:
+    """The tooltip: every number the evaluation reported that a reader compares runs by."""
+    rows = [("episodes", ev.get("episodes"), "{}"), ("normalized task return", ev.get("normalized_task_return"), "{:.3f}"),
+            ("task reward per step lived", ev.get("task_reward_per_step"), "{:.3f}"),
+            ("episode length (steps)", ev.get("episode_length"), "{:.0f}"), ("falls", ev.get("fall_rate"), "{:.0%}"),
+            ("success", ev.get("success_rate"), "{:.0%}"), ("ever succeeded", ev.get("success_ever_rate"), "{:.0%}"),
+            ("DTW position error (m)", ev.get("dtw_position_error"), "{:.3f}"),
+            ("standing still would score (m)", ev.get("dtw_standing_still"), "{:.3f}"),
+            ("style accuracy", ev.get("style_accuracy"), "{:.0%}")]
+    lines = [f"Evaluated at iteration {ev.get('iteration', '?')}"]
+    lines += [f"{name}: {fmt.format(v)}" for name, v, fmt in rows if _num(v)]
+    bins = [b for b in ("still", "slow", "moving") if _num(ev.get(f"prior_windows_{b}"))]
+    if bins:
+        lines.append("SMP reward by speed (share: SDS loss, reward):")
+        for b in bins:
+            loss, r = ev.get(f"prior_sds_loss_{b}"), ev.get(f"prior_reward_{b}")
+            lines.append(f"  {b} {ev[f'prior_windows_{b}']:.0%}" + (f": {loss:.3f}" if _num(loss) else "")
+                         + (f", r {r:.3f}" if _num(r) else ""))
+    return "\n".join(lines)
+
+
+def evals_by_checkpoint(rd: RunDir) -> dict[str, dict]:
+    """The newest evaluation of each checkpoint file name of a run (``iter_000100.safetensors``, ``best...``)."""
+    out: dict[str, dict] = {}
+    for ev in rd.evals():
+        name = Path(str(ev.get("checkpoint", ""))).name
+        if name:
+            out[name] = ev
+    return out
+
+
 class CheckpointsPanel(QWidget):
     play_requested = Signal(str)
     run_opened = Signal(str)
@@ -85,7 +141,7 @@ class CheckpointsPanel(QWidget):
         top.addWidget(self.root_edit, 1)
         top.addWidget(browse)
         self.tree = QTreeWidget()
-        self.tree.setHeaderLabels(["Run / checkpoint", "Status", "Iter", "Total", "Task", "Prior"])
+        self.tree.setHeaderLabels(["Run / checkpoint", "Status", "Iter", "Total", "Task", "Prior", "Eval"])
         self.tree.setColumnWidth(0, 220)
         self.tree.setSelectionMode(QAbstractItemView.SelectionMode.ExtendedSelection)
         buttons = QHBoxLayout()
@@ -157,18 +213,27 @@ class CheckpointsPanel(QWidget):
         rows = {int(r["iteration"]): r for r in rd.metrics() if isinstance(r.get("iteration"), int)}
         last = rows[max(rows)] if rows else {}
         label = prefix + (str(run.relative_to(root)) if run != root else run.name)
+        evals = evals_by_checkpoint(rd)
+        latest = rd.latest_eval()
         item = QTreeWidgetItem([label, rd.status(), str(last.get("iteration", "")),
-                                *(_fmt(last.get(k)) for k in SHOWN_METRICS)])
+                                *(_fmt(last.get(k)) for k in SHOWN_METRICS),
+                                f"{eval_headline(latest)} (iter {latest.get('iteration', '?')})" if latest else ""])
         item.setData(0, PATH_ROLE, str(run))
         item.setData(0, KIND_ROLE, "run")
         item.setToolTip(0, str(run))
+        if latest:
+            item.setToolTip(6, eval_details(latest))
         cks = [(it, p) for it, p in rd.list_checkpoints()]
         if rd.best_path.is_file():
             cks.append((None, rd.best_path))
         for it, p in reversed(cks):
             row = rows.get(it, {}) if it is not None else {}
+            ev = evals.get(p.name)
             child = QTreeWidgetItem([p.name if it is None else f"iter {it}", "best" if it is None else "",
-                                     "" if it is None else str(it), *(_fmt(row.get(k)) for k in SHOWN_METRICS)])
+                                     "" if it is None else str(it), *(_fmt(row.get(k)) for k in SHOWN_METRICS),
+                                     eval_headline(ev) if ev else ""])
+            if ev:
+                child.setToolTip(6, eval_details(ev))
             child.setData(0, PATH_ROLE, str(p))
             child.setData(0, KIND_ROLE, "checkpoint")
             child.setToolTip(0, f"{p}\nDouble-click to play the policy")
