@@ -106,6 +106,7 @@ case "${1:-}" in
     steer) frozen_prior locomotion_holdout_cpu 29000 && policy steering_cpu ;;
     getup) frozen_prior locomotion_holdout_cpu 29000 && policy getup_cpu iterations=6000 ;;
     location) frozen_prior locomotion_holdout_cpu 29000 && policy location_cpu iterations=1500 ;;
+    location_task08) frozen_prior locomotion_holdout_cpu 29000 && policy location_task08_cpu iterations=1500 ;;
     dodgeball) frozen_prior locomotion_holdout_cpu 29000 && policy dodgeball_cpu iterations=1500 ;;
     style_walk) prior styles_bandai_cpu && train_run style_old_walk_cpu iterations=2580 &&
         styled_eval runs/train/style_old_walk_cpu ;;
@@ -113,5 +114,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|location_task08|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac

@@ -55,6 +55,7 @@ EXPERIMENTS = [
     ("steering", "Steering, locomotion prior (SMP)", "normalized_task_return", 0.914, ""),
     ("location_cpu", "Target location, locomotion prior without long_walk3, at 29k steps (SMP, CPU sizes)",
      "normalized_task_return", 0.793, ""),
+    ("location_task08_cpu", "Target location, SMP, task weight 0.8 and prior weight 0.2", "normalized_task_return", 0.793, ""),
     ("location", "Target location, locomotion prior (SMP)", "normalized_task_return", 0.793, ""),
     ("dodgeball_cpu", "Dodgeball, locomotion prior without long_walk3, at 29k steps (SMP, CPU sizes)",
      "normalized_task_return", 0.733, ""),
