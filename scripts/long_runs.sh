@@ -87,7 +87,10 @@ evaluate() {  # the newest checkpoint of every policy run that has one, unless i
 case "${1:-}" in
     speed) prior walk_jog_run_cpu && policy target_speed_cpu ;;
     speed_kl) prior walk_jog_run_cpu && policy target_speed_kl_cpu ;;
-    speed_task08) prior walk_jog_run_cpu && policy target_speed_task08_cpu iterations=3660 ;;
+    speed_task08) prior walk_jog_run_cpu && policy target_speed_task08_cpu iterations=3660 &&
+        policy target_speed_task08_cpu iterations=6000 ;;
+    speed_no_prior) policy target_speed_no_prior_cpu iterations=2540 &&   # the control beside speed_task08
+        policy target_speed_no_prior_cpu iterations=3660 && policy target_speed_no_prior_cpu iterations=6000 ;;
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
     run) prior clip_run_cpu && policy imitation_run_cpu iterations=1500 ;;
     crawl) prior clip_crawl_cpu && policy imitation_crawl_cpu iterations=1500 ;;
@@ -114,5 +117,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|location_task08|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_no_prior|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|location_task08|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
