@@ -414,92 +414,13 @@ def part_e(cmd: str, budget_s: float, threads: int, per_style: int = 64, reuse: 
 
 
 # --- f: the full prior ----------------------------------------------------------------------
-def _block_table(prior, judged, donor) -> str:
-    from core.eval.inspect_prior import perturbed_sets
-    from core.eval.separation import BLOCKS, block_aucs, channel_share
-
-    sets = {k: v[::2] for k, v in perturbed_sets(judged, prior, donor_motion=donor, seed=0).items()}
-    real = sets.pop("real")
-    by_kind = block_aucs(prior, real, sets)
-    share = channel_share(prior)
-    head = ["perturbation"] + [f"{b} ({share[b]:.0%})" for b in BLOCKS] + ["all"]
-    return table([[k] + [_f(v[b], 2) for b in (*BLOCKS, "all")] for k, v in by_kind.items()], head)
-
-
-TIMESTEPS_SEEN = (1, 2, 4, 8, 15, 22, 30, 40)
-
-
-def _timestep_table(prior, clips: dict, donor) -> str:
-    """The AUC of each perturbation at single diffusion timesteps, on each clip (4 noise draws each):
-    whether any noise level, not only the ensemble's three, sees it."""
-    from core.diffusion.sds import sds_losses
-    from core.eval.inspect_prior import perturbed_sets
-
-    rows = []
-    for name, motion in clips.items():
-        sets = {k: v[::2] for k, v in perturbed_sets(motion, prior, donor_motion=donor, seed=0).items()}
-        g = torch.Generator().manual_seed(0)
-        sc = {k: sds_losses(prior, prior.normalize(torch.as_tensor(v, dtype=torch.float32)).repeat(4, 1, 1),
-                            TIMESTEPS_SEEN, generator=g).view(4, -1, len(TIMESTEPS_SEEN)).mean(0).numpy()
-              for k, v in sets.items()}
-        rows += [[k, name] + [_f(auc(sc["real"][:, i], v[:, i]), 2) for i in range(len(TIMESTEPS_SEEN))]
-                 for k, v in sc.items() if k != "real"]
-    return table(rows, ["perturbation", "clip"] + [f"t={t}" for t in TIMESTEPS_SEEN])
-
-
-def _excess_channels(prior, spec, held, seen, top: int = 6) -> str:
-    """The channels where the unseen clip's ensemble loss exceeds the seen clip's most: where it is new."""
-    from core.diffusion.sds import sds_residuals
-    from core.motion.features import motion_windows
-
-    names = [""] * prior.layout.per_frame
-    for b, start, k in prior.layout.blocks:  # per-body blocks first; the unions joint_rot, key_pos do not rename
-        for i in range(k):
-            names[start + i] = names[start + i] or f"{b}[{i}]"
-    per = []
-    for motion in (held, seen):
-        x = prior.normalize(torch.as_tensor(motion_windows(motion, spec, frame=prior.layout.frame)[::2],
-                                            dtype=torch.float32))
-        per.append(sds_residuals(prior, x, generator=torch.Generator().manual_seed(0)).mean(dim=(0, 1, 2)).numpy())
-    excess = per[0] - per[1]
-    order = np.argsort(-excess)[:top]
-    return ", ".join(f"{names[j]} {per[0][j]:.2f} vs {per[1][j]:.2f}" for j in order) + \
-        f" (of a mean {per[0].mean():.3f} vs {per[1].mean():.3f}; {excess[order].sum() / excess.sum():.0%} of the excess)"
-
-
-def _stillness_table(prior, spec, clips: dict) -> tuple[str, str]:
-    """Each clip's real windows against the same clip held still (perturb.held_pose): the mean
-    ensemble SDS loss of both and the AUC of held vs real (below 0.5: the prior scores standing in
-    the clip's poses as more natural than the clip's own motion). Also a sentence naming the real
-    training clips that score worse than standing in the walk's poses: motions a policy is paid less for
-    making, even done perfectly, than for standing in a walking stance."""
-    from core.diffusion import perturb
-    from core.diffusion.sds import sds_losses
-
-    rows, mean = [], {}
-    g = torch.Generator().manual_seed(0)
-    for name, (motion, seen) in clips.items():
-        sc = []
-        for w in (perturb.real_windows(motion, spec, stride=2, frame=prior.layout.frame),
-                  perturb.held_pose(motion, spec, stride=2, frame=prior.layout.frame)):
-            x = prior.normalize(torch.as_tensor(w, dtype=torch.float32)).repeat(2, 1, 1)
-            sc.append(sds_losses(prior, x, generator=g).mean(1).view(2, -1).mean(0).numpy())
-        mean[name] = (float(sc[0].mean()), float(sc[1].mean()))
-        rows.append([name, "yes" if seen else "no", _f(mean[name][0], 3), _f(mean[name][1], 3),
-                     f"{mean[name][1] / mean[name][0]:.2f}", _f(auc(sc[0], sc[1]), 3)])
-    still = mean["walk"][1]
-    worse = [f"{k} ({v[0]:.3f})" for k, v in mean.items() if k != "walk" and clips[k][1] and v[0] > still]
-    line = (f"Standing in the walk's poses scores {still:.3f}; the training clips whose real windows score worse: "
-            + (", ".join(worse) if worse else "none") + ".")
-    head = ["clip", "trained on", "real: mean loss", "held pose: mean loss", "held / real", "AUC, held vs real"]
-    return table(rows, head), line
-
-
 def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     from core.diffusion.checkpoint import load_prior
     from core.diffusion.sampling import sample_windows
     from core.eval.motion_quality import window_quality
     from core.motion.library import load_library
+
+    from bench.prior_diagnostics import block_table, excess_channels, stillness_table, timestep_table
 
     prior = load_prior(prior_path)
     sources = (prior.meta.get("data") or {}).get("sources") or []
@@ -518,11 +439,11 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
     kinds = [k[4:-1] for k in row if k.startswith("auc[")]
     auc_rows = [[k, _f(row[f"auc[{k}]"], 3), _f(row.get(f"moving[{k}]"), 3),
                  "yes" if row[f"auc[{k}]"] >= 0.95 else "no", _f(seen_row[f"auc[{k}]"], 3)] for k in kinds]
-    block_table = _block_table(prior, judged, donor)
-    timestep_table = _timestep_table(prior, {"long_walk3": judged, "long_walk1": seen}, donor)
-    excess = _excess_channels(prior, full.spec, judged, seen)
+    blocks_md = block_table(prior, judged, donor)
+    timesteps_md = timestep_table(prior, {"long_walk3": judged, "long_walk1": seen}, donor)
+    excess = excess_channels(prior, full.spec, judged, seen)
     names = ("walk", "jog", "run", "zombie_walk", "long_walk1", "long_walk3")
-    stillness, still_line = _stillness_table(prior, full.spec, {
+    stillness, still_line = stillness_table(prior, full.spec, {
         k: (next(c.motion for c in full.clips if f"humanoid3d_{k}.txt" in c.source),
             any(f"humanoid3d_{k}.txt" in src for src in sources)) for k in names})
     tds = Path(tempfile.mkdtemp(prefix="bench_prior_")) / "locomotion_without_long_walk3.toml"
@@ -561,11 +482,11 @@ def part_f(cmd: str, prior_path: Path, n: int = 256) -> dict:
             f"{excess}. bench_heldout trains on more data and on offset copies to see which of these "
             "perturbations that teaches."
             + "\n\nEach perturbation's AUC at single diffusion timesteps (the ensemble uses 22, 15 and 8; 4 noise "
-            "draws per window): whether any noise level sees what the ensemble misses.\n\n" + timestep_table
+            "draws per window): whether any noise level sees what the ensemble misses.\n\n" + timesteps_md
             + "\n\nWhere the loss sees each perturbation: the AUC of each feature block's own share of the "
             "ensemble loss (its channels only; the header gives its share of a frame's channels, i.e. its weight "
             "in the loss). 'all' is the ensemble loss (on another noise draw, so it can differ from the table "
-            "above in the third digit).\n\n" + block_table
+            "above in the third digit).\n\n" + blocks_md
             + "\n\nThe pull toward standing: each clip against itself held still, every window its last frame "
             "with the root not moving (the 'held pose' row above). On its training clips the prior tells a held "
             "pose from the motion, but its scale differs from clip to clip. " + still_line + " A policy's own "
