@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.report import record, table
+from bench.report import fmt_num as _f, record, table
 from core.eval.separation import roc_auc as auc
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,10 +37,6 @@ DATASETS = ROOT / "resources" / "datasets"
 WORK = ROOT / "runs" / "bench_prior"
 DOCS = ROOT / "docs"
 SIZES = {"reference 256x2": (256, 2), "cpu 128x1": (128, 1)}
-
-
-def _f(x: float, d: int = 3) -> str:
-    return "—" if x is None or not np.isfinite(x) else f"{x:.{d}f}"
 
 
 def _minutes(s: float) -> str:

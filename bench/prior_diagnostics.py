@@ -7,12 +7,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from bench.report import table
+from bench.report import fmt_num as _f, table
 from core.eval.separation import roc_auc as auc
-
-
-def _f(x: float, d: int = 3) -> str:
-    return "—" if x is None or not np.isfinite(x) else f"{x:.{d}f}"
 
 
 def block_table(prior, judged, donor) -> str:

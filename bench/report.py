@@ -5,6 +5,7 @@ rewrites only that section, so the page is always what the last run of each scri
 """
 from __future__ import annotations
 
+import math
 import os
 import platform
 import re
@@ -37,6 +38,11 @@ def timeit(fn, repeat: int = 3, min_time: float = 0.5) -> float:
                 break
         best = min(best, dt / n)
     return best
+
+
+def fmt_num(x, d: int = 3) -> str:
+    """A table cell: ``x`` to ``d`` decimals, or a dash when there is no finite number."""
+    return "—" if x is None or not math.isfinite(x) else f"{x:.{d}f}"
 
 
 def table(rows: list[list[str]], head: list[str]) -> str:

@@ -109,10 +109,11 @@ def eval_details(ev: dict) -> str:
     return "\n".join(lines)
 
 
-def evals_by_checkpoint(rd: RunDir) -> dict[str, dict]:
-    """The newest evaluation of each checkpoint file name of a run (``iter_000100.safetensors``, ``best...``)."""
+def evals_by_checkpoint(history: list[dict]) -> dict[str, dict]:
+    """The newest evaluation of each checkpoint file name (``iter_000100.safetensors``, ``best...``)
+    in a run's evaluation history, oldest first."""
     out: dict[str, dict] = {}
-    for ev in rd.evals():
+    for ev in history:
         name = Path(str(ev.get("checkpoint", ""))).name
         if name:
             out[name] = ev
@@ -213,8 +214,9 @@ class CheckpointsPanel(QWidget):
         rows = {int(r["iteration"]): r for r in rd.metrics() if isinstance(r.get("iteration"), int)}
         last = rows[max(rows)] if rows else {}
         label = prefix + (str(run.relative_to(root)) if run != root else run.name)
-        evals = evals_by_checkpoint(rd)
-        latest = rd.latest_eval()
+        history = rd.evals()  # oldest first; the newest is the run's latest evaluation
+        evals = evals_by_checkpoint(history)
+        latest = history[-1] if history else None
         item = QTreeWidgetItem([label, rd.status(), str(last.get("iteration", "")),
                                 *(_fmt(last.get(k)) for k in SHOWN_METRICS),
                                 f"{eval_headline(latest)} (iter {latest.get('iteration', '?')})" if latest else ""])
