@@ -141,6 +141,39 @@ def test_random_single_timestep_ablation(tmp_path, tiny_prior):
     assert np.isfinite(row["sds_loss_single"]) and 0 < row["smp_reward_mean"] <= 1
 
 
+def _run_twice_after_other_work(tmp_path, name, **kw):
+    """Two runs of one config, each after the process's global torch generator was left in a
+    different state (as two processes, or a studio that trained something else first, leave it)."""
+    runs = []
+    for i, disturb in enumerate((1, 12345)):
+        torch.manual_seed(disturb)
+        torch.rand(7)
+        res = train(_cfg(tmp_path / f"{name}{i}", **kw))
+        rows = [{k: v for k, v in r.items() if not (k == "sps" or k.startswith("time_"))}
+                for r in RunDir(res.run_dir.path).metrics()]
+        net, _ = load_policy(RunDir(res.run_dir.path).latest_checkpoint())
+        runs.append((rows, net.state_dict()))
+    return runs
+
+
+@pytest.mark.parametrize("reward", ["smp", "amp"])
+def test_one_seed_gives_one_run(tmp_path, tiny_prior, reward):
+    """A run is decided by its config and seed: the same config twice gives the same metrics and the
+    same policy weights, with the MuJoCo thread pool and the overlapped reward on; another seed differs."""
+    kw = dict(threads=2, iterations=2)
+    if reward == "smp":
+        kw.update(prior=tiny_prior, overlap_reward=True)
+    else:
+        ds = tmp_path / "walk.toml"
+        ds.write_text('name = "walk"\n[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\n')
+        kw.update(reward="amp", motion_dataset=str(ds))
+    (rows_a, w_a), (rows_b, w_b) = _run_twice_after_other_work(tmp_path, reward, **kw)
+    assert rows_a == rows_b
+    assert all(torch.equal(w_a[k], w_b[k]) for k in w_a)
+    other = train(_cfg(tmp_path / "seed7", seed=7, **kw))
+    assert RunDir(other.run_dir.path).metrics()[0]["reward_total_mean"] != rows_a[0]["reward_total_mean"]
+
+
 # --- refusals ------------------------------------------------------------------------------
 def test_bad_config_keys_are_named(tmp_path):
     p = tmp_path / "x.toml"

@@ -109,16 +109,22 @@ class Trainer:
         torch.set_num_threads(cfg.torch_threads)
         self.run = RunDir(cfg.out)
         self.env = build_env(cfg)
-        self.reward_model: RewardModel = build_reward(cfg, self.env)
-        if cfg.state_init == "reference":
-            self.env.state_init = reference_init(cfg, self.env)
-        elif cfg.state_init == "gsi":
-            from core.prior.gsi import GSIBuffer
+        # Fresh networks (the policy, the value, an AMP discriminator) draw their first weights from
+        # torch's global generator. Seeding it here makes the run's seed decide them, not whatever the
+        # process did before; the caller's generator state is restored afterwards.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.reward_model: RewardModel = build_reward(cfg, self.env)
+            if cfg.state_init == "reference":
+                self.env.state_init = reference_init(cfg, self.env)
+            elif cfg.state_init == "gsi":
+                from core.prior.gsi import GSIBuffer
 
-            inner = self.reward_model.inner
-            self.gsi = GSIBuffer.for_env(inner.prior, self.env, eps_fn=inner.eps_fn, size=cfg.gsi_size, seed=cfg.seed)
-            self.env.state_init = self.gsi
-        self.ppo = PPO(self.env.obs_size, self.env.num_actions, cfg.ppo, rest_action=self.env.spec.rest_action)
+                inner = self.reward_model.inner
+                self.gsi = GSIBuffer.for_env(inner.prior, self.env, eps_fn=inner.eps_fn, size=cfg.gsi_size,
+                                             seed=cfg.seed)
+                self.env.state_init = self.gsi
+            self.ppo = PPO(self.env.obs_size, self.env.num_actions, cfg.ppo, rest_action=self.env.spec.rest_action)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.iteration = 0
         self.samples = 0
