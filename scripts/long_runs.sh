@@ -4,6 +4,8 @@
 # where it stopped. Logs go to each run folder.
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
 #          nohup scripts/long_runs.sh speed_kl &     # target speed with an adaptive-KL actor rate
+#          nohup scripts/long_runs.sh speed_seeds_task08 &   # target speed at task 0.8 / prior 0.2 under seeds
+#          nohup scripts/long_runs.sh speed_seeds_no_prior &  # 1 and 2, and its no-prior control (3660 iterations)
 #          nohup scripts/long_runs.sh speed_baselines &   # (f): target speed without a prior, with AMP, then
 #                                       # AMP-frozen on its discriminator, each capped at the SMP run's evaluated
 #                                       # budget (2540 iterations)
@@ -64,6 +66,14 @@ policy() {  # train_run, then evaluate the newest checkpoint unless that is done
     train_run "$@" && { evaluated runs/train/$1 ||
         $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1; }
 }
+seeded() {  # $1 = experiment, $2 = seed, then overrides: the experiment again under another seed, in
+    # runs/train/$1_seed$2 (make_results.py sets its seeds side by side), evaluated like policy's runs
+    local run=$1_seed$2
+    mkdir -p runs/train/$run
+    $py main.py train --config resources/experiments/$1.toml seed=$2 out=runs/train/$run "${@:3}" \
+        >>runs/train/$run/log.txt 2>&1 && { evaluated runs/train/$run ||
+        $py main.py eval runs/train/$run --checkpoint latest >>runs/train/$run/log.txt 2>&1; }
+}
 CLF=runs/classifiers/styles_bandai.safetensors   # judges the styled runs (runs/train/style_*)
 classifier() {  # the Bandai style classifier, once
     [ -f $CLF ] || { mkdir -p "$(dirname $CLF)" &&
@@ -91,6 +101,10 @@ case "${1:-}" in
         policy target_speed_task08_cpu iterations=6000 ;;
     speed_no_prior) policy target_speed_no_prior_cpu iterations=2540 &&   # the control beside speed_task08
         policy target_speed_no_prior_cpu iterations=3660 && policy target_speed_no_prior_cpu iterations=6000 ;;
+    speed_seeds_task08) prior walk_jog_run_cpu && seeded target_speed_task08_cpu 1 iterations=3660 &&
+        seeded target_speed_task08_cpu 2 iterations=3660 ;;   # seeds 1 and 2 beside seed 0's 3660 evaluation
+    speed_seeds_no_prior) seeded target_speed_no_prior_cpu 1 iterations=3660 &&
+        seeded target_speed_no_prior_cpu 2 iterations=3660 ;;   # the control's seeds 1 and 2, the same budget
     walk) prior clip_walk_cpu && policy imitation_walk_cpu && prior locomotion_cpu ;;
     run) prior clip_run_cpu && policy imitation_run_cpu iterations=1500 ;;
     crawl) prior clip_crawl_cpu && policy imitation_crawl_cpu iterations=1500 ;;
@@ -117,5 +131,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_no_prior|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|location_task08|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_no_prior|speed_seeds_task08|speed_seeds_no_prior|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|location_task08|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac
