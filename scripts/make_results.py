@@ -7,7 +7,8 @@ means, a learning curve), then writes the page from those records, so a run whos
 For each experiment below it reports the evaluated metric with the
 iterations, samples and CPU hours (wall time of the training iterations x the CPU threads used)
 up to the evaluated checkpoint, and the seed. A second table sets SMP beside AMP, AMP-frozen and
-no prior on target speed and walk imitation. A third section follows every run (also ones outside the
+no prior on target speed and walk imitation. Experiments trained again under other seeds (folders
+NAME_seedS) get their seeds side by side. A further section follows every run (also ones outside the
 experiment list, e.g. archived variants): episode length and per-step rewards at the start and
 the end of training, learning curves drawn into docs/learning_curves.png, and the policy's
 contact sheet and video when scripts/make_policy_media.py made them. Runs that do not exist yet
@@ -17,6 +18,7 @@ Run: python scripts/make_results.py [--runs runs/train] [--records docs/runs]
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from datetime import date
 from pathlib import Path
@@ -187,6 +189,61 @@ def reward_by_speed_section(recs: dict) -> str:
         "evaluated before evaluation reported this has no row: `python main.py eval RUN --checkpoint latest` "
         "adds one.", "",
         "| run | iteration | still | slow | moving |", "|---|---|---|---|---|", *rows]) + "\n"
+
+
+SEEDED = re.compile(r"^(?P<base>.+)_seed(?P<seed>\d+)$")
+
+
+def seed_groups(recs: dict) -> dict[str, list[str]]:
+    """Each experiment trained again under other seeds (scripts/long_runs.sh `seeded`: folders named
+    NAME_seedS), with its own run first: {NAME: [NAME, NAME_seed1, ...]}."""
+    groups: dict[str, list[str]] = {}
+    for name in sorted(recs):
+        m = SEEDED.match(name)
+        if m:
+            groups.setdefault(m["base"], []).append(name)
+    return {b: ([b] if b in recs else []) + sorted(v, key=lambda n: int(SEEDED.match(n)["seed"]))
+            for b, v in groups.items()}
+
+
+def _metric_key(name: str) -> str:
+    return next((key for n, _, key, _, _ in EXPERIMENTS if n == name), "normalized_task_return")
+
+
+def seeds_section(recs: dict) -> str:
+    """The seeds of each experiment side by side at the largest iteration all of them were evaluated
+    at: each seed's value and fall rate, their mean and range. Empty when no run has other seeds."""
+    rows = []
+    for base, names in seed_groups(recs).items():
+        key = _metric_key(base)
+        by_iter = [{e["iteration"]: e for e in recs[n]["evals"] if e.get(key) is not None} for n in names]
+        common = set.intersection(*(set(d) for d in by_iter)) if by_iter else set()
+        it = max(common) if common else max((i for d in by_iter for i in d), default=None)
+        cells, values = [], []
+        for n, d in zip(names, by_iter):
+            seed = recs[n]["config"].get("seed", "?")
+            e = d.get(it)
+            if e is None:
+                cells.append(f"seed {seed}: not evaluated at {it} yet ({recs[n]['iterations']} it trained)")
+                continue
+            values.append(e[key])
+            falls = e.get("fall_rate")
+            cells.append(f"seed {seed}: {fmt(e[key], key)}" + ("" if falls is None else f", {falls:.0%} falls"))
+        spread = (f"{fmt(sum(values) / len(values), key)} ({fmt(min(values), key)} to {fmt(max(values), key)})"
+                  if len(values) > 1 else "—")
+        rows.append(f"| `{base}` | {key} | {it if it is not None else '—'} | " + "; ".join(cells)
+                    + f" | {len(values)} | {spread} |")
+    if not rows:
+        return ""
+    return "\n".join([
+        "## Seeds", "",
+        "Experiments trained again under other seeds (`scripts/long_runs.sh` chains `speed_seeds_*`, folders "
+        "`NAME_seedS`), at the largest iteration every seed was evaluated at: one run per arm does not rank two "
+        "settings, the spread across seeds says how far apart they must be. A seed decides a run (the same "
+        "config trains the same policy) since 2026-12-13; runs started before then, some seed-0 runs among "
+        "them, drew their initial weights unseeded.", "",
+        "| experiment | metric | iteration | each seed | seeds | mean (range) |", "|---|---|---|---|---|---|",
+        *rows]) + "\n"
 
 
 def _hours(h) -> str:
@@ -367,9 +424,9 @@ def main(argv=None) -> int:
     except (SMPError, OSError) as exc:
         print(f"make_results: {exc}", file=sys.stderr)
         return 2
-    by_speed = reward_by_speed_section(recs)
-    text = (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + noise_check_section(recs) + "\n"
-            + (by_speed + "\n" if by_speed else "") + progress_section(recs, Path(a.out).parent) + "\n" + records_section(recs, fresh, Path(a.out).parent))
+    by_speed, seeds = reward_by_speed_section(recs), seeds_section(recs)
+    text = (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + (seeds + "\n" if seeds else "")
+            + noise_check_section(recs) + "\n" + (by_speed + "\n" if by_speed else "") + progress_section(recs, Path(a.out).parent) + "\n" + records_section(recs, fresh, Path(a.out).parent))
     atomic_write_text(a.out, text)
     print(text)
     return 0

@@ -96,3 +96,31 @@ def test_history_counts_an_unchanged_evaluation_once():
     recs = {"imitation_backflip_cpu": {"evals": [e, dict(e), later, dict(e)]}}
     row = next(line for line in mr.eval_history_section(recs).splitlines() if "imitation_backflip_cpu" in line)
     assert row.endswith("| 1500: 0.224 m, 81% (x2); 1600: 0.200 m, 81%; 1500: 0.224 m, 81% |"), row
+
+
+def test_seeds_sit_side_by_side_at_the_budget_all_reached():
+    """A run and its NAME_seedS reruns: compared at the largest iteration every seed was evaluated at;
+    a seed not evaluated there yet says so and stays out of the mean."""
+    mr = _make_results()
+
+    def rec(seed, *evals, iterations=3660):
+        return {"config": {"seed": seed}, "iterations": iterations,
+                "evals": [{"iteration": i, "normalized_task_return": v, "fall_rate": 0.5} for i, v in evals]}
+
+    recs = {"target_speed_task08_cpu": rec(0, (3660, 0.2), (6000, 0.3)),
+            "target_speed_task08_cpu_seed1": rec(1, (2540, 0.05), (3660, 0.1)),
+            "target_speed_task08_cpu_seed2": rec(2, (3660, 0.15)),
+            "target_speed_no_prior_cpu": rec(0, (3660, 0.02)),
+            "target_speed_no_prior_cpu_seed1": rec(1, iterations=1200),
+            "imitation_walk_cpu": rec(0, (1500, 0.03))}
+    assert mr.seed_groups(recs) == {
+        "target_speed_no_prior_cpu": ["target_speed_no_prior_cpu", "target_speed_no_prior_cpu_seed1"],
+        "target_speed_task08_cpu": ["target_speed_task08_cpu", "target_speed_task08_cpu_seed1",
+                                    "target_speed_task08_cpu_seed2"]}
+    lines = mr.seeds_section(recs).splitlines()
+    smp = next(line for line in lines if "`target_speed_task08_cpu`" in line)
+    assert "| 3660 | seed 0: 0.200, 50% falls; seed 1: 0.100, 50% falls; seed 2: 0.150, 50% falls | 3 |" in smp
+    assert smp.endswith("| 0.150 (0.100 to 0.200) |"), smp
+    none = next(line for line in lines if "`target_speed_no_prior_cpu`" in line)
+    assert "seed 1: not evaluated at 3660 yet (1200 it trained)" in none and none.endswith("| 1 | — |"), none
+    assert mr.seeds_section({"imitation_walk_cpu": recs["imitation_walk_cpu"]}) == ""
