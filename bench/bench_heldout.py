@@ -5,7 +5,8 @@
 Issue 3's goal is a ROC-AUC >= 0.95 of the ensemble SDS loss on windows of a clip the prior
 never saw (long_walk3) against their perturbations. bench_prior part f finds the held-out
 prior far weaker than on a training clip. This script asks whether that is a shortage of data,
-by training the same CPU-size prior for the same number of steps on five datasets:
+by training the same CPU-size prior for the same number of steps on five datasets, and on
+base's data under two other normalizer floors:
 
   base         locomotion.toml without long_walk3 (the prior of bench_prior parts c and f)
   offsets      base, plus two copies of every clip with each ball joint turned by a constant
@@ -18,6 +19,13 @@ by training the same CPU-size prior for the same number of steps on five dataset
   speeds       base, plus every clip played at 0.8, 0.9, 1.1 and 1.25 times its speed (the
                dataset's [augment] speeds): the same poses at other speeds, so that a window's
                speed has to be read from how far the body moves rather than from its poses
+  std0.05, std0.02
+               base's data, with the normalizer's floor on each channel's std lowered from the
+               reference's 0.2 (the prior config's normalizer_std_min). Under 0.2 most channels
+               are floored: root position (real std 0.04-0.10), root rotation, 63 of 84 joint
+               channels; there the ε target is mostly noise and the window's own motion is a
+               small part of it. The root-position block alone tells frozen frames from real
+               ones (bench_prior part f), and a lower floor gives it full weight
 
 Each row: the unseen clip's loss, the AUC of every perturbation on it, and the same
 perturbations' AUC on long_walk1 (a training clip). Variants train in parallel processes, one
@@ -44,6 +52,8 @@ VARIANTS = {
     "bandai": {"bandai": True, "augment": None},
     "bandai+off": {"bandai": True, "augment": {"joint_offset_deg": 8.0, "copies": 2, "seed": 0}},
     "speeds": {"bandai": False, "augment": {"speeds": [0.8, 0.9, 1.1, 1.25]}},
+    "std0.05": {"bandai": False, "augment": None, "std_min": 0.05},
+    "std0.02": {"bandai": False, "augment": None, "std_min": 0.02},
 }
 
 
@@ -80,6 +90,7 @@ def run_variant(name: str, steps: int) -> dict:
     lib = load_library(ds)
     cfg = _train_cfg(ds, folder / "prior", 1)
     cfg.steps = steps
+    cfg.normalizer_std_min = VARIANTS[name].get("std_min", cfg.normalizer_std_min)
     t0 = time.perf_counter()
     prior = train_prior(cfg, None, library=lib).prior
     minutes = (time.perf_counter() - t0) / 60

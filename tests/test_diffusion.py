@@ -206,6 +206,24 @@ def test_world_frame_prior(tmp_path, shared_data):
         load_train_config(bad)
 
 
+def test_normalizer_floor_is_a_prior_setting(tiny, tmp_path, shared_data):
+    """normalizer_std_min floors each channel's std (the reference's 0.2 by default); a resume under
+    another floor is refused, as the saved normalizer would silently win."""
+    from core.motion.library import load_library
+
+    assert tiny.prior.normalizer.std.min() >= 0.2 - 1e-6
+    res = train_prior(tiny_cfg(tmp_path / "f", normalizer_std_min=0.02, holdout=0.0))
+    x = load_library(DATASETS / "clip_walk.toml").windows()[0]
+    raw = x.reshape(-1, x.shape[-1]).std(0)
+    np.testing.assert_allclose(res.prior.normalizer.std, np.maximum(raw, 0.02), rtol=1e-4)
+    assert (res.prior.normalizer.std < 0.2).sum() > 10
+    with pytest.raises(ConfigError, match="normalizer_std_min = 0.02.*asks for 0.2"):
+        train_prior(tiny_cfg(tmp_path / "f", steps=6, holdout=0.0))
+    for bad in (0.0, float("nan"), "0.1", True):
+        with pytest.raises(ConfigError, match="normalizer_std_min must be a number"):
+            tiny_cfg(tmp_path / "g", normalizer_std_min=bad)
+
+
 def test_bad_inputs(tiny, tmp_path):
     short = tmp_path / "short.toml"
     short.write_text('[[clips]]\nfile = "data:motions/deepmimic/motions/humanoid3d_walk.txt"\nend = 4\n')

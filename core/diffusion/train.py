@@ -51,6 +51,7 @@ class TrainConfig:
     checkpoint_every: int = 5000
     log_every: int = 100          # progress callback / metrics.jsonl period
     holdout: float = 0.05         # fraction of each clip's windows kept for the eval loss
+    normalizer_std_min: float = FeatureNormalizer.STD_MIN  # floor of each channel's std (reference 0.2)
     width: int = 256
     layers: int = 2
     heads: int = 4
@@ -70,6 +71,9 @@ class TrainConfig:
             raise ConfigError("cfg_dropout must be in [0, 1) and holdout in [0, 0.5)")
         if not 0.0 < self.ema_decay < 1.0:
             raise ConfigError(f"ema_decay must be in (0, 1), got {self.ema_decay}")
+        if not (isinstance(self.normalizer_std_min, (int, float)) and not isinstance(self.normalizer_std_min, bool)
+                and 1e-4 <= self.normalizer_std_min <= 10.0):
+            raise ConfigError(f"normalizer_std_min must be a number in [1e-4, 10], got {self.normalizer_std_min!r}")
         check_frame(self.frame)
 
 
@@ -184,7 +188,7 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     step = 0
-    normalizer = FeatureNormalizer.fit(x[train_m])
+    normalizer = FeatureNormalizer.fit(x[train_m], std_min=cfg.normalizer_std_min)
     if ckpt.exists():
         header, tensors = read_checkpoint(ckpt)
         if header.get("exported"):
@@ -193,6 +197,10 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
         if header["denoiser"] != dcfg.to_dict():
             raise ConfigError(f"{ckpt} holds a denoiser {header['denoiser']}, but this config builds "
                               f"{dcfg.to_dict()}; use another output folder to start afresh")
+        saved_floor = (header.get("train_config") or {}).get("normalizer_std_min", FeatureNormalizer.STD_MIN)
+        if saved_floor != cfg.normalizer_std_min:
+            raise ConfigError(f"{ckpt} was trained with normalizer_std_min = {saved_floor}, but this config asks "
+                              f"for {cfg.normalizer_std_min}; use another output folder to start afresh")
         saved_frame = header.get("layout", {}).get("frame", "heading")
         if saved_frame != cfg.frame:
             raise ConfigError(f"{ckpt} holds a prior of '{saved_frame}'-frame features, but this config asks for "
