@@ -35,6 +35,23 @@ def _amp(demo, seed=0, **kw):
     return AMPReward(LAYOUT, AMPConfig(**kw), demo_windows=demo, seed=seed)
 
 
+def test_the_seed_decides_the_first_discriminator(windows):
+    """Whatever the caller drew from torch's generator before, one seed gives one discriminator, and
+    the caller's generator is left where it was."""
+    walk, _ = windows
+    nets = []
+    for disturb in (1, 99):
+        torch.manual_seed(disturb)
+        amp = _amp(walk[:64], seed=5, hidden=[32])
+        after = torch.rand(1)
+        torch.manual_seed(disturb)
+        assert torch.equal(after, torch.rand(1))  # not moved by building the discriminator
+        nets.append(amp.disc.state_dict())
+    assert all(torch.equal(nets[0][k], nets[1][k]) for k in nets[0])
+    other = _amp(walk[:64], seed=6, hidden=[32]).disc.state_dict()
+    assert not all(torch.equal(nets[0][k], other[k]) for k in other)
+
+
 def test_discriminator_learns_and_rewards_the_demo(windows):
     walk, crawl = windows
     amp = _amp(walk, hidden=[64, 32], minibatch=64)

@@ -212,7 +212,11 @@ def test_normalizer_floor_is_a_prior_setting(tiny, tmp_path, shared_data):
     from core.motion.library import load_library
 
     assert tiny.prior.normalizer.std.min() >= 0.2 - 1e-6
+    torch.manual_seed(3)
     res = train_prior(tiny_cfg(tmp_path / "f", normalizer_std_min=0.02, holdout=0.0))
+    after = torch.rand(1)
+    torch.manual_seed(3)
+    assert torch.equal(after, torch.rand(1))  # the seed picked the first weights; the caller's generator is as it was
     x = load_library(DATASETS / "clip_walk.toml").windows()[0]
     raw = x.reshape(-1, x.shape[-1]).std(0)
     np.testing.assert_allclose(res.prior.normalizer.std, np.maximum(raw, 0.02), rtol=1e-4)

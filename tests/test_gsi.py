@@ -171,21 +171,25 @@ def test_gsi_states_from_a_trained_prior_are_physically_sane(walk_prior):
         env.close()
 
 
-def test_the_sanity_checks_catch_an_untrained_prior():
-    """The same checks on a net that learned nothing: they must complain (so the test above can fail)."""
+def _untrained_prior():
     import torch
 
     from core.diffusion.denoiser import Denoiser, DenoiserConfig
     from core.diffusion.prior import Prior
     from core.diffusion.schedule import NoiseSchedule
     from core.motion.features import FeatureNormalizer
-    from core.prior.gsi import GSIBuffer
 
     torch.manual_seed(0)
-    spec = humanoid()
     net = Denoiser(DenoiserConfig(width=32, layers=1, heads=2, mlp_ratio=2, time_channels=32)).eval()
-    prior = Prior(denoiser=net, normalizer=FeatureNormalizer(np.zeros(114), np.ones(114)), layout=feature_layout(spec),
-                  schedule=NoiseSchedule(50), styles=[])
+    return Prior(denoiser=net, normalizer=FeatureNormalizer(np.zeros(114), np.ones(114)),
+                 layout=feature_layout(humanoid()), schedule=NoiseSchedule(50), styles=[])
+
+
+def test_the_sanity_checks_catch_an_untrained_prior():
+    """The same checks on a net that learned nothing: they must complain (so the test above can fail)."""
+    from core.prior.gsi import GSIBuffer
+
+    prior = _untrained_prior()
     env = _env(16)
     try:
         buf = GSIBuffer(prior, env.spec, env.model, size=16, refresh_count=4, batch=16, seed=0)
@@ -193,6 +197,23 @@ def test_the_sanity_checks_catch_an_untrained_prior():
     finally:
         env.close()
     assert problems and not any("unbounded" in p or "not finite" in p for p in problems), problems
+
+
+def test_a_seed_decides_the_buffer_and_nearby_seeds_share_no_states():
+    """Seed 0 twice gives one buffer; seed 8 (one batch further) shares none of its states: with each
+    batch's noise seeded by seed + index, seed 8's first batch was seed 0's second."""
+    from core.prior.gsi import GSIBuffer
+
+    prior = _untrained_prior()
+    env = _env(4)
+    try:
+        a, b, c = (GSIBuffer(prior, env.spec, env.model, size=16, refresh_count=4, batch=8, steps=2,
+                             sampler="ddim", seed=s).states for s in (0, 0, 8))
+    finally:
+        env.close()
+    np.testing.assert_array_equal(a.qpos, b.qpos)
+    shared = (np.abs(a.qpos[:, None] - c.qpos[None]).max(axis=2) < 1e-9).sum()
+    assert shared == 0, shared
 
 
 def test_gsi_buffer_refreshes_during_training(walk_prior, tmp_path):

@@ -43,6 +43,20 @@ def test_split_is_by_time_without_shared_frames():
     assert tr[clip == 2].all() and not va[clip == 2].any()  # too short to split
 
 
+def test_the_seed_decides_the_classifier_and_leaves_the_callers_generator(bandai):
+    lib, x, clip, style = bandai
+    sub = slice(None, None, 20)
+    nets = []
+    for disturb in (1, 99):
+        torch.manual_seed(disturb)
+        c = train_style_classifier(x[sub], style[sub], clip[sub], lib.styles, ClassifierConfig(epochs=1, threads=1))
+        after = torch.rand(1)
+        torch.manual_seed(disturb)
+        assert torch.equal(after, torch.rand(1))  # training drew nothing from the caller's generator
+        nets.append(c.net.state_dict())
+    assert all(torch.equal(nets[0][k], nets[1][k]) for k in nets[0])
+
+
 def test_heldout_accuracy_on_real_windows(clf, bandai):
     lib = bandai[0]
     m = clf.metrics

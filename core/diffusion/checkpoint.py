@@ -128,7 +128,8 @@ def build_denoiser(file: Path, header: dict, state: dict[str, torch.Tensor]) -> 
     if shapes != {k: tuple(v.shape) for k, v in state.items()}:
         raise DataError(file, "the weights do not fit the stored denoiser config (missing, extra or "
                               "differently shaped tensors)")
-    net = Denoiser(cfg)
+    with torch.random.fork_rng(devices=[]):  # first weights, overwritten next: not drawn from the caller's generator
+        net = Denoiser(cfg)
     try:
         net.load_state_dict(state, strict=True)
     except RuntimeError as exc:

@@ -183,8 +183,9 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
     schedule = NoiseSchedule(cfg.diffusion_steps)
     dcfg = DenoiserConfig(width=cfg.width, layers=cfg.layers, heads=cfg.heads, mlp_ratio=cfg.mlp_ratio,
                           num_styles=len(styles), window=x.shape[1], channels=x.shape[2])
-    torch.manual_seed(cfg.seed)
-    model = Denoiser(dcfg)
+    with torch.random.fork_rng(devices=[]):  # the seed picks the first weights; the caller's generator is left alone
+        torch.manual_seed(cfg.seed)
+        model = Denoiser(dcfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     step = 0

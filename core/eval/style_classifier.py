@@ -199,6 +199,31 @@ class StyleClassifier:
                    frame)
 
 
+def _fit(xn: torch.Tensor, yt: torch.Tensor, tr: np.ndarray, cfg: ClassifierConfig, n_styles: int) -> torch.nn.Module:
+    """The classifier network trained on the ``tr`` windows, style-balanced."""
+    g = torch.Generator().manual_seed(cfg.seed)
+    net = _mlp(xn.shape[1], cfg, n_styles)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    x_tr, y_tr = xn[torch.as_tensor(np.flatnonzero(tr))], yt[torch.as_tensor(np.flatnonzero(tr))]
+    # Balance styles: each sample's weight is inverse to its style's frequency.
+    counts = torch.bincount(y_tr, minlength=n_styles).clamp(min=1).float()
+    wts = (1.0 / counts)[y_tr]
+    steps_per_epoch = max(1, len(x_tr) // cfg.batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch)
+    net.train()
+    for _ in range(cfg.epochs * steps_per_epoch):
+        i = torch.multinomial(wts, cfg.batch, replacement=True, generator=g)
+        xb = x_tr[i]
+        if cfg.noise > 0:
+            xb = xb + cfg.noise * torch.randn(xb.shape, generator=g)
+        loss = F.cross_entropy(net(xb), y_tr[i])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+    return net
+
+
 @denormals_flushed()
 def train_style_classifier(windows: np.ndarray, style_ids: np.ndarray, clip_ids: np.ndarray,
                            styles: list[str], cfg: ClassifierConfig | None = None) -> StyleClassifier:
@@ -221,27 +246,11 @@ def train_style_classifier(windows: np.ndarray, style_ids: np.ndarray, clip_ids:
     norm = FeatureNormalizer.fit(x[tr])
     xn = torch.as_tensor(norm.normalize(x), dtype=torch.float32).flatten(1)
     yt = torch.as_tensor(y, dtype=torch.long)
-    torch.manual_seed(cfg.seed)
-    g = torch.Generator().manual_seed(cfg.seed)
-    net = _mlp(xn.shape[1], cfg, len(styles))
-    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    x_tr, y_tr = xn[torch.as_tensor(np.flatnonzero(tr))], yt[torch.as_tensor(np.flatnonzero(tr))]
-    # Balance styles: each sample's weight is inverse to its style's frequency.
-    counts = torch.bincount(y_tr, minlength=len(styles)).clamp(min=1).float()
-    wts = (1.0 / counts)[y_tr]
-    steps_per_epoch = max(1, len(x_tr) // cfg.batch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch)
-    net.train()
-    for _ in range(cfg.epochs * steps_per_epoch):
-        i = torch.multinomial(wts, cfg.batch, replacement=True, generator=g)
-        xb = x_tr[i]
-        if cfg.noise > 0:
-            xb = xb + cfg.noise * torch.randn(xb.shape, generator=g)
-        loss = F.cross_entropy(net(xb), y_tr[i])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
+    # Dropout draws from torch's global generator: seeded here, so the seed decides the classifier,
+    # and restored after, so the caller's own draws are not moved.
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)
+        net = _fit(xn, yt, tr, cfg, len(styles))
     net.eval()
     clf = StyleClassifier(net, norm, list(styles), x.shape[1], x.shape[2], cfg)
     _, p = clf.classify(x)

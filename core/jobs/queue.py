@@ -39,6 +39,11 @@ ACTIVE = ("running", "paused")
 DONE = ("finished", "failed", "cancelled")
 DEFAULT_ENTRY = "core.rl.trainer:train"
 RUNNERS = ("local", "ray")
+# Trainer config keys a job sets from its own fields (core/jobs/worker.py trainer_config), by field.
+OWN_TRAINER_KEYS = {"out": "the run folder", "name": "the label", "task": "task", "prior": "prior",
+                    "recipe": "recipe", "style": "style", "prior_weight": "w_prior", "task_weight": "w_task",
+                    "num_envs": "num_envs", "iterations": "iterations", "seed": "seed",
+                    "torch_threads": "torch_threads"}
 
 
 @dataclass(frozen=True)
@@ -85,6 +90,12 @@ class JobSpec:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
+        if not isinstance(self.extra, dict):
+            raise ConfigError(f"job extra must be a table of trainer config keys, got {self.extra!r}")
+        owned = sorted(set(self.extra) & set(OWN_TRAINER_KEYS))
+        if owned:  # applied last, they would quietly override the job (a sweep's seeds, its styles)
+            raise ConfigError(f"job extra sets {owned}, which the job's own fields set "
+                              f"({', '.join(OWN_TRAINER_KEYS[k] for k in owned)}); set those instead")
         if ":" not in self.entry:
             raise ConfigError(f"job entry must be 'module:function', got {self.entry!r}")
         if self.runner not in RUNNERS:

@@ -159,7 +159,9 @@ class AMPReward:
         self.frames = self.cfg.frames
         self.in_size = self.frames * self.channels
         self.frozen = bool(frozen)
-        self.disc = Discriminator(self.in_size, self.cfg.hidden)
+        with torch.random.fork_rng(devices=[]):  # the seed, not the caller's generator, picks its first weights
+            torch.manual_seed(int(seed))
+            self.disc = Discriminator(self.in_size, self.cfg.hidden)
         self.demo: torch.Tensor | None = None
         self.demo_p: torch.Tensor | None = None
         if demo_windows is not None:

@@ -133,8 +133,7 @@ class GSIBuffer:
         self.eps_fn = eps_fn if eps_fn is not None else prior.eps_fn()
         self.size, self.refresh_count = int(size), int(refresh_count)
         self.sampler, self.steps, self.batch = sampler, int(steps), int(batch)
-        self.generator = np.random.default_rng(seed)
-        self._torch_seed = int(seed)
+        self.seed = int(seed)
         self.states: InitStates | None = None
         self._next = 0
         self.generated = 0
@@ -154,7 +153,9 @@ class GSIBuffer:
         out = []
         for i in range(0, n, self.batch):
             k = min(self.batch, n - i)
-            g = torch.Generator().manual_seed(self._torch_seed + self.generated + i)
+            # (seed, first index) mixed: with seed + index, seeds 0 and 256 would share batches
+            g = torch.Generator().manual_seed(int(np.random.SeedSequence([self.seed, self.generated + i])
+                                                  .generate_state(1, np.uint64)[0]) >> 1)
             shape = (k, self.prior.window, self.prior.channels)
             if self.sampler == "ddpm":
                 x = ddpm_sample(self.eps_fn, self.prior.schedule, shape, generator=g)

@@ -36,7 +36,7 @@ class RewardOutput:
 class SMPReward:
     def __init__(self, prior, eps_fn=None, timesteps: tuple[int, ...] | None = None,
                  loss_scale: float = 6.0, reward_scale: float = 1.0,
-                 normalizer_samples: float = 1e8, chunk: int = 4096, seed: int | None = None,
+                 normalizer_samples: float = 1e8, chunk: int = 4096, seed: int | None = 0,
                  bf16: bool = False):
         self.prior = prior
         self.eps_fn = eps_fn if eps_fn is not None else prior.eps_fn()
@@ -49,6 +49,8 @@ class SMPReward:
         self.normalizer_samples = float(normalizer_samples)
         self.chunk = int(chunk)
         self.bf16 = bf16
+        # Its own generator: the noise draws repeat under one seed whatever else draws random numbers
+        # (None: torch's global generator).
         self.generator = torch.Generator().manual_seed(seed) if seed is not None else None
         self.mu = np.ones(len(self.timesteps))
         self.count = 0.0

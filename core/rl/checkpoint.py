@@ -104,6 +104,7 @@ def load_policy(path: str | Path):
     if shapes != stored:
         raise DataError(path, "the stored weights do not fit the network the checkpoint describes "
                               f"(obs_size {obs_size}, act_size {act_size})")
-    net = ActorCritic(obs_size, act_size, ppo_cfg)
+    with torch.random.fork_rng(devices=[]):  # first weights, overwritten next: not drawn from the caller's generator
+        net = ActorCritic(obs_size, act_size, ppo_cfg)
     net.load_state_dict(st["net"])
     return net.eval(), header
