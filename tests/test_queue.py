@@ -53,6 +53,8 @@ def test_spec_validation():
     # extra is applied last: a seed there would make every job of a sweep one seed.
     with pytest.raises(ConfigError, match=r"job extra sets \['iterations', 'seed'\].*iterations, seed"):
         JobSpec(extra={"seed": 7, "iterations": 3, "ppo": {}})
+    with pytest.raises(ConfigError, match="job seed must be an integer >= 0"):
+        JobSpec(seed=-1)
     with pytest.raises(ConfigError, match="job extra must be a table"):
         JobSpec(extra=["seed"])
     assert JobSpec(extra={"reward": "amp", "ppo": {"actor_lr": 1e-4}}).extra["reward"] == "amp"

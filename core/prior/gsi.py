@@ -17,6 +17,7 @@ import numpy as np
 from core.character.humanoid import CharacterSpec
 from core.character.kinematics import forward_kinematics
 from core.character.mujoco_pose import pose_to_qpos, velocities_to_qvel
+from core.errors import ConfigError
 from core.geom import quat
 from core.motion.feature_inverse import windows_to_poses
 from core.sim.state_init import InitStates
@@ -133,6 +134,8 @@ class GSIBuffer:
         self.eps_fn = eps_fn if eps_fn is not None else prior.eps_fn()
         self.size, self.refresh_count = int(size), int(refresh_count)
         self.sampler, self.steps, self.batch = sampler, int(steps), int(batch)
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ConfigError(f"the GSI seed must be an integer >= 0, got {seed!r}")
         self.seed = int(seed)
         self.states: InitStates | None = None
         self._next = 0
