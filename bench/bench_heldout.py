@@ -119,7 +119,7 @@ def _summary(rows: list[dict]) -> str:
         out.append(f"- {r['variant']}: long_walk3 loss {base['held']['long_walk3_loss']:.3f} -> "
                    f"{r['held']['long_walk3_loss']:.3f}; frozen frames held out {base['held'][frozen]:.3f} -> "
                    f"{r['held'][frozen]:.3f}, on long_walk1 {base['seen'][frozen]:.3f} -> {r['seen'][frozen]:.3f}")
-    return ("Each dataset against base (a lower unseen-clip loss: the prior fits the unseen clip's real windows "
+    return ("Each variant against base (a lower unseen-clip loss: the prior fits the unseen clip's real windows "
             "more closely):\n\n"
             + "\n".join(out) + "\n\n")
 
@@ -189,7 +189,8 @@ def main() -> None:
                        + [f"{k}, seen" for k in paired_kinds]) + "\n\n")
             + _summary(rows)
             + "The frozen-frames column is the one to read across the rows: whether the perturbation the "
-            "held-out prior misses is one that more data or augmentation would teach it.")
+            "held-out prior misses is one that more data, augmentation or another normalizer floor would "
+            "teach it.")
     by_run: dict[str, list[str]] = {}
     for r in rows:
         by_run.setdefault(f"`{r['command']}` on {r['date']}" if "command" in r else "an earlier run", []).append(r["variant"])
