@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,6 +64,10 @@ def test_smp_training_end_to_end_and_resume(tmp_path, tiny_prior):
         assert 0 < r["reward_prior_mean"] <= 1 and r["samples"] == r["iteration"] * 128
     assert [e["event"] for e in run.events()][0] == "started" and run.status() == "finished"
     assert run.read_spec()["config"]["prior_weight"] == 0.5
+    code = run.read_spec()["code"]  # the commit it trained with, beside the seed that decides it
+    assert set(code) == {"commit", "dirty"} and run.events()[0]["code"] == code
+    if (Path(__file__).resolve().parent.parent / ".git").exists():  # a checkout, not an unpacked copy
+        assert re.fullmatch(r"[0-9a-f]{40}", code["commit"]) and isinstance(code["dirty"], bool), code
     header, st, _, _ = load_checkpoint(run.latest_checkpoint())
     assert header["iteration"] == 2 and header["reward_state"]["inner"]["count"] == 2 * 128
     net, _ = load_policy(run.latest_checkpoint())

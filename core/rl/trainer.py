@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from core.code_version import code_version
 from core.errors import DataError, MismatchError, SMPError
 from core.jobs.run_dir import RunDir
 from core.rl import checkpoint as ckpt
@@ -341,10 +342,11 @@ class Trainer:
         else:
             for f in (self.run.metrics_file,):
                 f.unlink(missing_ok=True)
+        code = code_version()  # a seed decides a run together with the code: each start records which
         self.run.write_spec({"config": cfg.to_dict(), "obs_size": self.env.obs_size,
                              "act_size": self.env.num_actions, "recipe_hash": self.recipe_hash,
-                             "torch": torch.__version__})
-        self.run.event("started", iteration=self.iteration, target=cfg.iterations)
+                             "torch": torch.__version__, "code": code})
+        self.run.event("started", iteration=self.iteration, target=cfg.iterations, code=code)
         obs, _ = self.env.reset()  # fresh envs; a resumed run continues the env RNG it saved
         row, stopped = None, False
         try:
