@@ -88,6 +88,25 @@ def test_smp_training_end_to_end_and_resume(tmp_path, tiny_prior):
         train(dataclasses.replace(cfg, iterations=5, num_envs=4))
 
 
+def test_a_resumed_run_continues_the_reward_noise(tmp_path, tiny_prior):
+    """The SDS noise stream is checkpointed: a resumed run goes on drawing where it stopped, not
+    the first iterations' noise again."""
+    from core.rl.trainer import Trainer
+
+    cfg = _cfg(tmp_path / "run", prior=tiny_prior)
+    first = Trainer(cfg)
+    first.run_loop(None)
+    saved = first.reward_model.inner.generator.get_state()
+    fresh, again = Trainer(cfg), Trainer(cfg)
+    try:
+        assert not torch.equal(saved, fresh.reward_model.inner.generator.get_state())
+        again.resume(RunDir(cfg.out).latest_checkpoint())
+        assert torch.equal(again.reward_model.inner.generator.get_state(), saved)
+    finally:
+        for tr in (fresh, again):
+            tr._close()
+
+
 def test_overlapped_reward_scores_every_window_in_rollout_order(tmp_path, tiny_prior):
     """With overlap_reward the denoiser runs on slices of the rollout during the simulation; the
     concatenated losses must line up with the flattened windows. A stand-in loss that encodes

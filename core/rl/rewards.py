@@ -191,14 +191,18 @@ class SMPRewardModel:
         return {}
 
     def state(self):
+        # The SDS noise stream too: without it a resumed run would draw its first iterations' noise again.
+        noise = {"smp.noise_rng": self.inner.generator.get_state()} if self.inner.generator is not None else {}
         return {"inner": self.inner.state_dict(), "single_mu": self.mu.tolist(),
-                "single_count": self.count.tolist(), "rng": self.rng.bit_generator.state}, {}
+                "single_count": self.count.tolist(), "rng": self.rng.bit_generator.state}, noise
 
     def load_state(self, meta, tensors):
         self.inner.load_state_dict(meta["inner"])
         self.mu = np.asarray(meta["single_mu"], dtype=float)
         self.count = np.asarray(meta["single_count"], dtype=float)
         self.rng.bit_generator.state = meta["rng"]
+        if "smp.noise_rng" in tensors and self.inner.generator is not None:  # checkpoints before it restart the stream
+            self.inner.generator.set_state(tensors["smp.noise_rng"])
 
 
 def smp_eps_fn(cfg, prior, env):
