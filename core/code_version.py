@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import subprocess
+from pathlib import Path
 
 from core.paths import PROJECT_ROOT
 
@@ -23,6 +24,9 @@ def _git(*args: str) -> str | None:
 def code_version() -> dict:
     """``{"commit": sha or None, "dirty": bool or None}``; None where the project is not a git
     checkout (an installed copy) or git is missing. Read once per process."""
+    top = _git("rev-parse", "--show-toplevel")
+    if top is None or Path(top).resolve() != PROJECT_ROOT.resolve():  # none, or a repository around a copy
+        return {"commit": None, "dirty": None}
     commit = _git("rev-parse", "HEAD")
     if commit is None:
         return {"commit": None, "dirty": None}

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+from collections import Counter
 from datetime import date
 from pathlib import Path
 
@@ -211,20 +212,25 @@ def _metric_key(name: str) -> str:
 
 
 def seeds_section(recs: dict) -> str:
-    """The seeds of each experiment side by side at the largest iteration all of them were evaluated
-    at: each seed's value and fall rate, their mean and range. Empty when no run has other seeds."""
+    """The seeds of each experiment side by side at the iteration the most of them were evaluated at:
+    each seed's value and fall rate, their mean and range. Empty when no run has other seeds."""
     rows = []
     for base, names in seed_groups(recs).items():
         key = _metric_key(base)
         by_iter = [{e["iteration"]: e for e in recs[n]["evals"] if e.get(key) is not None} for n in names]
-        common = set.intersection(*(set(d) for d in by_iter)) if by_iter else set()
-        it = max(common) if common else max((i for d in by_iter for i in d), default=None)
+        # The iteration the most seeds were evaluated at (the larger on a tie): a seed still training
+        # must not pull the comparison down to the one run evaluated furthest.
+        reached = Counter(i for d in by_iter for i in d)
+        it = max(reached, key=lambda i: (reached[i], i)) if reached else None
         cells, values = [], []
         for n, d in zip(names, by_iter):
             seed = recs[n]["config"].get("seed", "?")
             e = d.get(it)
             if e is None:
-                cells.append(f"seed {seed}: not evaluated at {it} yet ({recs[n]['iterations']} it trained)")
+                target, done = recs[n]["config"].get("iterations"), recs[n]["iterations"]
+                why = (f"trains to {target} only" if isinstance(target, int) and target < it else
+                       f"{done} it trained so far" if done < it else "that checkpoint not evaluated")
+                cells.append(f"seed {seed}: not evaluated at {it} ({why})")
                 continue
             values.append(e[key])
             falls = e.get("fall_rate")
@@ -238,7 +244,7 @@ def seeds_section(recs: dict) -> str:
     return "\n".join([
         "## Seeds", "",
         "Experiments trained again under other seeds (`scripts/long_runs.sh` chains `speed_seeds_*`, folders "
-        "`NAME_seedS`), at the largest iteration every seed was evaluated at: one run per arm does not rank two "
+        "`NAME_seedS`), at the iteration the most seeds were evaluated at (the larger on a tie): one run per arm does not rank two "
         "settings, the spread across seeds says how far apart they must be. A seed decides a run (the same "
         "config trains the same policy) since 2026-12-13; runs started before then, some seed-0 runs among "
         "them, drew their initial weights unseeded.", "",

@@ -50,14 +50,36 @@ def test_spec_validation():
         JobSpec(w_prior=-1)
     with pytest.raises(ConfigError, match="unknown job field"):
         JobSpec.from_dict({"tsak": "x"})
-    # extra is applied last: a seed there would make every job of a sweep one seed.
-    with pytest.raises(ConfigError, match=r"job extra sets \['iterations', 'seed'\].*iterations, seed"):
-        JobSpec(extra={"seed": 7, "iterations": 3, "ppo": {}})
-    with pytest.raises(ConfigError, match="job seed must be an integer >= 0"):
-        JobSpec(seed=-1)
     with pytest.raises(ConfigError, match="job extra must be a table"):
         JobSpec(extra=["seed"])
-    assert JobSpec(extra={"reward": "amp", "ppo": {"actor_lr": 1e-4}}).extra["reward"] == "amp"
+
+
+def test_jobs_submitted_now_may_not_override_their_own_fields(tmp_path):
+    """extra is applied last: a seed there made every job of a sweep one seed. Refused when a job is
+    queued; a queue file holding such a job from before still loads."""
+    from core.jobs.worker import trainer_config
+
+    q = JobQueue(tmp_path / "q.json")
+    with pytest.raises(ConfigError, match=r"job extra sets \['iterations', 'seed'\].*iterations, seed"):
+        q.add(JobSpec(extra={"seed": 7, "iterations": 3, "ppo": {}}))
+    with pytest.raises(ConfigError, match="job extra sets \\['seed'\\]"):
+        q.add_sweep(JobSpec(extra={"seed": 7}), [], [0, 1])
+    with pytest.raises(ConfigError, match="job seed must be an integer >= 0"):
+        q.add(JobSpec(seed=-1))
+    assert q.jobs == []
+    old = q.add(JobSpec(seed=3)).to_dict()
+    old["spec"]["extra"] = {"seed": 9}
+    doc = json.loads((tmp_path / "q.json").read_text())
+    doc["jobs"] = [old]
+    (tmp_path / "q.json").write_text(json.dumps(doc))
+    assert JobQueue(tmp_path / "q.json").jobs[0].spec.extra == {"seed": 9}
+    # AMP through extra: the reward extra names, weighted by the job's w_prior.
+    amp = trainer_config(JobSpec(w_prior=0.5, extra={"reward": "amp", "motion_dataset": "d.toml"}), tmp_path / "r")
+    assert amp["reward"] == "amp" and amp["prior_weight"] == 0.5
+    assert trainer_config(JobSpec(w_prior=0.0, extra={"reward": "amp"}), tmp_path / "r")["reward"] == "none"
+    smp = trainer_config(JobSpec(prior="p.safetensors"), tmp_path / "r")
+    assert smp["reward"] == "smp" and smp["prior_weight"] == 0.5
+    assert trainer_config(JobSpec(), tmp_path / "r")["reward"] == "none"
 
 
 def test_sweep_persistence_and_order(tmp_path):

@@ -98,29 +98,35 @@ def test_history_counts_an_unchanged_evaluation_once():
     assert row.endswith("| 1500: 0.224 m, 81% (x2); 1600: 0.200 m, 81%; 1500: 0.224 m, 81% |"), row
 
 
-def test_seeds_sit_side_by_side_at_the_budget_all_reached():
-    """A run and its NAME_seedS reruns: compared at the largest iteration every seed was evaluated at;
-    a seed not evaluated there yet says so and stays out of the mean."""
+def test_seeds_sit_side_by_side_at_the_budget_most_reached():
+    """A run and its NAME_seedS reruns: compared at the iteration the most seeds were evaluated at; a
+    seed not evaluated there says why and stays out of the mean, and one still training does not pull
+    the comparison to the single run evaluated furthest."""
     mr = _make_results()
 
-    def rec(seed, *evals, iterations=3660):
-        return {"config": {"seed": seed}, "iterations": iterations,
+    def rec(seed, *evals, iterations=3660, target=3660):
+        return {"config": {"seed": seed, "iterations": target}, "iterations": iterations,
                 "evals": [{"iteration": i, "normalized_task_return": v, "fall_rate": 0.5} for i, v in evals]}
 
-    recs = {"target_speed_task08_cpu": rec(0, (3660, 0.2), (6000, 0.3)),
+    recs = {"target_speed_task08_cpu": rec(0, (3660, 0.2), (6000, 0.3), iterations=6000, target=6000),
             "target_speed_task08_cpu_seed1": rec(1, (2540, 0.05), (3660, 0.1)),
             "target_speed_task08_cpu_seed2": rec(2, (3660, 0.15)),
-            "target_speed_no_prior_cpu": rec(0, (3660, 0.02)),
+            "target_speed_task08_cpu_seed3": rec(3, iterations=500),
+            "target_speed_no_prior_cpu": rec(0, (3660, 0.02), (6000, 0.07), iterations=6000, target=6000),
             "target_speed_no_prior_cpu_seed1": rec(1, iterations=1200),
+            "target_speed_no_prior_cpu_seed2": rec(2, (2540, 0.01), iterations=2540, target=2540),
             "imitation_walk_cpu": rec(0, (1500, 0.03))}
     assert mr.seed_groups(recs) == {
-        "target_speed_no_prior_cpu": ["target_speed_no_prior_cpu", "target_speed_no_prior_cpu_seed1"],
+        "target_speed_no_prior_cpu": ["target_speed_no_prior_cpu", "target_speed_no_prior_cpu_seed1",
+                                      "target_speed_no_prior_cpu_seed2"],
         "target_speed_task08_cpu": ["target_speed_task08_cpu", "target_speed_task08_cpu_seed1",
-                                    "target_speed_task08_cpu_seed2"]}
+                                    "target_speed_task08_cpu_seed2", "target_speed_task08_cpu_seed3"]}
     lines = mr.seeds_section(recs).splitlines()
     smp = next(line for line in lines if "`target_speed_task08_cpu`" in line)
-    assert "| 3660 | seed 0: 0.200, 50% falls; seed 1: 0.100, 50% falls; seed 2: 0.150, 50% falls | 3 |" in smp
+    assert ("| 3660 | seed 0: 0.200, 50% falls; seed 1: 0.100, 50% falls; seed 2: 0.150, 50% falls; "
+            "seed 3: not evaluated at 3660 (500 it trained so far) | 3 |") in smp, smp
     assert smp.endswith("| 0.150 (0.100 to 0.200) |"), smp
-    none = next(line for line in lines if "`target_speed_no_prior_cpu`" in line)
-    assert "seed 1: not evaluated at 3660 yet (1200 it trained)" in none and none.endswith("| 1 | — |"), none
+    none = next(line for line in lines if "`target_speed_no_prior_cpu`" in line)  # 6000 and 3660 tie: the later
+    assert ("| 6000 | seed 0: 0.070, 50% falls; seed 1: not evaluated at 6000 (trains to 3660 only); "
+            "seed 2: not evaluated at 6000 (trains to 2540 only) | 1 | — |") in none, none
     assert mr.seeds_section({"imitation_walk_cpu": recs["imitation_walk_cpu"]}) == ""

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from core.errors import ConfigError, MismatchError
+from core.errors import ConfigError, DataError, MismatchError
 from core.jobs.run_dir import RunDir
 from core.rl import ppo as P
 from core.rl.checkpoint import load_checkpoint, load_policy
@@ -105,6 +105,18 @@ def test_a_resumed_run_continues_the_reward_noise(tmp_path, tiny_prior):
     finally:
         for tr in (fresh, again):
             tr._close()
+    # A damaged noise state is refused naming the checkpoint, not with a traceback from torch.
+    from core.rl.checkpoint import save_checkpoint
+
+    latest = RunDir(cfg.out).latest_checkpoint()
+    header, st, rng, tensors = load_checkpoint(latest)
+    save_checkpoint(latest, st, header, rng, {**tensors, "smp.noise_rng": torch.zeros(3, dtype=torch.uint8)})
+    broken = Trainer(cfg)
+    try:
+        with pytest.raises(DataError, match=f"{latest.name}.*noise_rng is not a generator state"):
+            broken.resume(latest)
+    finally:
+        broken._close()
 
 
 def test_overlapped_reward_scores_every_window_in_rollout_order(tmp_path, tiny_prior):

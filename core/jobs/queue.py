@@ -86,18 +86,12 @@ class JobSpec:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"job {k} must be a positive integer, got {v!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ConfigError(f"job seed must be an integer >= 0, got {self.seed!r}")
         for k in ("w_prior", "w_task"):
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
         if not isinstance(self.extra, dict):
             raise ConfigError(f"job extra must be a table of trainer config keys, got {self.extra!r}")
-        owned = sorted(set(self.extra) & set(OWN_TRAINER_KEYS))
-        if owned:  # applied last, they would quietly override the job (a sweep's seeds, its styles)
-            raise ConfigError(f"job extra sets {owned}, which the job's own fields set "
-                              f"({', '.join(OWN_TRAINER_KEYS[k] for k in owned)}); set those instead")
         if ":" not in self.entry:
             raise ConfigError(f"job entry must be 'module:function', got {self.entry!r}")
         if self.runner not in RUNNERS:
@@ -106,6 +100,16 @@ class JobSpec:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
+
+    def check_submittable(self) -> None:
+        """Rules for a job being queued now. Not applied when a queue file is read, so jobs a file
+        already holds (finished ones included) load as they were accepted."""
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"job seed must be an integer >= 0, got {self.seed!r}")
+        owned = sorted(set(self.extra) & set(OWN_TRAINER_KEYS))
+        if owned:  # applied last, they would quietly override the job (a sweep's seeds, its styles)
+            raise ConfigError(f"job extra sets {owned}, which the job's own fields set "
+                              f"({', '.join(OWN_TRAINER_KEYS[k] for k in owned)}); set those instead")
 
     @property
     def cpus_needed(self) -> float:
@@ -244,6 +248,7 @@ class JobQueue:
 
     # --- edits --------------------------------------------------------------------------
     def add(self, spec: JobSpec, sweep: str = "") -> Job:
+        spec.check_submittable()
         job = Job(id=uuid.uuid4().hex[:10], spec=spec, sweep=sweep)
         with self._change(job.id, f"add job {job.name}"):
             self.jobs.append(job)
@@ -256,6 +261,8 @@ class JobQueue:
         tag = uuid.uuid4().hex[:6]
         jobs = [Job(id=uuid.uuid4().hex[:10], spec=replace(base, style=st, seed=int(sd)), sweep=tag)
                 for st in styles for sd in seeds]
+        for job in jobs:
+            job.spec.check_submittable()
         with self._change(None, f"add a sweep of {len(jobs)} jobs"):
             self.jobs.extend(jobs)
         return jobs
@@ -334,9 +341,13 @@ class JobQueue:
             raise DataError(self.path, f"cannot read the queue file ({exc}); move it away to start empty") from None
         if not isinstance(doc, dict) or doc.get("format") != FORMAT:
             raise DataError(self.path, f"not a queue file (format must be {FORMAT!r})")
-        try:
-            self.jobs = [Job.from_dict(d) for d in doc.get("jobs", [])]
-        except (ConfigError, TypeError, KeyError) as exc:
-            raise DataError(self.path, f"bad job entry: {exc}") from None
+        self.jobs = []
+        for i, d in enumerate(doc.get("jobs", [])):
+            try:
+                self.jobs.append(Job.from_dict(d))
+            except (ConfigError, TypeError, KeyError, AttributeError) as exc:
+                which = d.get("id") if isinstance(d, dict) else None
+                raise DataError(self.path, f"bad job entry {i + 1}" + (f" (id {which})" if which else "")
+                                + f": {exc}") from None
         self.max_concurrent = max(1, int(doc.get("max_concurrent", 1)))
         self.running_allowed = bool(doc.get("running_allowed", True))

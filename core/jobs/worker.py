@@ -46,13 +46,15 @@ def should_continue(*_args, **_kwargs) -> bool:
 
 def trainer_config(spec: JobSpec, run_dir: Path) -> dict:
     """The trainer config keys (``core.rl.config.TrainerConfig``) of a job; ``extra`` overrides the rest."""
-    has_prior = bool(spec.recipe or spec.prior) and spec.w_prior > 0
-    cfg = {"out": str(run_dir), "name": spec.label(), "task": spec.task, "reward": "smp" if has_prior else "none",
+    # The prior's reward: SMP from the job's recipe or prior, or another one extra names (e.g. AMP).
+    reward = spec.extra.get("reward") or ("smp" if spec.recipe or spec.prior else "none")
+    has_prior = reward != "none" and spec.w_prior > 0
+    cfg = {"out": str(run_dir), "name": spec.label(), "task": spec.task, "reward": reward if has_prior else "none",
            "prior": spec.prior, "recipe": spec.recipe, "style": spec.style,
            "prior_weight": float(spec.w_prior) if has_prior else 0.0, "task_weight": float(spec.w_task),
            "num_envs": spec.num_envs, "iterations": spec.iterations, "seed": spec.seed,
            "torch_threads": spec.torch_threads, "threads": 2}
-    cfg.update(spec.extra)
+    cfg.update({k: v for k, v in spec.extra.items() if k != "reward"})  # the reward is decided above
     return cfg
 
 

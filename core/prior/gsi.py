@@ -156,9 +156,9 @@ class GSIBuffer:
         out = []
         for i in range(0, n, self.batch):
             k = min(self.batch, n - i)
-            # (seed, first index) mixed: with seed + index, seeds 0 and 256 would share batches
-            g = torch.Generator().manual_seed(int(np.random.SeedSequence([self.seed, self.generated + i])
-                                                  .generate_state(1, np.uint64)[0]) >> 1)
+            # The seed's stream, keyed by the batch's first index: with seed + index, seeds 0 and 256 shared batches
+            key = np.random.SeedSequence(self.seed, spawn_key=(self.generated + i,))
+            g = torch.Generator().manual_seed(int(key.generate_state(1, np.uint64)[0]) >> 1)
             shape = (k, self.prior.window, self.prior.channels)
             if self.sampler == "ddpm":
                 x = ddpm_sample(self.eps_fn, self.prior.schedule, shape, generator=g)

@@ -202,7 +202,10 @@ class SMPRewardModel:
         self.count = np.asarray(meta["single_count"], dtype=float)
         self.rng.bit_generator.state = meta["rng"]
         if "smp.noise_rng" in tensors and self.inner.generator is not None:  # checkpoints before it restart the stream
-            self.inner.generator.set_state(tensors["smp.noise_rng"])
+            try:
+                self.inner.generator.set_state(tensors["smp.noise_rng"])
+            except (RuntimeError, TypeError) as exc:
+                raise ValueError(f"reward.smp.noise_rng is not a generator state ({exc})") from None
 
 
 def smp_eps_fn(cfg, prior, env):

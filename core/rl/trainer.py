@@ -186,7 +186,10 @@ class Trainer:
                                 f"use another 'out' folder to start a new run, or restore those settings to resume")
         self.ppo.load_state(st)
         self.gen.set_state(rng)
-        self.reward_model.load_state(header["reward_state"], tensors)
+        try:
+            self.reward_model.load_state(header["reward_state"], tensors)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise DataError(path, f"the checkpoint's reward state does not load ({type(exc).__name__}: {exc})") from None
         self.env._rng.bit_generator.state = header["env_rng"]
         self.iteration, self.samples = int(header["iteration"]), int(header["samples"])
         self.best_score = float(header["best_score"]) if header.get("best_score") is not None else -np.inf
