@@ -216,6 +216,33 @@ def test_a_seed_decides_the_buffer_and_nearby_seeds_share_no_states():
     assert shared == 0, shared
 
 
+def test_a_buffer_is_rebuilt_from_its_position():
+    """What a resumed run's buffer holds: the same states in the same slots as the buffer it
+    continues, after refreshes that wrapped around it and batches that split its fills."""
+    from core.prior.gsi import GSIBuffer
+
+    prior = _untrained_prior()
+    env = _env(4)
+    try:
+        def buffer(seed=2):
+            return GSIBuffer(prior, env.spec, env.model, size=10, refresh_count=4, batch=3, steps=2,
+                             sampler="ddim", seed=seed)
+
+        ran = buffer()
+        for refreshes in range(5):
+            again = buffer()
+            again.restore(ran.position())
+            assert again.position() == ran.position()
+            for name in ("qpos", "qvel", "hist_pos", "hist_rot", "hist_vel", "hist_ang"):
+                np.testing.assert_array_equal(getattr(again.states, name), getattr(ran.states, name), name)
+            ran.refresh()
+        assert not np.array_equal(buffer().states.qpos, ran.states.qpos)  # it did move on
+        with pytest.raises(ValueError, match="does not fit a buffer of 10 refreshed by 4"):
+            buffer().restore({"generated": 13, "next": 0})
+    finally:
+        env.close()
+
+
 def test_gsi_buffer_refreshes_during_training(walk_prior, tmp_path):
     """Reference: 4096 states, 1024 (a quarter) regenerated every 50 iterations; ours: gsi_size and gsi_every."""
     from core.rl.config import TrainerConfig

@@ -88,6 +88,31 @@ def test_smp_training_end_to_end_and_resume(tmp_path, tiny_prior):
         train(dataclasses.replace(cfg, iterations=5, num_envs=4))
 
 
+@pytest.mark.parametrize("kind", ["smp_gsi", "amp", "dodgeball"])
+def test_a_resumed_run_goes_on_exactly_as_one_never_stopped(tmp_path, tiny_prior, kind):
+    """Stopped after 2 iterations and rerun to 5, a run matches one trained to 5 at once, number for
+    number: its checkpoint holds where the envs, their unfinished episodes and the GSI buffer were."""
+    ds = tmp_path / "walk.toml"
+    ds.write_text('name = "walk"\n[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\n')
+    kw = {"smp_gsi": dict(prior=tiny_prior, state_init="gsi", gsi_size=16, gsi_every=1),  # refreshed every iteration
+          "amp": dict(reward="amp", motion_dataset=str(ds)),
+          "dodgeball": dict(reward="none", task="dodgeball")}[kind]  # a ball in the scene, thrown on timers
+
+    def rows(out):
+        return [{k: v for k, v in r.items() if not (k == "sps" or k.startswith("time_"))}
+                for r in RunDir(out).metrics()]
+
+    straight = _cfg(tmp_path / "straight", iterations=5, **kw)
+    train(straight)
+    stopped = _cfg(tmp_path / "stopped", iterations=2, **kw)
+    train(stopped)
+    train(dataclasses.replace(stopped, iterations=5))
+    assert rows(stopped.out) == rows(straight.out)
+    a, _ = load_policy(RunDir(straight.out).latest_checkpoint())
+    b, _ = load_policy(RunDir(stopped.out).latest_checkpoint())
+    assert all(torch.equal(a.state_dict()[k], b.state_dict()[k]) for k in a.state_dict())
+
+
 def test_a_resumed_run_continues_the_reward_noise(tmp_path, tiny_prior):
     """The SDS noise stream is checkpointed: a resumed run goes on drawing where it stopped, not
     the first iterations' noise again."""

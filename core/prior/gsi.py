@@ -182,6 +182,35 @@ class GSIBuffer:
         """Overwrite the oldest ``refresh_count`` states with new samples."""
         self._fill(min(self.refresh_count, self.size))
 
+    def position(self) -> dict:
+        """How far the buffer has come (JSON-able): ``restore`` rebuilds it from this and the seed."""
+        return {"generated": int(self.generated), "next": int(self._next)}
+
+    def restore(self, position: dict) -> None:
+        """The buffer as it was at ``position``: each state sits in slot (its index mod size), so the
+        last ``size`` generated states are the buffer; the fills that made them are sampled again,
+        whole, as they were first (a batch's noise depends on its first index only)."""
+        size, rc = self.size, min(self.refresh_count, self.size)
+        try:
+            generated, nxt = int(position["generated"]), int(position["next"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"bad GSI position {position!r} ({exc})") from None
+        refreshes, rest = divmod(generated - size, rc)
+        if generated < size or rest or nxt != (refreshes * rc) % size:
+            raise ValueError(f"GSI position {position} does not fit a buffer of {size} refreshed by {rc}")
+        fills = [(0, size)] + [(size + j * rc, rc) for j in range(refreshes)]
+        states = self.states
+        for start, n in fills:
+            if start + n <= generated - size:
+                continue  # overwritten since
+            self.generated = start
+            new = self._generate(n)
+            keep = np.arange(start, start + n) >= generated - size
+            slots = np.arange(start, start + n)[keep] % size
+            for name in ("qpos", "qvel", "hist_pos", "hist_rot", "hist_vel", "hist_ang"):
+                getattr(states, name)[slots] = getattr(new, name)[keep]
+        self.generated, self._next = generated, nxt
+
     def __call__(self, ids, rng: np.random.Generator) -> InitStates:
         pick = rng.integers(0, len(self.states), size=len(ids))
         return self.states.take(pick)

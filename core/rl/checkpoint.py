@@ -2,7 +2,9 @@
 
 Tensors: ``net.*`` (actor, critic, observation normalizer, log-std), ``actor_opt.<i>.<key>``
 and ``critic_opt.<i>.<key>`` (optimizer moments), ``rng.torch`` (the sampling generator) and
-``reward.*`` (the reward model's tensors, if any). The header holds ``format`` =
+``reward.*`` (the reward model's tensors, if any) and ``rollout.*`` (where the envs were: their
+simulator states, feature histories, goals and partial episode sums, so that a resumed run goes on
+exactly). The header holds ``format`` =
 "smp-policy", the iteration, sample count, resolved trainer config, optimizer param groups,
 the reward model's JSON state (SMP running means), numpy RNG states, the recipe and its
 content hash, and the best score so far. Files are written atomically (``core.files``).
@@ -42,7 +44,8 @@ def _optim_state(prefix: str, groups: list, tensors: dict[str, torch.Tensor]) ->
 
 
 def save_checkpoint(path: str | Path, ppo_state: dict, header: dict, rng_torch: torch.Tensor,
-                    reward_tensors: dict[str, torch.Tensor] | None = None) -> Path:
+                    reward_tensors: dict[str, torch.Tensor] | None = None,
+                    rollout_tensors: dict[str, torch.Tensor] | None = None) -> Path:
     """Write ``ppo_state`` (``PPO.state()``) and ``header`` (JSON-able) to ``path`` atomically."""
     tensors: dict[str, torch.Tensor] = {}
     for k, v in ppo_state["net"].items():
@@ -53,6 +56,8 @@ def save_checkpoint(path: str | Path, ppo_state: dict, header: dict, rng_torch: 
     tensors["rng.torch"] = rng_torch.detach().cpu().clone().contiguous()
     for k, v in (reward_tensors or {}).items():
         tensors[f"reward.{k}"] = v.detach().cpu().clone().contiguous()
+    for k, v in (rollout_tensors or {}).items():
+        tensors[f"rollout.{k}"] = v.detach().cpu().clone().contiguous()
     meta = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "header": json.dumps(head)}
     atomic_write_bytes(path, st_save(tensors, metadata=meta))
     return Path(path)
@@ -108,3 +113,9 @@ def load_policy(path: str | Path):
         net = ActorCritic(obs_size, act_size, ppo_cfg)
     net.load_state_dict(st["net"])
     return net.eval(), header
+
+
+def load_rollout_state(path: str | Path) -> dict[str, torch.Tensor]:
+    """The ``rollout.*`` tensors of a training checkpoint (empty for checkpoints written before them)."""
+    tensors, _ = read_safetensors(Path(path), "policy checkpoint")
+    return {k[8:]: v for k, v in tensors.items() if k.startswith("rollout.")}

@@ -110,6 +110,7 @@ class Trainer:
         torch.set_num_threads(cfg.torch_threads)
         self.run = RunDir(cfg.out)
         self.env = build_env(cfg)
+        self.gsi = None
         # Fresh networks (the policy, the value, an AMP discriminator) draw their first weights from
         # torch's global generator. Seeding it here makes the run's seed decide them, not whatever the
         # process did before; the caller's generator state is restored afterwards.
@@ -129,6 +130,7 @@ class Trainer:
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.iteration = 0
         self.samples = 0
+        self.resumed_obs: np.ndarray | None = None
         self.best_score = -np.inf
         self.nonfinite_updates = 0
         self.consecutive_bad = 0
@@ -156,7 +158,34 @@ class Trainer:
                 "obs_size": self.env.obs_size, "act_size": self.env.num_actions, "task": self.cfg.task,
                 "reward_state": meta, "env_rng": self.env._rng.bit_generator.state,
                 "recipe": self.recipe, "recipe_hash": self.recipe_hash, "best_score": self.best_score,
-                "nonfinite_updates": self.nonfinite_updates, "saved_at": time.time()}
+                "nonfinite_updates": self.nonfinite_updates, "saved_at": time.time(),
+                "gsi": self.gsi.position() if self.gsi is not None else None}
+
+    def rollout_state(self) -> dict[str, torch.Tensor]:
+        """Where the envs and their unfinished episodes are, for the checkpoint: a resumed run steps
+        on from here instead of starting fresh episodes."""
+        arrays = {f"env.{k}": v for k, v in self.env.snapshot().items()}
+        arrays |= {"tracker.ret": self.tracker.ret, "tracker.task": self.tracker.task, "tracker.len": self.tracker.len}
+        return {k: torch.from_numpy(np.array(v)) for k, v in arrays.items()}  # a copy; 0-d stays 0-d
+
+    def _restore_rollout(self, path, header: dict) -> np.ndarray | None:
+        """The envs, episode sums and GSI buffer as the checkpoint left them, and the observations
+        to go on from; None for a checkpoint written before rollout states were saved."""
+        snap = {k: v.numpy() for k, v in ckpt.load_rollout_state(path).items()}
+        if not snap:
+            return None
+        try:
+            if self.gsi is not None and header.get("gsi"):
+                self.gsi.restore(header["gsi"])
+            obs = self.env.restore({k[4:]: v for k, v in snap.items() if k.startswith("env.")})
+            for k in ("ret", "task", "len"):
+                a = snap[f"tracker.{k}"]
+                if a.shape != getattr(self.tracker, k).shape:
+                    raise ValueError(f"tracker.{k} has shape {a.shape}, expected {getattr(self.tracker, k).shape}")
+                setattr(self.tracker, k, a.copy())
+        except (KeyError, ValueError, TypeError) as exc:
+            raise DataError(path, f"the checkpoint's rollout state does not fit this run ({type(exc).__name__}: {exc})") from None
+        return obs
 
     def save(self, score: float | None) -> None:
         if not all(torch.isfinite(v).all() for v in self.ppo.net.state_dict().values() if v.is_floating_point()):
@@ -167,9 +196,11 @@ class Trainer:
         if is_best:
             self.best_score = float(score)
         path = self.run.checkpoint_path(self.iteration)
-        ckpt.save_checkpoint(path, self.ppo.state(), self.header(), self.gen.get_state(), tensors)
+        rollout = self.rollout_state()
+        ckpt.save_checkpoint(path, self.ppo.state(), self.header(), self.gen.get_state(), tensors, rollout)
         if is_best:
-            ckpt.save_checkpoint(self.run.best_path, self.ppo.state(), self.header(), self.gen.get_state(), tensors)
+            ckpt.save_checkpoint(self.run.best_path, self.ppo.state(), self.header(), self.gen.get_state(), tensors,
+                                 rollout)
         self.run.prune_checkpoints(self.cfg.keep_checkpoints)
         self.run.event("checkpoint_written", iteration=self.iteration, path=str(path), best=is_best)
 
@@ -194,6 +225,7 @@ class Trainer:
         self.iteration, self.samples = int(header["iteration"]), int(header["samples"])
         self.best_score = float(header["best_score"]) if header.get("best_score") is not None else -np.inf
         self.nonfinite_updates = int(header.get("nonfinite_updates", 0))
+        self.resumed_obs = self._restore_rollout(path, header)
         self.run.truncate_metrics(self.iteration)
         self.run.event("resumed", iteration=self.iteration, checkpoint=str(path))
 
@@ -350,7 +382,9 @@ class Trainer:
                              "act_size": self.env.num_actions, "recipe_hash": self.recipe_hash,
                              "torch": torch.__version__, "code": code})
         self.run.event("started", iteration=self.iteration, target=cfg.iterations, code=code)
-        obs, _ = self.env.reset()  # fresh envs; a resumed run continues the env RNG it saved
+        # A resumed run steps on from where its envs were; one from an older checkpoint starts fresh
+        # episodes (continuing the env RNG it saved).
+        obs = self.resumed_obs if self.resumed_obs is not None else self.env.reset()[0]
         row, stopped = None, False
         try:
             while self.iteration < cfg.iterations:

@@ -48,6 +48,20 @@ class FeatureHistory:
         self._vec_cols = slice(self._cols["key_pos"].start, layout.per_frame)
         self.num_features = layout.per_frame
 
+    _BUFFERS = ("_root_pos", "_root_rot", "_joint_tn", "_vecs")
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The ring buffers and the oldest frame's slot (``restore`` puts them back)."""
+        return {"t": np.asarray(self._t, dtype=np.int64), **{k[1:]: getattr(self, k).copy() for k in self._BUFFERS}}
+
+    def restore(self, snap: dict[str, np.ndarray]) -> None:
+        for k in self._BUFFERS:
+            a = np.asarray(snap[k[1:]], dtype=np.float64)
+            if a.shape != getattr(self, k).shape:
+                raise ValueError(f"history {k[1:]} has shape {a.shape}, this env's is {getattr(self, k).shape}")
+            setattr(self, k, a.copy())
+        self._t = int(snap["t"])
+
     def _window(self, a: np.ndarray) -> np.ndarray:
         """The last W frames of a ring, oldest first (a view)."""
         return a[:, self._t:self._t + self.window]

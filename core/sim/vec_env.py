@@ -275,6 +275,45 @@ class VecEnv:
         out[:, self.char_obs_size:] = goal
         return out
 
+    # --- checkpointing -----------------------------------------------------------------
+    _FRAME_ARRAYS = ("body_pos", "body_rot", "root_vel", "root_ang", "dof_vel", "floor_contact", "prev_root_pos", "step")
+    _FRAME_DICTS = ("obj_pos", "obj_rot", "obj_vel", "hits")
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Where every env is: simulator states, step counts, the current frame, the feature
+        histories and the task's goals (the RNG's state is ``_rng.bit_generator.state``).
+        ``restore`` on an env built with the same settings continues exactly from here."""
+        f = self._frame
+        out = {"states": self._states.copy(), "steps": self._steps.copy(),
+               "nonfinite_resets": np.asarray(self.nonfinite_resets, dtype=np.int64),
+               "frame.dt": np.asarray(f.dt, dtype=np.float64)}
+        out |= {f"frame.{k}": np.array(getattr(f, k)) for k in self._FRAME_ARRAYS if getattr(f, k) is not None}
+        out |= {f"frame.{k}.{name}": np.array(a) for k in self._FRAME_DICTS for name, a in getattr(f, k).items()}
+        out |= {f"history.{k}": a for k, a in self.history.snapshot().items()}
+        out |= {f"task.{k}": a for k, a in self.task.snapshot().items()}
+        return out
+
+    def restore(self, snap: dict[str, np.ndarray]) -> np.ndarray:
+        """Put the envs back where ``snapshot`` found them; returns their observations. ValueError
+        (naming the part) when the snapshot is of another env."""
+        states = np.asarray(snap["states"], dtype=np.float64)
+        if states.shape != self._states.shape:
+            raise ValueError(f"env states have shape {states.shape}, this env's are {self._states.shape} "
+                             f"(another number of envs, task or scene)")
+        part = {p: {k[len(p) + 1:]: a for k, a in snap.items() if k.startswith(p + ".")}
+                for p in ("frame", "history", "task")}
+        fields = {k: np.array(part["frame"][k]) for k in self._FRAME_ARRAYS if k in part["frame"]}
+        for k in self._FRAME_DICTS:
+            fields[k] = {key[len(k) + 1:]: np.array(a) for key, a in part["frame"].items() if key.startswith(k + ".")}
+        frame = SimFrame(dt=float(part["frame"]["dt"]), **fields)
+        self.history.restore(part["history"])
+        self.task.restore(part["task"])
+        self._states = states.copy()
+        self._steps = np.asarray(snap["steps"], dtype=np.int64).copy()
+        self.nonfinite_resets = int(snap["nonfinite_resets"])
+        self._frame = frame
+        return self._obs(frame)
+
     # --- views -------------------------------------------------------------------------
     def feature_windows(self) -> np.ndarray:
         """The prior's input: features of each env's last 10 frames, ``(N, 10, 114)`` float32."""

@@ -106,6 +106,20 @@ class Task:
             self._restart_timer(ids, rng)
         return []
 
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """The per-env goal arrays (every array attribute with one row per env), for a checkpoint."""
+        return {k: v.copy() for k, v in vars(self).items()
+                if isinstance(v, np.ndarray) and v.ndim and len(v) == self.num_envs}
+
+    def restore(self, snap: dict[str, np.ndarray]) -> None:
+        mine = self.snapshot()
+        if set(snap) != set(mine):
+            raise ValueError(f"task state holds {sorted(snap)}, task {self.name!r} has {sorted(mine)}")
+        for k, v in snap.items():
+            if np.shape(v) != mine[k].shape:
+                raise ValueError(f"task state {k} has shape {np.shape(v)}, expected {mine[k].shape}")
+            setattr(self, k, np.array(v, dtype=mine[k].dtype))
+
     def _restart_timer(self, env_ids: np.ndarray, rng: np.random.Generator) -> None:
         if self.resample_seconds is not None:
             lo, hi = self.resample_seconds
