@@ -195,3 +195,10 @@ def test_checkpoint_browser_shows_each_checkpoints_evaluation(qtbot, settings, t
     assert shown and all(f"  {b} {ev[f'prior_windows_{b}']:.0%}" in tip for b in shown)
     top = one.parent()
     assert top.text(col) == one.text(col) + " (iter 1)" and top.toolTip(col) == tip
+    from app.panels.checkpoints import run_origin
+    from core.jobs.run_dir import RunDir
+    spec = RunDir(run).read_spec()
+    assert top.toolTip(0) == f"{run}\n{run_origin(spec)}" and run_origin(spec).startswith(f"seed {spec['config']['seed']}, ")
+    assert run_origin({"config": {"seed": 3}, "code": {"commit": "0123456789abcdef", "dirty": True}}) == \
+        "seed 3, code 0123456789 with uncommitted changes"
+    assert run_origin({"config": {"seed": 3}}) == "seed 3, code version not recorded"

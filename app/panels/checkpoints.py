@@ -109,6 +109,18 @@ def eval_details(ev: dict) -> str:
     return "\n".join(lines)
 
 
+def run_origin(spec: dict | None) -> str:
+    """The run's seed and the code it trained with, from its spec.json: what reproduces it."""
+    if not spec:
+        return ""
+    seed = (spec.get("config") or {}).get("seed")
+    code = spec.get("code") or {}
+    commit = code.get("commit")
+    where = ("code " + commit[:10] + (" with uncommitted changes" if code.get("dirty") else "")) if commit \
+        else "code version not recorded"
+    return f"seed {seed}, {where}" if seed is not None else where
+
+
 def evals_by_checkpoint(history: list[dict]) -> dict[str, dict]:
     """The newest evaluation of each checkpoint file name (``iter_000100.safetensors``, ``best...``)
     in a run's evaluation history, oldest first."""
@@ -222,7 +234,8 @@ class CheckpointsPanel(QWidget):
                                 f"{eval_headline(latest)} (iter {latest.get('iteration', '?')})" if latest else ""])
         item.setData(0, PATH_ROLE, str(run))
         item.setData(0, KIND_ROLE, "run")
-        item.setToolTip(0, str(run))
+        origin = run_origin(rd.read_spec())
+        item.setToolTip(0, f"{run}\n{origin}" if origin else str(run))
         if latest:
             item.setToolTip(6, eval_details(latest))
         cks = [(it, p) for it, p in rd.list_checkpoints()]
