@@ -253,8 +253,9 @@ def test_gsi_buffer_refreshes_during_training(walk_prior, tmp_path):
                         gsi_every=2, iterations=4, num_envs=4, rollout_steps=8, checkpoint_every=10, threads=1,
                         ppo=dict(actor_hidden=[16], critic_hidden=[16]))
     t = Trainer(cfg)
-    assert t.env.state_init is t.gsi and t.gsi.refresh_count == 2 and t.gsi.generated == 8
+    assert t.env.state_init is t.gsi and t.gsi.refresh_count == 2 and t.gsi.generated == 0  # sampled at first use
     first = t.gsi.states.qpos.copy()
+    assert t.gsi.generated == 8
     # The envs start from the buffer: every character's root pose is one of the generated states.
     t.env.reset()
     for q in t.env.frame.body_pos[:, 0]:

@@ -113,6 +113,24 @@ def test_a_resumed_run_goes_on_exactly_as_one_never_stopped(tmp_path, tiny_prior
     assert all(torch.equal(a.state_dict()[k], b.state_dict()[k]) for k in a.state_dict())
 
 
+def test_a_rollout_state_of_another_version_resumes_with_fresh_episodes(tmp_path):
+    """A checkpoint whose env state does not fit (written by a version whose task kept other state)
+    still resumes: fresh episodes, said in the log and the events."""
+    from core.rl.checkpoint import load_rollout_state, save_checkpoint
+
+    cfg = _cfg(tmp_path / "run", reward="none")
+    train(cfg)
+    latest = RunDir(cfg.out).latest_checkpoint()
+    header, st, rng, tensors = load_checkpoint(latest)
+    rollout = load_rollout_state(latest)
+    rollout["env.task.speed_hint"] = torch.zeros(cfg.num_envs)  # a field this version's task does not have
+    save_checkpoint(latest, st, header, rng, tensors, rollout)
+    assert train(dataclasses.replace(cfg, iterations=3)).iteration == 3
+    ev = [e for e in RunDir(cfg.out).events() if e["event"] == "rollout_not_restored"]
+    assert len(ev) == 1 and "speed_hint" in ev[0]["reason"]
+    assert "resuming with fresh episodes" in (tmp_path / "run" / "log.txt").read_text()
+
+
 def test_a_resumed_run_continues_the_reward_noise(tmp_path, tiny_prior):
     """The SDS noise stream is checkpointed: a resumed run goes on drawing where it stopped, not
     the first iterations' noise again."""

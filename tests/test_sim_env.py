@@ -112,6 +112,37 @@ def test_mjcf_without_required_body(tmp_path):
         build_scene((), nofloor)
 
 
+@pytest.mark.parametrize("task", ["target_speed", "steering", "target_location", "dodgeball", "carry", "getup",
+                                  "imitation"])
+def test_a_restored_env_steps_on_exactly(task):
+    """snapshot, then restore into another env (other seed, reset): both step on identically, with
+    the goals, objects, episode ends and feature windows of every task."""
+    a, b = VecEnv(6, task, seed=3, num_threads=2), VecEnv(6, task, seed=99, num_threads=2)
+    try:
+        rng = np.random.default_rng(0)
+        obs, _ = a.reset()
+        for _ in range(40):
+            obs, *_ = a.step(rng.uniform(-0.1, 0.1, (6, a.num_actions)))
+        snap = a.snapshot()
+        b.reset()
+        np.testing.assert_array_equal(b.restore(snap), obs)
+        b._rng.bit_generator.state = a._rng.bit_generator.state  # what the trainer's header carries
+        for _ in range(60):
+            act = rng.uniform(-0.1, 0.1, (6, a.num_actions))
+            (oa, ra, ta, tra, ia), (ob, rb, tb, trb, ib) = a.step(act), b.step(act)
+            for x, y in ((oa, ob), (ra, rb), (ta, tb), (tra, trb), (ia["windows"], ib["windows"])):
+                np.testing.assert_array_equal(x, y)
+        small = VecEnv(4, task, seed=0)
+        try:
+            with pytest.raises(ValueError, match="env states have shape"):
+                small.restore(snap)
+        finally:
+            small.close()
+    finally:
+        a.close()
+        b.close()
+
+
 def test_determinism_any_thread_count():
     def run(threads):
         env = VecEnv(6, "steering", seed=7, num_threads=threads)

@@ -137,10 +137,18 @@ class GSIBuffer:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ConfigError(f"the GSI seed must be an integer >= 0, got {seed!r}")
         self.seed = int(seed)
-        self.states: InitStates | None = None
+        self._states: InitStates | None = None  # sampled at first use, so a resumed run's restore samples it once
         self._next = 0
         self.generated = 0
-        self._fill(self.size)
+
+    _FIELDS = ("qpos", "qvel", "hist_pos", "hist_rot", "hist_vel", "hist_ang")
+
+    @property
+    def states(self) -> InitStates:
+        """The buffer's states; the first ``size`` are sampled when first asked for."""
+        if self._states is None:
+            self._fill(self.size)
+        return self._states
 
     @classmethod
     def for_env(cls, prior, env, eps_fn=None, size: int = 4096, seed: int = 0) -> "GSIBuffer":
@@ -170,16 +178,18 @@ class GSIBuffer:
 
     def _fill(self, n: int) -> None:
         new = self._generate(n)
-        if self.states is None:
-            self.states = new
+        if self._states is None:
+            self._states = new
             return
         idx = (self._next + np.arange(n)) % self.size
-        for name in ("qpos", "qvel", "hist_pos", "hist_rot", "hist_vel", "hist_ang"):
-            getattr(self.states, name)[idx] = getattr(new, name)
+        for name in self._FIELDS:
+            getattr(self._states, name)[idx] = getattr(new, name)
         self._next = int((self._next + n) % self.size)
 
     def refresh(self) -> None:
         """Overwrite the oldest ``refresh_count`` states with new samples."""
+        if self._states is None:  # the first fill comes first
+            self._fill(self.size)
         self._fill(min(self.refresh_count, self.size))
 
     def position(self) -> dict:
@@ -195,21 +205,27 @@ class GSIBuffer:
             generated, nxt = int(position["generated"]), int(position["next"])
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"bad GSI position {position!r} ({exc})") from None
+        if generated == 0 and nxt == 0:  # never used: it stays unsampled until it is
+            self._states, self.generated, self._next = None, 0, 0
+            return
         refreshes, rest = divmod(generated - size, rc)
         if generated < size or rest or nxt != (refreshes * rc) % size:
             raise ValueError(f"GSI position {position} does not fit a buffer of {size} refreshed by {rc}")
         fills = [(0, size)] + [(size + j * rc, rc) for j in range(refreshes)]
-        states = self.states
+        states = None
         for start, n in fills:
             if start + n <= generated - size:
                 continue  # overwritten since
             self.generated = start
             new = self._generate(n)
+            if states is None:  # every slot is written below: the last `size` states cover them all
+                states = InitStates(**{k: np.empty((size,) + getattr(new, k).shape[1:], getattr(new, k).dtype)
+                                       for k in self._FIELDS})
             keep = np.arange(start, start + n) >= generated - size
             slots = np.arange(start, start + n)[keep] % size
-            for name in ("qpos", "qvel", "hist_pos", "hist_rot", "hist_vel", "hist_ang"):
+            for name in self._FIELDS:
                 getattr(states, name)[slots] = getattr(new, name)[keep]
-        self.generated, self._next = generated, nxt
+        self._states, self.generated, self._next = states, generated, nxt
 
     def __call__(self, ids, rng: np.random.Generator) -> InitStates:
         pick = rng.integers(0, len(self.states), size=len(ids))

@@ -7,7 +7,8 @@ r = w_prior r_prior + w_task r_task, computes GAE/TD(lambda) with the env's term
 (fall -> 0, timeout -> V(final_obs)), updates PPO, appends a row to ``metrics.jsonl`` and
 calls ``callback(row)``; a False return stops the run (checkpoint written). Checkpoints go to
 the run folder every ``checkpoint_every`` iterations; rerunning with the same ``out``
-resumes from the newest one and continues the iteration count (the envs restart fresh).
+resumes from the newest one and continues the iteration count, the envs stepping on from where
+the checkpoint left them (older checkpoints: fresh episodes).
 A non-finite update is undone from an in-memory copy of the last good state and logged; the
 run fails after ``max_rollbacks`` in a row. Broken weights are never saved.
 """
@@ -175,16 +176,24 @@ class Trainer:
         if not snap:
             return None
         try:
-            if self.gsi is not None and header.get("gsi"):
-                self.gsi.restore(header["gsi"])
-            obs = self.env.restore({k[4:]: v for k, v in snap.items() if k.startswith("env.")})
-            for k in ("ret", "task", "len"):
-                a = snap[f"tracker.{k}"]
+            sums = {k: snap[f"tracker.{k}"] for k in ("ret", "task", "len")}
+            for k, a in sums.items():
                 if a.shape != getattr(self.tracker, k).shape:
                     raise ValueError(f"tracker.{k} has shape {a.shape}, expected {getattr(self.tracker, k).shape}")
-                setattr(self.tracker, k, a.copy())
+            obs = self.env.restore({k[4:]: v for k, v in snap.items() if k.startswith("env.")})
         except (KeyError, ValueError, TypeError) as exc:
-            raise DataError(path, f"the checkpoint's rollout state does not fit this run ({type(exc).__name__}: {exc})") from None
+            # Written by a version whose envs or tasks kept other state: the run goes on, from fresh episodes.
+            self.run.log(f"{path}: its rollout state does not fit this version ({type(exc).__name__}: {exc}); "
+                         f"resuming with fresh episodes")
+            self.run.event("rollout_not_restored", checkpoint=str(path), reason=f"{type(exc).__name__}: {exc}")
+            return None
+        for k, a in sums.items():
+            setattr(self.tracker, k, a.copy())
+        if self.gsi is not None and header.get("gsi"):
+            try:
+                self.gsi.restore(header["gsi"])
+            except ValueError as exc:
+                raise DataError(path, f"the checkpoint's GSI position does not fit this run ({exc})") from None
         return obs
 
     def save(self, score: float | None) -> None:
@@ -198,9 +207,8 @@ class Trainer:
         path = self.run.checkpoint_path(self.iteration)
         rollout = self.rollout_state()
         ckpt.save_checkpoint(path, self.ppo.state(), self.header(), self.gen.get_state(), tensors, rollout)
-        if is_best:
-            ckpt.save_checkpoint(self.run.best_path, self.ppo.state(), self.header(), self.gen.get_state(), tensors,
-                                 rollout)
+        if is_best:  # no rollout state: a resume never starts from the best checkpoint
+            ckpt.save_checkpoint(self.run.best_path, self.ppo.state(), self.header(), self.gen.get_state(), tensors)
         self.run.prune_checkpoints(self.cfg.keep_checkpoints)
         self.run.event("checkpoint_written", iteration=self.iteration, path=str(path), best=is_best)
 

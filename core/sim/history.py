@@ -51,16 +51,20 @@ class FeatureHistory:
     _BUFFERS = ("_root_pos", "_root_rot", "_joint_tn", "_vecs")
 
     def snapshot(self) -> dict[str, np.ndarray]:
-        """The ring buffers and the oldest frame's slot (``restore`` puts them back)."""
-        return {"t": np.asarray(self._t, dtype=np.int64), **{k[1:]: getattr(self, k).copy() for k in self._BUFFERS}}
+        """Each env's last W frames, oldest first (``restore`` puts them back). The rings' second
+        half only mirrors the first, so it is not stored."""
+        return {k[1:]: self._window(getattr(self, k)).copy() for k in self._BUFFERS}
 
     def restore(self, snap: dict[str, np.ndarray]) -> None:
         for k in self._BUFFERS:
+            ring = getattr(self, k)
             a = np.asarray(snap[k[1:]], dtype=np.float64)
-            if a.shape != getattr(self, k).shape:
-                raise ValueError(f"history {k[1:]} has shape {a.shape}, this env's is {getattr(self, k).shape}")
-            setattr(self, k, a.copy())
-        self._t = int(snap["t"])
+            want = (ring.shape[0], self.window) + ring.shape[2:]
+            if a.shape != want:
+                raise ValueError(f"history {k[1:]} has shape {a.shape}, this env's is {want}")
+            ring[:, :self.window] = a
+            ring[:, self.window:] = a
+        self._t = 0
 
     def _window(self, a: np.ndarray) -> np.ndarray:
         """The last W frames of a ring, oldest first (a view)."""

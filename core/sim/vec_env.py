@@ -306,10 +306,24 @@ class VecEnv:
         for k in self._FRAME_DICTS:
             fields[k] = {key[len(k) + 1:]: np.array(a) for key, a in part["frame"].items() if key.startswith(k + ".")}
         frame = SimFrame(dt=float(part["frame"]["dt"]), **fields)
+        now, N = self._frame, self.num_envs
+        want = {k: getattr(now, k).shape for k in ("body_pos", "body_rot", "root_vel", "root_ang", "dof_vel")}
+        want |= {"floor_contact": want["body_pos"][:2], "prev_root_pos": (N, 3), "step": (N,)}
+        for k, shape in want.items():  # the character's arrays must be there; contacts and steps may not be yet
+            theirs = getattr(frame, k)
+            if (theirs is None and k in self._FRAME_ARRAYS[:5]) or (theirs is not None and theirs.shape != shape):
+                raise ValueError(f"frame {k} has shape {getattr(theirs, 'shape', None)}, this env's is {shape}")
+        objects = set(self.scene.object_qpos)
+        for k in self._FRAME_DICTS:
+            if not set(getattr(frame, k)) <= objects:
+                raise ValueError(f"frame {k} names {sorted(getattr(frame, k))}; this env's scene has {sorted(objects)}")
+        steps = np.asarray(snap["steps"], dtype=np.int64)
+        if steps.shape != self._steps.shape:
+            raise ValueError(f"env steps have shape {steps.shape}, this env's {self._steps.shape}")
         self.history.restore(part["history"])
         self.task.restore(part["task"])
         self._states = states.copy()
-        self._steps = np.asarray(snap["steps"], dtype=np.int64).copy()
+        self._steps = steps.copy()
         self.nonfinite_resets = int(snap["nonfinite_resets"])
         self._frame = frame
         return self._obs(frame)

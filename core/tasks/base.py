@@ -107,7 +107,8 @@ class Task:
         return []
 
     def snapshot(self) -> dict[str, np.ndarray]:
-        """The per-env goal arrays (every array attribute with one row per env), for a checkpoint."""
+        """The per-env goal arrays, for a checkpoint: every array attribute with one row per env (a
+        task keeps its per-env state in such arrays; settings and caches are not per env)."""
         return {k: v.copy() for k, v in vars(self).items()
                 if isinstance(v, np.ndarray) and v.ndim and len(v) == self.num_envs}
 
