@@ -20,14 +20,14 @@ from core.rl.trainer import TrainingError, train
 TINY_PPO = dict(actor_hidden=[32, 32], critic_hidden=[32, 32])
 
 
-def _save_tiny_prior(path, character_id=None, frame="heading"):
+def _save_tiny_prior(path, character_id=None, frame="heading", seed=0):
     from core.character.humanoid import humanoid
     from core.diffusion.checkpoint import save_prior
     from core.diffusion.denoiser import Denoiser, DenoiserConfig
     from core.diffusion.schedule import NoiseSchedule
     from core.motion.features import FeatureNormalizer, feature_layout
 
-    torch.manual_seed(0)
+    torch.manual_seed(seed)
     layout = feature_layout(humanoid(), frame=frame)
     if character_id:
         layout = dataclasses.replace(layout, character_id=character_id)
@@ -129,6 +129,27 @@ def test_a_rollout_state_of_another_version_resumes_with_fresh_episodes(tmp_path
     ev = [e for e in RunDir(cfg.out).events() if e["event"] == "rollout_not_restored"]
     assert len(ev) == 1 and "speed_hint" in ev[0]["reason"]
     assert "resuming with fresh episodes" in (tmp_path / "run" / "log.txt").read_text()
+
+
+def test_a_prior_changed_under_a_run_is_said_on_resume(tmp_path):
+    """The same prior path with other weights (a prior folder that trained on): the run resumes on
+    the new prior, and its log and events say so with both fingerprints."""
+    from core.diffusion.checkpoint import load_prior
+
+    path = _save_tiny_prior(tmp_path / "prior.safetensors")
+    cfg = _cfg(tmp_path / "run", prior=str(path))
+    train(cfg)
+    first = load_prior(path).fingerprint()
+    assert RunDir(cfg.out).read_spec()["prior_fingerprint"] == first
+    train(dataclasses.replace(cfg, iterations=3))
+    assert not [e for e in RunDir(cfg.out).events() if e["event"] == "prior_changed"]  # unchanged: nothing said
+    _save_tiny_prior(path, seed=1)
+    second = load_prior(path).fingerprint()
+    assert second != first
+    train(dataclasses.replace(cfg, iterations=4))
+    ev = [e for e in RunDir(cfg.out).events() if e["event"] == "prior_changed"]
+    assert len(ev) == 1 and (ev[0]["was"], ev[0]["now"], ev[0]["iteration"]) == (first, second, 3)
+    assert "the prior has changed since this checkpoint" in (tmp_path / "run" / "log.txt").read_text()
 
 
 def test_a_resumed_run_continues_the_reward_noise(tmp_path, tiny_prior):

@@ -6,6 +6,7 @@ dataset it was trained on.
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -40,6 +41,18 @@ class Prior:
     @property
     def channels(self) -> int:
         return self.denoiser.cfg.channels
+
+    def fingerprint(self) -> str:
+        """A short hash of what the prior computes with (weights, normalizer, styles): two priors
+        with one fingerprint score alike, whatever their files are called."""
+        h = hashlib.sha256()
+        for k, v in sorted(self.denoiser.state_dict().items()):
+            h.update(k.encode())
+            h.update(v.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())  # any dtype
+        for a in (self.normalizer.mean, self.normalizer.std):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        h.update(repr(self.styles).encode())
+        return h.hexdigest()[:16]
 
     # --- normalization -------------------------------------------------------------------
     def _stats(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

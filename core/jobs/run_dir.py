@@ -29,8 +29,8 @@ from core.files import atomic_write_text
 
 CHECKPOINT_RE = re.compile(r"^iter_(\d{6,})\.safetensors$")
 BEST = "best.safetensors"
-EVENT_KINDS = ("started", "resumed", "checkpoint_written", "nonfinite_update", "rollout_not_restored", "finished",
-               "failed")
+EVENT_KINDS = ("started", "resumed", "checkpoint_written", "nonfinite_update", "rollout_not_restored",
+               "prior_changed", "finished", "failed")
 
 
 def _json_default(o):

@@ -138,6 +138,8 @@ class Trainer:
         self.rollout_nonfinite_obs = 0
         self.tracker = EpisodeTracker(self.env.num_envs)
         self.recipe, self.recipe_hash = self._recipe()
+        inner = getattr(self.reward_model, "inner", None)  # the SMP reward's prior, whatever file or recipe named it
+        self.prior_fingerprint = inner.prior.fingerprint() if inner is not None and hasattr(inner, "prior") else None
         self.scorer = None
         if cfg.overlap_reward and getattr(self.reward_model, "overlappable", False):
             self.scorer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="smp-reward")
@@ -160,7 +162,8 @@ class Trainer:
                 "reward_state": meta, "env_rng": self.env._rng.bit_generator.state,
                 "recipe": self.recipe, "recipe_hash": self.recipe_hash, "best_score": self.best_score,
                 "nonfinite_updates": self.nonfinite_updates, "saved_at": time.time(),
-                "gsi": self.gsi.position() if self.gsi is not None else None}
+                "gsi": self.gsi.position() if self.gsi is not None else None,
+                "prior_fingerprint": self.prior_fingerprint}
 
     def rollout_state(self) -> dict[str, torch.Tensor]:
         """Where the envs and their unfinished episodes are, for the checkpoint: a resumed run steps
@@ -234,6 +237,12 @@ class Trainer:
         self.best_score = float(header["best_score"]) if header.get("best_score") is not None else -np.inf
         self.nonfinite_updates = int(header.get("nonfinite_updates", 0))
         self.resumed_obs = self._restore_rollout(path, header)
+        was = header.get("prior_fingerprint")
+        if was and self.prior_fingerprint and was != self.prior_fingerprint:
+            # The same path, other weights (a prior folder that trained on, say): it goes on, but says so.
+            self.run.log(f"{path}: the prior has changed since this checkpoint (fingerprint {was} -> "
+                         f"{self.prior_fingerprint}); the reward from here on is the new prior's")
+            self.run.event("prior_changed", iteration=int(header["iteration"]), was=was, now=self.prior_fingerprint)
         self.run.truncate_metrics(self.iteration)
         self.run.event("resumed", iteration=self.iteration, checkpoint=str(path))
 
@@ -388,7 +397,7 @@ class Trainer:
         code = code_version()  # a seed decides a run together with the code: each start records which
         self.run.write_spec({"config": cfg.to_dict(), "obs_size": self.env.obs_size,
                              "act_size": self.env.num_actions, "recipe_hash": self.recipe_hash,
-                             "torch": torch.__version__, "code": code})
+                             "torch": torch.__version__, "code": code, "prior_fingerprint": self.prior_fingerprint})
         self.run.event("started", iteration=self.iteration, target=cfg.iterations, code=code)
         # A resumed run steps on from where its envs were; one from an older checkpoint starts fresh
         # episodes (continuing the env RNG it saved).
