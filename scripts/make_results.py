@@ -418,6 +418,15 @@ def plot_curves(curves: list[tuple[str, dict]], png: Path) -> None:
     tmp.replace(png)
 
 
+def build_page(recs: dict, docs: Path, draw: bool = True) -> str:
+    """The page from the records, but for its last section (which runs came from records): what the
+    committed records alone must rebuild (tests/test_run_record.py)."""
+    by_speed, seeds = reward_by_speed_section(recs), seeds_section(recs)
+    return (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + (seeds + "\n" if seeds else "")
+            + noise_check_section(recs) + "\n" + (by_speed + "\n" if by_speed else "")
+            + progress_section(recs, docs, draw))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--runs", default=str(ROOT / "runs/train"))
@@ -430,9 +439,8 @@ def main(argv=None) -> int:
     except (SMPError, OSError) as exc:
         print(f"make_results: {exc}", file=sys.stderr)
         return 2
-    by_speed, seeds = reward_by_speed_section(recs), seeds_section(recs)
-    text = (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + (seeds + "\n" if seeds else "")
-            + noise_check_section(recs) + "\n" + (by_speed + "\n" if by_speed else "") + progress_section(recs, Path(a.out).parent) + "\n" + records_section(recs, fresh, Path(a.out).parent))
+    docs = Path(a.out).parent
+    text = build_page(recs, docs) + "\n" + records_section(recs, fresh, docs)
     atomic_write_text(a.out, text)
     print(text)
     return 0

@@ -188,9 +188,7 @@ def test_results_page_is_what_the_records_make():
     mr = _make_results()
     docs = ROOT / "docs"
     recs, _ = collect_records(ROOT / "no run folders here", docs / "runs")  # reads; writes nothing
-    by_speed = mr.reward_by_speed_section(recs)
-    built = (mr.build_text(recs) + "\n" + mr.eval_history_section(recs) + "\n" + mr.noise_check_section(recs)
-             + "\n" + (by_speed + "\n" if by_speed else "") + mr.progress_section(recs, docs, draw=False))
+    built = mr.build_page(recs, docs, draw=False)
 
     def body(text: str) -> str:
         return re.sub(r"make_results.py` on \d{4}-\d{2}-\d{2}", "", text.split("\n## Runs from their records")[0])
