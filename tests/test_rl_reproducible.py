@@ -20,6 +20,11 @@ def tiny_prior(tmp_path_factory):
     return str(_save_tiny_prior(tmp_path_factory.mktemp("prior") / "prior.safetensors"))
 
 
+def _rows(out) -> list[dict]:
+    """A run's metrics rows without what depends on the machine's load (throughput, timings)."""
+    return [{k: v for k, v in r.items() if not (k == "sps" or k.startswith("time_"))} for r in RunDir(out).metrics()]
+
+
 def _run_twice_after_other_work(tmp_path, name, **kw):
     """Two runs of one config, each after the process's global torch generator was left in a
     different state (as two processes, or a studio that trained something else first, leave it)."""
@@ -28,8 +33,7 @@ def _run_twice_after_other_work(tmp_path, name, **kw):
         torch.manual_seed(disturb)
         torch.rand(7)
         res = train(_cfg(tmp_path / f"{name}{i}", **kw))
-        rows = [{k: v for k, v in r.items() if not (k == "sps" or k.startswith("time_"))}
-                for r in RunDir(res.run_dir.path).metrics()]
+        rows = _rows(res.run_dir.path)
         net, _ = load_policy(RunDir(res.run_dir.path).latest_checkpoint())
         runs.append((rows, net.state_dict()))
     return runs
@@ -63,16 +67,12 @@ def test_a_resumed_run_goes_on_exactly_as_one_never_stopped(tmp_path, tiny_prior
           "amp": dict(reward="amp", motion_dataset=str(ds)),
           "dodgeball": dict(reward="none", task="dodgeball")}[kind]  # a ball in the scene, thrown on timers
 
-    def rows(out):
-        return [{k: v for k, v in r.items() if not (k == "sps" or k.startswith("time_"))}
-                for r in RunDir(out).metrics()]
-
     straight = _cfg(tmp_path / "straight", iterations=5, **kw)
     train(straight)
     stopped = _cfg(tmp_path / "stopped", iterations=2, **kw)
     train(stopped)
     train(dataclasses.replace(stopped, iterations=5))
-    assert rows(stopped.out) == rows(straight.out)
+    assert _rows(stopped.out) == _rows(straight.out)
     a, _ = load_policy(RunDir(straight.out).latest_checkpoint())
     b, _ = load_policy(RunDir(stopped.out).latest_checkpoint())
     assert all(torch.equal(a.state_dict()[k], b.state_dict()[k]) for k in a.state_dict())

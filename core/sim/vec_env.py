@@ -276,7 +276,8 @@ class VecEnv:
         return out
 
     # --- checkpointing -----------------------------------------------------------------
-    _FRAME_ARRAYS = ("body_pos", "body_rot", "root_vel", "root_ang", "dof_vel", "floor_contact", "prev_root_pos", "step")
+    _CHARACTER_ARRAYS = ("body_pos", "body_rot", "root_vel", "root_ang", "dof_vel")  # every frame has these
+    _FRAME_ARRAYS = _CHARACTER_ARRAYS + ("floor_contact", "prev_root_pos", "step")  # the rest: after a step
     _FRAME_DICTS = ("obj_pos", "obj_rot", "obj_vel", "hits")
 
     def snapshot(self) -> dict[str, np.ndarray]:
@@ -307,11 +308,11 @@ class VecEnv:
             fields[k] = {key[len(k) + 1:]: np.array(a) for key, a in part["frame"].items() if key.startswith(k + ".")}
         frame = SimFrame(dt=float(part["frame"]["dt"]), **fields)
         now, N = self._frame, self.num_envs
-        want = {k: getattr(now, k).shape for k in ("body_pos", "body_rot", "root_vel", "root_ang", "dof_vel")}
+        want = {k: getattr(now, k).shape for k in self._CHARACTER_ARRAYS}
         want |= {"floor_contact": want["body_pos"][:2], "prev_root_pos": (N, 3), "step": (N,)}
         for k, shape in want.items():  # the character's arrays must be there; contacts and steps may not be yet
             theirs = getattr(frame, k)
-            if (theirs is None and k in self._FRAME_ARRAYS[:5]) or (theirs is not None and theirs.shape != shape):
+            if (theirs is None and k in self._CHARACTER_ARRAYS) or (theirs is not None and theirs.shape != shape):
                 raise ValueError(f"frame {k} has shape {getattr(theirs, 'shape', None)}, this env's is {shape}")
         objects = set(self.scene.object_qpos)
         for k in self._FRAME_DICTS:
