@@ -192,6 +192,43 @@ def reward_by_speed_section(recs: dict) -> str:
         "| run | iteration | still | slow | moving |", "|---|---|---|---|---|", *rows]) + "\n"
 
 
+def speed_tracking_section(recs: dict) -> str:
+    """For every run whose latest evaluation has it: the speed the policy reached and the task reward
+    it earned, by the goal speed asked for (core/eval/speed_tracking.py), one table per set of goal
+    bins (target speed and steering ask over different ranges). Empty when no run has it."""
+    tables: dict[tuple[str, ...], list[str]] = {}
+    for name in sorted(recs):
+        ev = recs[name]["evals"][-1] if recs[name]["evals"] else {}
+        n = ev.get("speed_tracking_bins")
+        if not isinstance(n, int) or n < 1:
+            continue
+        bins = [f"speed_tracking_{i}" for i in range(n)]
+        edges = tuple(f"{ev[f'{b}_goal_low']:g}-{ev[f'{b}_goal_high']:g}" for b in bins)
+
+        def cell(b: str) -> str:
+            v, sd, r = (ev.get(f"{b}_{k}") for k in ("speed", "speed_std", "task_reward"))
+            return "—" if v is None else f"{v:.2f} ± {sd:.2f}, r {r:.2f}"
+
+        falls = ev.get("fall_within_1s_rate")
+        tables.setdefault(edges, []).append(
+            f"| `{name}` | {ev['iteration']} | " + " | ".join(cell(b) for b in bins)
+            + f" | {'' if falls is None else f'{falls:.0%}'} |")
+    if not tables:
+        return ""
+    lines = [
+        "## Speed reached, by the speed asked for", "",
+        "Every step of each speed-goal run's latest evaluation, by its goal speed in m/s (equal bins over the "
+        "task's range): the mean and spread of the speed the root moved at along the goal's direction and, "
+        "after r, the mean task reward per step. A policy that keeps one pace whatever it is asked shows one "
+        "speed across the row. The last column: the share of episodes that fell within their first second, "
+        "from start states the policy could not carry on from. A run evaluated before evaluation reported "
+        "this has no row: `python main.py eval RUN --checkpoint latest` adds one."]
+    for edges, rows in tables.items():
+        lines += ["", "| run | iteration | " + " | ".join(f"goal {e} m/s" for e in edges) + " | fell within 1 s |",
+                  "|---|---|" + "---|" * len(edges) + "---|", *rows]
+    return "\n".join(lines) + "\n"
+
+
 SEEDED = re.compile(r"^(?P<base>.+)_seed(?P<seed>\d+)$")
 
 
@@ -421,10 +458,10 @@ def plot_curves(curves: list[tuple[str, dict]], png: Path) -> None:
 def build_page(recs: dict, docs: Path, draw: bool = True) -> str:
     """The page from the records, but for its last section (which runs came from records): what the
     committed records alone must rebuild (tests/test_run_record.py)."""
-    by_speed, seeds = reward_by_speed_section(recs), seeds_section(recs)
+    by_speed, seeds, tracking = reward_by_speed_section(recs), seeds_section(recs), speed_tracking_section(recs)
     return (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + (seeds + "\n" if seeds else "")
-            + noise_check_section(recs) + "\n" + (by_speed + "\n" if by_speed else "")
-            + progress_section(recs, docs, draw))
+            + (tracking + "\n" if tracking else "") + noise_check_section(recs) + "\n"
+            + (by_speed + "\n" if by_speed else "") + progress_section(recs, docs, draw))
 
 
 def main(argv=None) -> int:

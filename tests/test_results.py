@@ -130,3 +130,28 @@ def test_seeds_sit_side_by_side_at_the_budget_most_reached():
     assert ("| 6000 | seed 0: 0.070, 50% falls; seed 1: not evaluated at 6000 (trains to 3660 only); "
             "seed 2: not evaluated at 6000 (trains to 2540 only) | 1 | — |") in none, none
     assert mr.seeds_section({"imitation_walk_cpu": recs["imitation_walk_cpu"]}) == ""
+
+
+def test_speed_tracking_shows_each_run_by_goal_speed_one_table_per_range():
+    """The speed reached by goal speed, from evaluations' tracking reports: target speed and steering
+    bin different ranges, so each gets its own table; a run without the report has no row."""
+    import numpy as np
+
+    from core.eval.speed_tracking import SpeedTracking
+
+    def report(lo, hi, speed):
+        t = SpeedTracking((lo, hi), num_bins=2)
+        t.add(np.array([lo, hi]), np.array([speed, speed + 0.5]), np.array([0.8, 0.1]), np.array([True, True]))
+        return t.report()
+
+    mr = _make_results()
+    recs = {"target_speed_a": {"evals": [{"iteration": 100, "fall_within_1s_rate": 0.25, **report(1.2, 6.8, 1.0)}]},
+            "steering_b": {"evals": [{"iteration": 50, **report(0.5, 5.0, 2.0)}]},
+            "imitation_walk_cpu": {"evals": [{"iteration": 10, "dtw_position_error": 0.1}]}}
+    text = mr.speed_tracking_section(recs)
+    assert "| run | iteration | goal 1.2-4 m/s | goal 4-6.8 m/s | fell within 1 s |" in text
+    assert "| run | iteration | goal 0.5-2.75 m/s | goal 2.75-5 m/s | fell within 1 s |" in text
+    assert "| `target_speed_a` | 100 | 1.00 ± 0.00, r 0.80 | 1.50 ± 0.00, r 0.10 | 25% |" in text
+    assert "| `steering_b` | 50 | 2.00 ± 0.00, r 0.80 | 2.50 ± 0.00, r 0.10 |  |" in text
+    assert "imitation_walk_cpu" not in text
+    assert mr.speed_tracking_section({"imitation_walk_cpu": recs["imitation_walk_cpu"]}) == ""

@@ -17,7 +17,10 @@ policy's feature windows (the windows the SMP reward scores, every ``STYLE_STRID
 that reaches back past a reset) that the classifier labels with the run's style. For a run
 trained with the SMP reward it reports what that reward pays the policy for, by speed
 (``core.eval.reward_by_speed``: the same windows binned still / slow / moving, each bin's share,
-SDS loss and reward under the run's running means). Results go
+SDS loss and reward under the run's running means). For a task whose goal is a speed (target
+speed, steering) it reports the speed reached and the task reward by goal speed
+(``core.eval.speed_tracking``), and for every task the share of episodes that fell within their
+first second (``fall_within_1s_rate``: start states the policy cannot carry on from). Results go
 to ``<run>/eval.json`` (atomic write) and one more line of ``<run>/evals.jsonl``, the run's history.
 """
 from __future__ import annotations
@@ -188,6 +191,9 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     traj_rot = [[] for _ in range(k_dtw)]
     dtw_done = np.zeros(k_dtw, dtype=bool)
 
+    from core.eval.speed_tracking import SpeedTracking
+
+    speeds = SpeedTracking(env.task.speed_range) if env.task.speed_goal(env.frame) is not None else None
     task_sum, length = np.zeros(n), np.zeros(n, dtype=np.int64)
     ever = np.zeros(n, dtype=bool)
     count = np.zeros(n, dtype=np.int64)
@@ -208,6 +214,9 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
                 styled.append(info["windows"][full])
             ever |= info["success"]
             done = term | trunc
+            if speeds is not None:  # before the resets below: an ended episode's step has no speed
+                goal, reached = env.task.speed_goal(env.frame)
+                speeds.add(goal, reached, r, ~done & (count < per_env) & ~info["nonfinite"])
             for e in range(k_dtw):  # the first episode of the first envs (the last frame is lost to the reset)
                 if not dtw_done[e] and not done[e]:
                     traj_pos[e].append(env.frame.body_pos[e].copy())
@@ -232,7 +241,12 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
            "normalized_task_return_std": float(np.std(ep_return)) if ep_return else None,
            "task_reward_per_step": float(np.mean(ep_step_mean)) if ep_step_mean else None,
            "episode_length": float(np.mean(ep_len)) if ep_len else None,
-           "fall_rate": float(np.mean(ep_fall)) if ep_fall else None}
+           "fall_rate": float(np.mean(ep_fall)) if ep_fall else None,
+           # episodes that fell within their first second: start states the policy cannot carry on from
+           "fall_within_1s_rate": float(np.mean(np.array(ep_fall) & (np.array(ep_len) <= round(1.0 / env.dt))))
+           if ep_fall else None}
+    if speeds is not None:
+        out |= speeds.report()
     if cfg.task in ("getup", "carry"):
         out["success_rate"] = float(np.mean(ep_success)) if ep_success else None
         out["success_ever_rate"] = float(np.mean(ep_ever)) if ep_ever else None

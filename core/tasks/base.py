@@ -147,5 +147,11 @@ class Task:
     def success(self, frame: SimFrame) -> np.ndarray:
         return np.zeros(frame.num_envs, dtype=bool)
 
+    def speed_goal(self, frame: SimFrame) -> tuple[np.ndarray, np.ndarray] | None:
+        """For a task whose goal is a speed: per env, the speed asked for and the speed the root
+        moves at along the goal's direction (both ``(N,)`` m/s); None for other tasks.
+        Evaluation reports tracking by goal speed from it (``core.eval.speed_tracking``)."""
+        return None
+
     def markers(self, frame: SimFrame, env: int) -> list[Marker]:
         return []

@@ -55,6 +55,9 @@ class TargetSpeed(Task):
         vx = frame.root_vel_fd()[:, 0]
         return np.exp(-self.scale * (self.target - vx) ** 2)
 
+    def speed_goal(self, frame):
+        return self.target.copy(), frame.root_vel_fd()[:, 0]
+
     def markers(self, frame, env):
         return [_arrow(frame, env, np.array([1.0, 0.0]), 0.2 * self.target[env], (0.2, 0.8, 0.3, 1.0))]
 
@@ -109,6 +112,9 @@ class Steering(Task):
         vel_r = np.exp(-0.5 * err) * (np.sum(v * self.direction, axis=-1) > 0)
         face_r = np.maximum(0.0, np.sum(self.facing * frame.facing_xy(), axis=-1))
         return 0.7 * vel_r + 0.3 * face_r
+
+    def speed_goal(self, frame):
+        return self.speed.copy(), np.sum(frame.root_vel_fd()[:, :2] * self.direction, axis=-1)
 
     def markers(self, frame, env):
         return [_arrow(frame, env, self.direction[env], 0.3 * self.speed[env], (0.2, 0.8, 0.3, 1.0)),
