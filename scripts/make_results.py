@@ -18,6 +18,7 @@ Run: python scripts/make_results.py [--runs runs/train] [--records docs/runs]
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 from collections import Counter
@@ -272,8 +273,9 @@ def seeds_section(recs: dict) -> str:
                 cells.append(f"seed {seed}: not evaluated at {it} ({why})")
                 continue
             values.append(e[key])
-            falls = e.get("fall_rate")
-            cells.append(f"seed {seed}: {fmt(e[key], key)}" + ("" if falls is None else f", {falls:.0%} falls"))
+            falls, sd, eps = e.get("fall_rate"), e.get(f"{key}_std"), e.get("episodes")
+            se = f" ± {fmt(sd / math.sqrt(eps), key)}" if sd is not None and isinstance(eps, int) and eps > 1 else ""
+            cells.append(f"seed {seed}: {fmt(e[key], key)}{se}" + ("" if falls is None else f", {falls:.0%} falls"))
         spread = (f"{fmt(sum(values) / len(values), key)} ({fmt(min(values), key)} to {fmt(max(values), key)})"
                   if len(values) > 1 else "—")
         rows.append(f"| `{base}` | {key} | {it if it is not None else '—'} | " + "; ".join(cells)
@@ -284,7 +286,8 @@ def seeds_section(recs: dict) -> str:
         "## Seeds", "",
         "Experiments trained again under other seeds (`scripts/long_runs.sh` chains `speed_seeds_*`, folders "
         "`NAME_seedS`), at the iteration the most seeds were evaluated at (the larger on a tie): one run per arm does not rank two "
-        "settings, the spread across seeds says how far apart they must be. A seed decides a run (the same "
+        "settings, the spread across seeds says how far apart they must be. After ±: the standard error of "
+        "the seed's own evaluation (the episodes' spread over the root of their number). A seed decides a run (the same "
         "config trains the same policy) since 2026-12-13; runs started before then, some seed-0 runs among "
         "them, drew their initial weights unseeded.", "",
         "| experiment | metric | iteration | each seed | seeds | mean (range) |", "|---|---|---|---|---|---|",
