@@ -193,6 +193,10 @@ def test_checkpoint_browser_shows_each_checkpoints_evaluation(qtbot, settings, t
     assert "SMP reward by speed" in tip  # the run's reward is SMP: what it paid, still / slow / moving
     shown = [b for b in ("still", "slow", "moving") if ev[f"prior_windows_{b}"]]
     assert shown and all(f"  {b} {ev[f'prior_windows_{b}']:.0%}" in tip for b in shown)
+    assert "Speed reached by goal speed" in tip  # target speed: how close it held the speed it was asked
+    for i in range(ev["speed_tracking_bins"]):
+        lo, hi, v = (ev[f"speed_tracking_{i}_{k}"] for k in ("goal_low", "goal_high", "speed"))
+        assert f"  goal {lo:g}-{hi:g}: " + ("no steps" if v is None else f"{v:.2f} ± ") in tip
     top = one.parent()
     assert top.text(col) == one.text(col) + " (iter 1)" and top.toolTip(col) == tip
     from app.panels.checkpoints import run_origin

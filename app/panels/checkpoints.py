@@ -93,6 +93,7 @@ def eval_details(ev: dict) -> str:
     rows = [("episodes", ev.get("episodes"), "{}"), ("normalized task return", ev.get("normalized_task_return"), "{:.3f}"),
             ("task reward per step lived", ev.get("task_reward_per_step"), "{:.3f}"),
             ("episode length (steps)", ev.get("episode_length"), "{:.0f}"), ("falls", ev.get("fall_rate"), "{:.0%}"),
+            ("falls within the first second", ev.get("fall_within_1s_rate"), "{:.0%}"),
             ("success", ev.get("success_rate"), "{:.0%}"), ("ever succeeded", ev.get("success_ever_rate"), "{:.0%}"),
             ("DTW position error (m)", ev.get("dtw_position_error"), "{:.3f}"),
             ("standing still would score (m)", ev.get("dtw_standing_still"), "{:.3f}"),
@@ -106,6 +107,15 @@ def eval_details(ev: dict) -> str:
             loss, r = ev.get(f"prior_sds_loss_{b}"), ev.get(f"prior_reward_{b}")
             lines.append(f"  {b} {ev[f'prior_windows_{b}']:.0%}" + (f": {loss:.3f}" if _num(loss) else "")
                          + (f", r {r:.3f}" if _num(r) else ""))
+    n = ev.get("speed_tracking_bins")
+    if isinstance(n, int) and not isinstance(n, bool) and n > 0:
+        lines.append("Speed reached by goal speed (m/s: mean ± spread, task reward):")
+        for i in range(n):
+            b = f"speed_tracking_{i}"
+            lo, hi, v, sd, r = (ev.get(f"{b}_{k}") for k in ("goal_low", "goal_high", "speed", "speed_std", "task_reward"))
+            if _num(lo) and _num(hi):
+                lines.append(f"  goal {lo:g}-{hi:g}: " + (f"{v:.2f} ± {sd:.2f}, r {r:.2f}"
+                                                          if _num(v) and _num(sd) and _num(r) else "no steps"))
     return "\n".join(lines)
 
 
