@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PySide6.QtCore import QSettings
 
-from viewers.plots import CurvesPlot, RingBuffer, StreamPlot, ema
+from viewers.plots import RingBuffer, StreamPlot, ema
 
 
 @pytest.fixture
