@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from core.errors import ConfigError, DataError
+from core.eval.speed_tracking import SpeedTracking
 from core.jobs.run_dir import RunDir
 from core.rl.checkpoint import load_policy
 from core.rl.config import TrainerConfig
@@ -191,14 +192,12 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     traj_rot = [[] for _ in range(k_dtw)]
     dtw_done = np.zeros(k_dtw, dtype=bool)
 
-    from core.eval.speed_tracking import SpeedTracking
-
-    speeds = SpeedTracking(env.task.speed_range) if env.task.speed_goal(env.frame) is not None else None
     task_sum, length = np.zeros(n), np.zeros(n, dtype=np.int64)
     ever = np.zeros(n, dtype=bool)
     count = np.zeros(n, dtype=np.int64)
     ep_return, ep_step_mean, ep_len, ep_success, ep_ever, ep_fall = [], [], [], [], [], []
     obs, _ = env.reset(seed=seed)
+    speeds = SpeedTracking(env.task.speed_range) if env.task.speed_goal(env.frame) is not None else None
     try:
         for step in range(limit):
             if (count >= per_env).all():
@@ -214,7 +213,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
                 styled.append(info["windows"][full])
             ever |= info["success"]
             done = term | trunc
-            if speeds is not None:  # before the resets below: an ended episode's step has no speed
+            if speeds is not None:  # an env whose episode ended was reset within the step: its frame is the next one's
                 goal, reached = env.task.speed_goal(env.frame)
                 speeds.add(goal, reached, r, ~done & (count < per_env) & ~info["nonfinite"])
             for e in range(k_dtw):  # the first episode of the first envs (the last frame is lost to the reset)
