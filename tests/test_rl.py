@@ -326,6 +326,37 @@ def test_adaptive_kl_rate_tracks_the_kl_target():
     assert late_adapt < 0.4 * late_fixed and 0.005 < late_adapt < 0.02, (late_fixed, late_adapt)
 
 
+def test_adam_state_saved_unfused_loads_into_the_fused_optimizer():
+    """A checkpoint written before Adam was fused resumes on the fused kernel with the moments and
+    step counts it saved (loading a state otherwise brings back the saved groups' fused = None)."""
+    def agent():
+        torch.manual_seed(0)
+        return P.PPO(4, 2, P.PPOConfig(actor_hidden=(16,), critic_hidden=(16,)))
+
+    g = torch.Generator().manual_seed(1)
+    old = agent()
+    obs = torch.randn(256, 4, generator=g)
+    acts, logp, _ = old.net.act(obs, generator=g)
+    batch = P.Batch(obs, acts, logp, torch.randn(256, generator=g), torch.randn(256, generator=g))
+    for o in (old.actor_opt, old.critic_opt):  # as the earlier version made its optimizers
+        for grp in o.param_groups:
+            grp["fused"] = None
+    old.update(batch, 64, torch.Generator().manual_seed(2))
+    saved = old.state()
+    new = agent()
+    new.load_state(saved)
+    assert all(grp["fused"] is True for o in (new.actor_opt, new.critic_opt) for grp in o.param_groups)
+    for key, o in (("actor_opt", new.actor_opt), ("critic_opt", new.critic_opt)):
+        mine, theirs = o.state_dict()["state"], saved[key]["state"]
+        assert mine.keys() == theirs.keys() and all(
+            torch.equal(mine[i][k], theirs[i][k]) for i in mine for k in ("step", "exp_avg", "exp_avg_sq"))
+    before = [p.detach().clone() for p in new.net.parameters()]
+    steps = int(saved["actor_opt"]["state"][0]["step"])
+    assert not new.update(batch, 64, torch.Generator().manual_seed(3)).nonfinite
+    assert any(not torch.equal(a, b) for a, b in zip(before, new.net.parameters()))
+    assert int(new.actor_opt.state_dict()["state"][0]["step"]) == steps + new.cfg.actor_epochs  # one minibatch each
+
+
 def test_untrained_policy_holds_the_rest_pose_or_mid_range():
     from core.character.humanoid import humanoid
 

@@ -236,7 +236,9 @@ def compute_gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.
 def make_optimizer(params, lr: float, cfg: PPOConfig) -> torch.optim.Optimizer:
     if cfg.optimizer == "sgd":
         return torch.optim.SGD(params, lr=lr, momentum=cfg.momentum)
-    return torch.optim.Adam(params, lr=lr)
+    # fused: one kernel over all parameters instead of a few ops per tensor; the update of the CPU
+    # experiments' networks ([512, 256], 72 minibatch steps) took 0.36 s instead of 0.44 (median of 6)
+    return torch.optim.Adam(params, lr=lr, fused=True)
 
 
 def critic_loss(net: ActorCritic, mb_obs: torch.Tensor, mb_targets: torch.Tensor) -> torch.Tensor:
@@ -367,5 +369,10 @@ class PPO:
 
     def load_state(self, st: dict) -> None:
         self.net.load_state_dict(st["net"])
-        self.actor_opt.load_state_dict(st["actor_opt"])
-        self.critic_opt.load_state_dict(st["critic_opt"])
+        for opt, key in ((self.actor_opt, "actor_opt"), (self.critic_opt, "critic_opt")):
+            # the saved groups carry the implementation they were stepped with (a checkpoint from
+            # before Adam was fused says fused = None); this version's choice is kept
+            impl = [{k: g[k] for k in ("fused", "foreach") if k in g} for g in opt.param_groups]
+            opt.load_state_dict(st[key])
+            for g, kept in zip(opt.param_groups, impl):
+                g.update(kept)
