@@ -7,7 +7,8 @@ training with reward "none" (rollout + PPO update), (3) training with the SMP re
 priors of the paper's size (width 256, 2 layers) and the CPU size (width 128, 1 layer), fp32
 and bf16, with the reward overlapped with the simulation (the default: each slice of the
 rollout is scored on a worker thread while MuJoCo steps on) and, for the CPU size in bf16, also
-scored once after the rollout (overlap_reward = false). Random-weight priors cost exactly what
+scored once after the rollout (overlap_reward = false) and, beside the fused Adam the trainer uses, with
+torch's per-tensor Adam. Random-weight priors cost exactly what
 trained ones do; ``--prior`` adds a real one.
 The first iteration of each run is a warm-up and is not counted. Goal: SMP training >= 0.5x
 env-only samples/s.
@@ -15,6 +16,7 @@ env-only samples/s.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import sys
@@ -60,7 +62,28 @@ def random_prior(folder: Path, width: int, layers: int) -> str:
                           data_summary={}, step=0))
 
 
-def train_sps(out: Path, iters: int, **kw) -> dict:
+@contextlib.contextmanager
+def unfused_adam():
+    """The PPO optimizers as they were before Adam was fused (torch's per-tensor Adam): the
+    baseline the fused kernel is measured against, in the same run."""
+    import core.rl.ppo as ppo
+
+    fused = ppo.make_optimizer
+
+    def make(params, lr, cfg):
+        opt = fused(params, lr, cfg)
+        for g in opt.param_groups:
+            g["fused"] = None
+        return opt
+
+    ppo.make_optimizer = make
+    try:
+        yield
+    finally:
+        ppo.make_optimizer = fused
+
+
+def train_sps(out: Path, iters: int, fused_adam: bool = True, **kw) -> dict:
     from core.rl.config import TrainerConfig
     from core.rl.trainer import train
 
@@ -68,7 +91,8 @@ def train_sps(out: Path, iters: int, **kw) -> dict:
     rows: list[dict] = []
     cpu: list[float] = []  # the process's CPU seconds (all its threads) at the end of each iteration
     cfg = TrainerConfig(out=str(out), task="target_speed", iterations=iters + 1, checkpoint_every=10_000, **kw)
-    train(cfg, callback=lambda r: rows.append(r) or cpu.append(time.process_time()) or True)
+    with contextlib.nullcontext() if fused_adam else unfused_adam():
+        train(cfg, callback=lambda r: rows.append(r) or cpu.append(time.process_time()) or True)
     rows = rows[1:]
     samples = sum(cfg.samples_per_iteration for _ in rows)
     total = sum(r["time_rollout"] + r["time_reward"] + r["time_update"] for r in rows)
@@ -108,6 +132,8 @@ def main(argv=None) -> int:
             if (w, l) == (128, 1):
                 cases.append(("ppo+smp w128 l1 bf16, reward after rollout",
                               dict(reward="smp", prior=p, reward_bf16=True, overlap_reward=False)))
+                cases.append(("ppo+smp w128 l1 bf16, Adam not fused",
+                              dict(reward="smp", prior=p, reward_bf16=True, fused_adam=False)))
         if a.prior:
             cases.append(("ppo+smp --prior bf16", dict(reward="smp", prior=a.prior, reward_bf16=True)))
         rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", "", f"{base_cpu:.2f}", "1.00"]]
