@@ -203,14 +203,14 @@ def speed_tracking_section(recs: dict) -> str:
     for name in sorted(recs):
         ev = recs[name]["evals"][-1] if recs[name]["evals"] else {}
         n = ev.get("speed_tracking_bins")
-        if not isinstance(n, int) or n < 1:
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
             continue
         bins = [f"speed_tracking_{i}" for i in range(n)]
         edges = tuple(f"{ev[f'{b}_goal_low']:g}-{ev[f'{b}_goal_high']:g}" for b in bins)
 
         def cell(b: str) -> str:
             v, sd, r = (ev.get(f"{b}_{k}") for k in ("speed", "speed_std", "task_reward"))
-            return "—" if v is None else f"{v:.2f} ± {sd:.2f}, r {r:.2f}"
+            return "—" if None in (v, sd, r) else f"{v:.2f} ± {sd:.2f}, r {r:.2f}"
 
         falls = ev.get("fall_within_1s_rate")
         tables.setdefault(edges, []).append(
@@ -220,7 +220,7 @@ def speed_tracking_section(recs: dict) -> str:
         return ""
     lines = [
         "## Speed reached, by the speed asked for", "",
-        "Every step of each speed-goal run's latest evaluation, by its goal speed in m/s (equal bins over the "
+        "Every step of the episodes each speed-goal run's latest evaluation counted, by its goal speed in m/s (equal bins over the "
         "task's range): the mean and spread of the speed the root moved at along the goal's direction and, "
         "after r, the mean task reward per step. A policy that keeps one pace whatever it is asked shows one "
         "speed across the row. The last column: the share of episodes that fell within their first second, "
@@ -274,7 +274,8 @@ def seeds_section(recs: dict) -> str:
                 continue
             values.append(e[key])
             falls, sd, eps = e.get("fall_rate"), e.get(f"{key}_std"), e.get("episodes")
-            se = f" ± {fmt(sd / math.sqrt(eps), key)}" if sd is not None and isinstance(eps, int) and eps > 1 else ""
+            # the evaluation's std is the population one (ddof 0): sd / sqrt(n - 1) is sample std / sqrt(n)
+            se = f" ± {fmt(sd / math.sqrt(eps - 1), key)}" if sd is not None and isinstance(eps, int) and eps > 1 else ""
             cells.append(f"seed {seed}: {fmt(e[key], key)}{se}" + ("" if falls is None else f", {falls:.0%} falls"))
         spread = (f"{fmt(sum(values) / len(values), key)} ({fmt(min(values), key)} to {fmt(max(values), key)})"
                   if len(values) > 1 else "—")
@@ -289,7 +290,9 @@ def seeds_section(recs: dict) -> str:
         "settings, the spread across seeds says how far apart they must be. After ±: the standard error of "
         "the seed's own evaluation (the episodes' spread over the root of their number). A seed decides a run (the same "
         "config trains the same policy) since 2026-12-13; runs started before then, some seed-0 runs among "
-        "them, drew their initial weights unseeded.", "",
+        "them, drew their initial weights unseeded. PPO's Adam is fused since 4d3c3a8 (the same update, "
+        "rounded differently): a run trained or resumed since then does not repeat an earlier one bit for "
+        "bit.", "",
         "| experiment | metric | iteration | each seed | seeds | mean (range) |", "|---|---|---|---|---|---|",
         *rows]) + "\n"
 

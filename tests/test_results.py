@@ -130,10 +130,10 @@ def test_seeds_sit_side_by_side_at_the_budget_most_reached():
     assert ("| 6000 | seed 0: 0.070, 50% falls; seed 1: not evaluated at 6000 (trains to 3660 only); "
             "seed 2: not evaluated at 6000 (trains to 2540 only) | 1 | — |") in none, none
     assert mr.seeds_section({"imitation_walk_cpu": recs["imitation_walk_cpu"]}) == ""
-    # with the episodes' spread, each seed's value carries its standard error: 0.08 / sqrt(16) = 0.02
+    # with the episodes' spread (ddof 0), each seed's value carries its standard error: 0.08 / sqrt(15)
     recs["target_speed_task08_cpu_seed2"]["evals"][0] |= {"normalized_task_return_std": 0.08, "episodes": 16}
     smp = next(line for line in mr.seeds_section(recs).splitlines() if "`target_speed_task08_cpu`" in line)
-    assert "seed 2: 0.150 ± 0.020, 50% falls;" in smp, smp
+    assert "seed 2: 0.150 ± 0.021, 50% falls;" in smp, smp
 
 
 def test_speed_tracking_shows_each_run_by_goal_speed_one_table_per_range():

@@ -41,14 +41,17 @@ def test_an_empty_bin_reports_no_speed():
 
 
 def test_evaluation_of_a_policy_that_cannot_run_shows_it_in_every_bin(tmp_path):
-    """An untrained policy on target speed, simulated: it goes nowhere near 1.2-6.8 m/s, so the speed
-    it reaches stays low in every bin and it earns far more reward where the goal is slow."""
+    """An untrained policy on target speed, simulated from walking starts: it goes nowhere near
+    1.2-6.8 m/s, so the speed it reaches stays low in every bin and it earns far more reward where
+    the goal is slow."""
     from core.rl.evaluate import evaluate
 
-    cfg = _cfg(tmp_path / "run", reward="none", iterations=1, episode_seconds=2.0,
-               task_config={"speed_range": [1.2, 6.8]})
+    ds = tmp_path / "walk.toml"  # starts at random times of a walk: the episodes end at different steps
+    ds.write_text('name = "walk"\n[[clips]]\nfile = "embedded:humanoid3d_walk.txt"\n')
+    cfg = _cfg(tmp_path / "run", reward="none", iterations=1, episode_seconds=2.0, state_init="reference",
+               motion_dataset=str(ds), task_config={"speed_range": [1.2, 6.8]})
     train(cfg)
-    out = evaluate(cfg.out, episodes=8, num_envs=8)
+    out = evaluate(cfg.out, episodes=8, num_envs=4)
     assert out["speed_tracking_bins"] == 5
     assert out["speed_tracking_0_goal_low"] == 1.2 and out["speed_tracking_4_goal_high"] == 6.8
     shares = [out[f"speed_tracking_{i}_share"] for i in range(5)]
@@ -56,8 +59,10 @@ def test_evaluation_of_a_policy_that_cannot_run_shows_it_in_every_bin(tmp_path):
     filled = [i for i in range(5) if out[f"speed_tracking_{i}_speed"] is not None]
     slow, fast = filled[0], filled[-1]
     assert fast - slow >= 2, out  # 8 goals drawn over 5 bins: some at least two bins apart
+    # every step of the episodes counted, each once, the last (the fall) read before its reset
+    assert out["speed_tracking_steps"] == round(out["episode_length"] * out["episodes"])
     for i in filled:
-        assert abs(out[f"speed_tracking_{i}_speed"]) < 1.0
+        assert abs(out[f"speed_tracking_{i}_speed"]) < 2.0 and out[f"speed_tracking_{i}_speed_std"] < 2.0
     # exp(-0.25 (v* - v)^2) at v ~ 0: the slow goals pay several times what goals 2.2 m/s faster do
     assert out[f"speed_tracking_{slow}_task_reward"] > 3 * out[f"speed_tracking_{fast}_task_reward"]
     assert 0 <= out["fall_within_1s_rate"] <= out["fall_rate"] <= 1

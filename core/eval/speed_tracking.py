@@ -28,8 +28,8 @@ class SpeedTracking:
         self._reward: list[np.ndarray] = []
 
     def add(self, goal: np.ndarray, speed: np.ndarray, reward: np.ndarray, live: np.ndarray) -> None:
-        """One step of all envs; only the envs in ``live`` count (a step that ended its episode
-        has the next episode's first frame, whose speed belongs to no goal)."""
+        """One step of all envs, read from the step's own frame (before the env resets an episode
+        that ended on it; the env hands them over in its step info); only the envs in ``live`` count."""
         live = np.asarray(live, dtype=bool)
         self._goal.append(np.asarray(goal, dtype=np.float64)[live])
         self._speed.append(np.asarray(speed, dtype=np.float64)[live])
@@ -43,7 +43,7 @@ class SpeedTracking:
         goal, speed, reward = goal[ok], speed[ok], reward[ok]
         # the last bin keeps its upper edge: a goal drawn at the range's top belongs to it
         which = np.clip(np.searchsorted(self.edges, goal, side="right") - 1, 0, len(self.edges) - 2)
-        out: dict = {"speed_tracking_bins": len(self.edges) - 1}
+        out: dict = {"speed_tracking_bins": len(self.edges) - 1, "speed_tracking_steps": int(len(goal))}
         for i in range(len(self.edges) - 1):
             sel = which == i
             key = f"speed_tracking_{i}"

@@ -213,9 +213,8 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
                 styled.append(info["windows"][full])
             ever |= info["success"]
             done = term | trunc
-            if speeds is not None:  # an env whose episode ended was reset within the step: its frame is the next one's
-                goal, reached = env.task.speed_goal(env.frame)
-                speeds.add(goal, reached, r, ~done & (count < per_env) & ~info["nonfinite"])
+            if speeds is not None:  # of the step's own frame, taken before the env reset finished episodes
+                speeds.add(info["speed_goal"], info["speed_reached"], r, (count < per_env) & ~info["nonfinite"])
             for e in range(k_dtw):  # the first episode of the first envs (the last frame is lost to the reset)
                 if not dtw_done[e] and not done[e]:
                     traj_pos[e].append(env.frame.body_pos[e].copy())

@@ -249,6 +249,9 @@ class VecEnv:
                 "success": self.task.success(f)}
         if self.compute_windows:
             info["windows"] = self.feature_windows()
+        speed = self.task.speed_goal(f)
+        if speed is not None:  # of this step's frame: the resets below replace a finished env's
+            info["speed_goal"], info["speed_reached"] = speed
         done = np.flatnonzero(terminated | truncated)
         if len(done):
             info["final_obs"] = obs.copy()

@@ -149,8 +149,10 @@ class Task:
 
     def speed_goal(self, frame: SimFrame) -> tuple[np.ndarray, np.ndarray] | None:
         """For a task whose goal is a speed: per env, the speed asked for and the speed the root
-        moves at along the goal's direction (both ``(N,)`` m/s); None for other tasks.
-        Evaluation reports tracking by goal speed from it (``core.eval.speed_tracking``)."""
+        moves at along the goal's direction (both ``(N,)`` m/s); None for other tasks. A task that
+        answers has a ``speed_range`` (low, high) setting, its goals' range: evaluation bins the
+        steps over it by goal speed (``core.eval.speed_tracking``); the env hands both arrays over
+        in each step's info (``speed_goal``, ``speed_reached``), of the frame before any reset."""
         return None
 
     def markers(self, frame: SimFrame, env: int) -> list[Marker]:
