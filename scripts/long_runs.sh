@@ -5,7 +5,7 @@
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
 #          nohup scripts/long_runs.sh speed_kl &     # target speed with an adaptive-KL actor rate
 #          nohup scripts/long_runs.sh speed_task08_long &   # target speed at task 0.8 / prior 0.2 on from 6000
-#                                       # iterations, evaluated at 9000 and 12000 on the way to its config's 20000
+#                                       # iterations, evaluated every 3000 on the way to its config's 20000
 #          nohup scripts/long_runs.sh speed_std005 &   # the same under the reference action std 0.05, 3660 iterations
 #          nohup scripts/long_runs.sh speed_seeds_task08 &   # target speed at task 0.8 / prior 0.2 under seeds
 #          nohup scripts/long_runs.sh speed_seeds_no_prior &  # 1 and 2, and its no-prior control (3660 iterations)
@@ -105,7 +105,8 @@ case "${1:-}" in
     speed_no_prior) policy target_speed_no_prior_cpu iterations=2540 &&   # the control beside speed_task08
         policy target_speed_no_prior_cpu iterations=3660 && policy target_speed_no_prior_cpu iterations=6000 ;;
     speed_task08_long) prior walk_jog_run_cpu && policy target_speed_task08_cpu iterations=9000 &&
-        policy target_speed_task08_cpu iterations=12000 && policy target_speed_task08_cpu ;;   # on to 20000
+        policy target_speed_task08_cpu iterations=12000 && policy target_speed_task08_cpu iterations=15000 &&
+        policy target_speed_task08_cpu iterations=18000 && policy target_speed_task08_cpu ;;   # on to 20000
     speed_std005) prior walk_jog_run_cpu && policy target_speed_task08_std005_cpu iterations=3660 ;;
     speed_seeds_task08) prior walk_jog_run_cpu && seeded target_speed_task08_cpu 1 iterations=3660 &&
         seeded target_speed_task08_cpu 2 iterations=3660 ;;   # seeds 1 and 2 beside seed 0's 3660 evaluation
