@@ -149,7 +149,8 @@ def run_section(run: RunDir) -> str:
     it = int(header["iteration"])
     rows = [r for r in run.metrics() if r["iteration"] <= it]
     last = rows[-1] if rows else {}
-    hours = sum(r.get("time_rollout", 0) + r.get("time_reward", 0) + r.get("time_update", 0) for r in rows) / 3600
+    hours = sum(r.get("time_rollout", 0) + r.get("time_reward", 0) + r.get("time_update", 0)
+                + r.get("time_gsi", 0) for r in rows) / 3600
     prior = ROOT / cfg["prior"]
     refs = f"; reference clips `{cfg['motion_dataset']}`" if cfg.get("motion_dataset") else ""
     return f"""## `{run.path.relative_to(ROOT)}`

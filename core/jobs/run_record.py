@@ -47,8 +47,12 @@ def _mean(rows: list[dict], key: str) -> float | None:
     return sum(vals) / len(vals) if vals else None
 
 
+# a row's wall-clock parts; rows written before 2026-12-13 have no time_gsi (their GSI refreshes went uncounted)
+TIME_KEYS = ("time_rollout", "time_reward", "time_update", "time_gsi")
+
+
 def _wall_seconds(row: dict) -> float:
-    return sum(float(row.get(k) or 0.0) for k in ("time_rollout", "time_reward", "time_update"))
+    return sum(float(row.get(k) or 0.0) for k in TIME_KEYS)
 
 
 def _curve(rows: list[dict]) -> dict:

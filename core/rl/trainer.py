@@ -345,8 +345,11 @@ class Trainer:
         self.samples += T * N
         if cfg.state_init == "gsi" and self.iteration % cfg.gsi_every == 0:
             self.gsi.refresh()
-        row = {"iteration": self.iteration, "samples": self.samples, "sps": T * N / (t3 - t0),
-               "time_rollout": t1 - t0, "time_reward": t2 - t1, "time_update": t3 - t2,
+        # the refresh is part of the iteration's cost (a quarter of the buffer by DDPM: ~5 s every 50
+        # iterations of the CPU target-speed runs, ~9 % of their time), so sps and the CPU hours count it
+        t4 = time.perf_counter()
+        row = {"iteration": self.iteration, "samples": self.samples, "sps": T * N / (t4 - t0),
+               "time_rollout": t1 - t0, "time_reward": t2 - t1, "time_update": t3 - t2, "time_gsi": t4 - t3,
                **self.tracker.pop(),
                "reward_total_mean": float(total.mean()), "reward_task_mean": float(roll["r_task"].mean()),
                "reward_prior_mean": float(r_prior.mean()), "reward_prior_std": float(r_prior.std()),
