@@ -20,6 +20,7 @@
 #                                       # single-timestep ablation, 1500 iterations each
 #          nohup scripts/long_runs.sh backflip &     # the same for the backflip
 #          nohup scripts/long_runs.sh spinkick &     # (c) spinkick imitation, 1500 iterations
+#          nohup scripts/long_runs.sh spinkick_lr3e5 &   # the same with the actor rate 3e-5 (1e-4 clips most ratios)
 #          nohup scripts/long_runs.sh backflip_world &   # the backflip in world axes (the reference's
 #                                       # single-clip global_obs): its own world-frame clip prior, 1500 iterations
 #          nohup scripts/long_runs.sh walk_baselines &   # AMP, then AMP-frozen on its discriminator,
@@ -122,6 +123,7 @@ case "${1:-}" in
         policy imitation_cartwheel_single_cpu iterations=1500 ;;
     backflip_world) prior clip_backflip_world_cpu && policy imitation_backflip_world_cpu iterations=1500 ;;
     spinkick) prior clip_spinkick_cpu && policy imitation_spinkick_cpu iterations=1500 ;;
+    spinkick_lr3e5) prior clip_spinkick_cpu && policy imitation_spinkick_lr3e5_cpu iterations=1500 ;;
     backflip) prior clip_backflip_cpu && policy imitation_backflip_cpu iterations=1500 &&
         policy imitation_backflip_single_cpu iterations=1500 ;;
     speed_baselines) policy target_speed_no_prior_cpu iterations=2540 &&
@@ -140,5 +142,5 @@ case "${1:-}" in
     style_long) prior styles_bandai_cpu ;;
     stand) policy stand_still_std005_cpu && policy stand_still_cpu ;;
     eval) evaluate ;;
-    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_task08_long|speed_std005|speed_no_prior|speed_seeds_task08|speed_seeds_no_prior|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|walk_baselines|steer|getup|location|location_task08|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
+    *) echo "usage: $0 speed|speed_kl|speed_task08|speed_task08_long|speed_std005|speed_lr3e5|speed_no_prior|speed_seeds_task08|speed_seeds_no_prior|speed_baselines|walk|run|crawl|run_single|cartwheel|backflip|backflip_world|spinkick|spinkick_lr3e5|walk_baselines|steer|getup|location|location_task08|dodgeball|style_walk|prior_long|style_long|stand|eval" >&2; exit 2 ;;
 esac

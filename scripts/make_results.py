@@ -47,6 +47,8 @@ EXPERIMENTS = [
     ("imitation_crawl_cpu", "Crawl imitation, clip prior (SMP)", "dtw_position_error", 0.011, ""),
     ("imitation_run_single_cpu", "Run imitation, single random timestep (ablation g)", "dtw_position_error", 0.062, ""),
     ("imitation_spinkick_cpu", "Spinkick imitation, clip prior (SMP)", "dtw_position_error", 0.059, ""),
+    ("imitation_spinkick_lr3e5_cpu", "Spinkick imitation, clip prior (SMP), actor rate 3e-5 (1e-4 clipped most ratios)",
+     "dtw_position_error", 0.059, ""),
     ("imitation_cartwheel_cpu", "Cartwheel imitation, clip prior (SMP)", "dtw_position_error", 0.043, ""),
     ("imitation_cartwheel_single_cpu", "Cartwheel imitation, single random timestep (ablation g)",
      "dtw_position_error", 0.058, ""),
