@@ -169,6 +169,70 @@ def noise_check_section(recs: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+# Runs of one experiment that differ in the actor's learning rate (and, for the base, in seed): each
+# group's base first. With a fixed action std of 0.02, Adam's steps at 1e-4 moved the policy far past
+# PPO's clip range in every CPU experiment; these runs measure what smaller steps do.
+LR_SWEEPS = [
+    ["target_speed_task08_cpu", "target_speed_task08_cpu_seed1", "target_speed_task08_cpu_seed2",
+     "target_speed_task08_lr3e5_cpu", "target_speed_task08_lr1e5_cpu"],
+    ["imitation_spinkick_cpu", "imitation_spinkick_lr3e5_cpu"],
+]
+
+
+def _curve_at(rec: dict, key: str, samples: int):
+    """The record's curve value for ``key`` at the last point at or before ``samples``, or None."""
+    curve = rec.get("curve") or {}
+    xs, ys = curve.get("samples") or [], curve.get(key) or []
+    best = None
+    for x, y in zip(xs, ys):
+        if x <= samples:
+            best = y
+    return best
+
+
+def lr_sweep_section(recs: dict) -> str:
+    """Each group of LR_SWEEPS at the iteration the most of its runs were evaluated at: the actor
+    rate, how far an update moved the policy there (KL, clipped share), the training episode length
+    and prior reward, and the evaluated metric. Empty when no group has two runs."""
+    blocks = []
+    for group in LR_SWEEPS:
+        names = [n for n in group if n in recs]
+        if len(names) < 2:
+            continue
+        key = _metric_key(names[0])
+        by_iter = [{e["iteration"]: e for e in recs[n]["evals"] if e.get(key) is not None} for n in names]
+        reached = Counter(i for d in by_iter for i in d)
+        it = max(reached, key=lambda i: (reached[i], i)) if reached else None
+        lines = [f"`{names[0]}` and its variants at iteration {it if it is not None else '—'}:", "",
+                 "| run | actor lr | seed | KL per update | ratios clipped | episode length | prior reward | "
+                 f"{key} (eval) | falls (eval) |", "|---|---|---|---|---|---|---|---|---|"]
+        for n, d in zip(names, by_iter):
+            rec = recs[n]
+            ppo = rec["config"].get("ppo") or {}
+            samples = it * int(rec["samples"] / max(rec["iterations"], 1)) if it is not None else 0
+            def cell(k, f):
+                v = _curve_at(rec, k, samples) if it is not None and rec["iterations"] >= it else None
+                return "—" if v is None else f.format(v)
+            e = d.get(it)
+            metric = (fmt(e[key], key) if e else
+                      f"({rec['iterations']} it trained)" if it is not None and rec["iterations"] < it else "not evaluated")
+            falls = e.get("fall_rate") if e else None
+            lines.append(f"| `{n}` | {ppo.get('actor_lr', '')} | {rec['config'].get('seed', 0)} | {cell('kl', '{:.3f}')} | "
+                         f"{cell('clip_frac', '{:.0%}')} | {cell('episode_length', '{:.1f}')} | "
+                         f"{cell('reward_prior_mean', '{:.3f}')} | {metric} | {'—' if falls is None else f'{falls:.0%}'} |")
+        blocks.append("\n".join(lines))
+    if not blocks:
+        return ""
+    return "\n".join([
+        "## PPO step size: the actor-rate sweep", "",
+        "The same experiment under smaller actor learning rates (Adam; the CPU experiments' default is "
+        "1e-4). KL per update is KL(rollout policy || updated policy) over the whole rollout, summed over "
+        "the 28 action dimensions; ratios clipped is the share of samples whose probability ratio left "
+        "PPO's [0.8, 1.2] during the update. Both, and the training episode length and prior reward per "
+        "step, are means over the 20 iterations up to the compared one (runs written before 2026-12-13 "
+        "kept no KL in their records: —).", "", *[b + "\n" for b in blocks]])
+
+
 def reward_by_speed_section(recs: dict) -> str:
     """For every run whose latest evaluation has it: the share, SDS loss and SMP reward of the
     policy's windows by speed (core/eval/reward_by_speed.py). Empty when no run has it."""
@@ -473,8 +537,10 @@ def build_page(recs: dict, docs: Path, draw: bool = True) -> str:
     """The page from the records, but for its last section (which runs came from records): what the
     committed records alone must rebuild (tests/test_run_record.py)."""
     by_speed, seeds, tracking = reward_by_speed_section(recs), seeds_section(recs), speed_tracking_section(recs)
+    lr_sweep = lr_sweep_section(recs)
     return (build_text(recs) + "\n" + eval_history_section(recs) + "\n" + (seeds + "\n" if seeds else "")
             + (tracking + "\n" if tracking else "") + noise_check_section(recs) + "\n"
+            + (lr_sweep + "\n" if lr_sweep else "")
             + (by_speed + "\n" if by_speed else "") + progress_section(recs, docs, draw))
 
 

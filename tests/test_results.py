@@ -159,3 +159,33 @@ def test_speed_tracking_shows_each_run_by_goal_speed_one_table_per_range():
     assert "| `steering_b` | 50 | 2.00 ± 0.00, r 0.80 | 2.50 ± 0.00, r 0.10 |  |" in text
     assert "imitation_walk_cpu" not in text
     assert mr.speed_tracking_section({"imitation_walk_cpu": recs["imitation_walk_cpu"]}) == ""
+
+
+def test_lr_sweep_reads_each_run_at_the_iteration_compared():
+    """The actor-rate sweep sets a run and its lower-rate variants side by side at the iteration most
+    of them were evaluated at, each PPO number read off the run's own curve there (not its last point);
+    a run short of that iteration says how far it got, and a record without KL shows a dash."""
+    mr = _make_results()
+
+    def rec(lr, seed, iterations, evals, kl=True):
+        samples = [i * 2048 for i in (1000, 2000, 3000)]
+        curve = {"samples": samples, "episode_length": [10.0, 20.0, 30.0], "reward_task_mean": [0.1, 0.2, 0.3],
+                 "reward_prior_mean": [0.01, 0.02, 0.03]}
+        if kl:
+            curve |= {"kl": [lr * 1e4, lr * 2e4, lr * 3e4], "clip_frac": [0.1, 0.2, 0.3]}
+        return {"config": {"seed": seed, "ppo": {"actor_lr": lr}}, "iterations": iterations,
+                "samples": iterations * 2048, "curve": curve,
+                "evals": [{"iteration": i, "normalized_task_return": v, "fall_rate": 0.25} for i, v in evals]}
+
+    recs = {"target_speed_task08_cpu": rec(1e-4, 0, 3000, [(2000, 0.2), (3000, 0.3)], kl=False),
+            "target_speed_task08_cpu_seed1": rec(1e-4, 1, 2000, [(2000, 0.1)]),
+            "target_speed_task08_lr3e5_cpu": rec(3e-5, 0, 2500, [(2000, 0.4)]),
+            "target_speed_task08_lr1e5_cpu": rec(1e-5, 0, 1500, [])}
+    text = mr.lr_sweep_section(recs)
+    assert "`target_speed_task08_cpu` and its variants at iteration 2000:" in text, text
+    row = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| `")}
+    assert row["`target_speed_task08_cpu`"] == "| `target_speed_task08_cpu` | 0.0001 | 0 | — | — | 20.0 | 0.020 | 0.200 | 25% |"
+    assert row["`target_speed_task08_lr3e5_cpu`"] == \
+        "| `target_speed_task08_lr3e5_cpu` | 3e-05 | 0 | 0.600 | 20% | 20.0 | 0.020 | 0.400 | 25% |"
+    assert row["`target_speed_task08_lr1e5_cpu`"].endswith("| — | — | — | — | (1500 it trained) | — |")
+    assert mr.lr_sweep_section({"imitation_spinkick_cpu": recs["target_speed_task08_cpu"]}) == ""

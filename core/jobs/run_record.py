@@ -26,6 +26,8 @@ FORMAT = 1
 WINDOW = 20          # iterations averaged for the start and end of training, and for the curve
 CURVE_POINTS = 200   # at most this many points of each curve
 CURVE_KEYS = ("episode_length", "reward_task_mean", "reward_prior_mean")
+# How far each PPO update moved the policy: in a record's curve too, since 2026-12-13 (older records lack them)
+PPO_CURVE_KEYS = ("kl", "clip_frac")
 FROM_FOLDER = "run folder"
 # The evaluation results the results page prints as numbers (core/rl/evaluate.py).
 EVAL_METRICS = ("normalized_task_return", "normalized_task_return_std", "task_reward_per_step", "episode_length",
@@ -59,13 +61,13 @@ def _curve(rows: list[dict]) -> dict:
     """Moving means over WINDOW iterations, at most CURVE_POINTS of them, against samples."""
     k = min(WINDOW, len(rows))
     if k == 0:
-        return {"samples": [], **{key: [] for key in CURVE_KEYS}}
+        return {"samples": [], **{key: [] for key in CURVE_KEYS + PPO_CURVE_KEYS}}
     ends = list(range(k - 1, len(rows)))
     if len(ends) > CURVE_POINTS:
         step = (len(ends) - 1) / (CURVE_POINTS - 1)
         ends = sorted({ends[round(i * step)] for i in range(CURVE_POINTS)})
     out = {"samples": [int(rows[e]["samples"]) for e in ends]}
-    for key in CURVE_KEYS:
+    for key in CURVE_KEYS + PPO_CURVE_KEYS:
         col = []
         for e in ends:
             m = _mean(rows[e - k + 1:e + 1], key)
@@ -179,7 +181,7 @@ def read_record(path: str | Path) -> dict:
         need(isinstance(curve, dict) and isinstance(curve.get("samples"), list), "field 'curve'",
              f"an object of lists 'samples', {', '.join(map(repr, CURVE_KEYS))}", curve)
         need(all(_int(v) for v in curve["samples"]), "field 'curve.samples'", "a list of integers", curve["samples"])
-        for k in CURVE_KEYS:
+        for k in CURVE_KEYS + tuple(k for k in PPO_CURVE_KEYS if k in curve):
             col = curve.get(k)
             need(isinstance(col, list) and len(col) == len(curve["samples"]), f"field 'curve.{k}'",
                  f"a list as long as curve.samples ({len(curve['samples'])})", col)
