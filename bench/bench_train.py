@@ -7,8 +7,9 @@ training with reward "none" (rollout + PPO update), (3) training with the SMP re
 priors of the paper's size (width 256, 2 layers) and the CPU size (width 128, 1 layer), fp32
 and bf16, with the reward overlapped with the simulation (the default: each slice of the
 rollout is scored on a worker thread while MuJoCo steps on) and, for the CPU size in bf16, also
-scored once after the rollout (overlap_reward = false) and, beside the fused Adam the trainer uses, with
-torch's per-tensor Adam. Random-weight priors cost exactly what
+scored once after the rollout (overlap_reward = false), beside the fused Adam the trainer uses, with
+torch's per-tensor Adam, and starting episodes from GSI states, each refresh sampled in the loop
+or ahead on a helper thread (gsi_prefetch). Random-weight priors cost exactly what
 trained ones do; ``--prior`` adds a real one.
 The first iteration of each run is a warm-up and is not counted. Goal: SMP training >= 0.5x
 env-only samples/s.
@@ -98,7 +99,8 @@ def train_sps(out: Path, iters: int, fused_adam: bool = True, **kw) -> dict:
     total = sum(r["time_rollout"] + r["time_reward"] + r["time_update"] + r["time_gsi"] for r in rows)
     return {"sps": samples / total, "cpu": (cpu[-1] - cpu[0]) / len(rows),
             "rollout": np.mean([r["time_rollout"] for r in rows]),
-            "reward": np.mean([r["time_reward"] for r in rows]), "update": np.mean([r["time_update"] for r in rows])}
+            "reward": np.mean([r["time_reward"] for r in rows]), "update": np.mean([r["time_update"] for r in rows]),
+            "gsi": np.mean([r["time_gsi"] for r in rows])}
 
 
 def main(argv=None) -> int:
@@ -134,31 +136,40 @@ def main(argv=None) -> int:
                               dict(reward="smp", prior=p, reward_bf16=True, overlap_reward=False)))
                 cases.append(("ppo+smp w128 l1 bf16, Adam not fused",
                               dict(reward="smp", prior=p, reward_bf16=True, fused_adam=False)))
+                # GSI at the reference's rate per iteration (a quarter of 4096 every 50: ~20 states),
+                # scaled to the timed iterations: 80 of 320 every 4
+                gsi = dict(reward="smp", prior=p, reward_bf16=True, state_init="gsi", gsi_size=320, gsi_every=4)
+                cases.append(("ppo+smp w128 l1 bf16, GSI sampled in the loop", dict(gsi, gsi_prefetch=False)))
+                cases.append(("ppo+smp w128 l1 bf16, GSI sampled ahead", dict(gsi, gsi_prefetch=True)))
         if a.prior:
             cases.append(("ppo+smp --prior bf16", dict(reward="smp", prior=a.prior, reward_bf16=True)))
-        rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", "", f"{base_cpu:.2f}", "1.00"]]
+        rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", "", "", f"{base_cpu:.2f}", "1.00"]]
         for name, kw in cases:
             r = train_sps(tmp / "run", a.iters, **common, **kw)
             # With every core busy all the time, an iteration takes at least its CPU time / cores
             # (and at least the stepping's wall time): the most any overlap of this work could reach.
             bound = env_wall / max(env_wall, r["cpu"] / cores)
             print(f"{name:24s} {r['sps']:8.0f} samples/s  ratio {r['sps'] / base:5.2f}   per iteration: "
-                  f"rollout {r['rollout']:.2f} s, reward {r['reward']:.2f} s, update {r['update']:.2f} s; "
+                  f"rollout {r['rollout']:.2f} s, reward {r['reward']:.2f} s, update {r['update']:.2f} s, "
+                  f"GSI {r['gsi']:.2f} s; "
                   f"CPU {r['cpu']:.2f} s, so at best {bound:.2f}x on {cores} cores", flush=True)
             rows.append([name, f"{r['sps']:,.0f}", f"{r['sps'] / base:.2f}", f"{r['rollout']:.2f}",
-                         f"{r['reward']:.2f}", f"{r['update']:.2f}", f"{r['cpu']:.2f}", f"{bound:.2f}"])
+                         f"{r['reward']:.2f}", f"{r['update']:.2f}", f"{r['gsi']:.2f}", f"{r['cpu']:.2f}",
+                         f"{bound:.2f}"])
         again, again_cpu = env_only(a.envs, 64 * a.iters, a.threads)
         print(f"env only, again          {again:8.0f} samples/s  (ratios above use the first; "
               f"the box is shared, so compare the two)")
-        rows.append(["env only, again", f"{again:,.0f}", f"{again / base:.2f}", "", "", "", f"{again_cpu:.2f}", ""])
+        rows.append(["env only, again", f"{again:,.0f}", f"{again / base:.2f}", "", "", "", "", f"{again_cpu:.2f}", ""])
         if a.record:
             from bench.report import record, table
 
             body = table(rows, ["case", "samples/s", "ratio to env only", "rollout s/it", "reward s/it",
-                                "update s/it", "CPU s/it", f"best ratio on {cores} cores"])
+                                "update s/it", "GSI s/it", "CPU s/it", f"best ratio on {cores} cores"])
             body += (f"\n\n{a.envs} envs x 32 steps per iteration, MuJoCo on {a.threads} threads, torch "
                      f"{a.torch_threads}, policy {hidden}, {a.iters} timed iterations after a warm-up. The overlapped "
-                     "reward's denoiser time is inside 'rollout'; 'reward' is what is left after the rollout. "
+                     "reward's denoiser time is inside 'rollout'; 'reward' is what is left after the rollout; "
+                     "'GSI' is the refreshes' share of an iteration in the loop (waiting for them, when sampled "
+                     "ahead). "
                      "'CPU s/it' is the process's CPU time (all threads) per iteration; 'best ratio' is what the "
                      f"same work would reach with all {cores} cores busy the whole time (an iteration cannot take "
                      "less than CPU time / cores), so no overlap of it can pass that. "

@@ -11,7 +11,7 @@ from core.character.mujoco_pose import qpos_to_pose
 from core.geom import quat
 from core.motion.deepmimic import load_deepmimic
 from core.motion.features import feature_layout, motion_windows, window_features
-from core.prior.gsi import _lowest_point, windows_to_states
+from core.prior.gsi import GSIBuffer, _lowest_point, windows_to_states
 
 
 def _model(spec):
@@ -285,3 +285,70 @@ def test_gsi_buffer_refreshes_during_training(walk_prior, tmp_path):
         assert sanity_problems(env, t.gsi.states) == []
     finally:
         env.close()
+
+
+def test_prefetched_refreshes_put_the_same_states_in_the_same_slots(walk_prior):
+    """prefetch samples the next refresh on a helper thread: after each refresh the buffer is the one
+    refresh alone makes; a restore drops what was sampled for the old position."""
+    prior, _ = walk_prior
+    env = _env(4)
+    try:
+        def buffer():
+            return GSIBuffer(prior, env.spec, env.model, size=8, refresh_count=3, batch=4, seed=5)
+
+        inline, ahead = buffer(), buffer()
+        ahead.prefetch()  # before the first fill there is nothing to sample ahead of
+        assert ahead._ahead is None
+        assert len(inline.states) == len(ahead.states) == 8  # the first fills
+        for _ in range(3):
+            ahead.prefetch()
+            ahead.prefetch()  # one under way: a second call starts nothing
+            assert ahead._ahead is not None and ahead._ahead.start == ahead.generated
+            inline.refresh()
+
+            def sampled_again(start, n):
+                raise AssertionError("refresh sampled what prefetch had sampled")
+
+            ahead._sample = sampled_again  # the helper thread holds the real one
+            ahead.refresh()
+            del ahead._sample
+            assert ahead._ahead is None and ahead.position() == inline.position()
+            for name in GSIBuffer._FIELDS:
+                assert np.array_equal(getattr(ahead.states, name), getattr(inline.states, name)), name
+        ahead.prefetch()
+        pending = ahead._ahead
+        ahead.restore(inline.position())
+        assert ahead._ahead is None and not pending._thread.is_alive()  # stopped, not left running
+        ahead.prefetch()
+        pending = ahead._ahead
+        ahead.close()
+        assert ahead._ahead is None and not pending._thread.is_alive()
+    finally:
+        env.close()
+
+
+def test_a_process_exits_cleanly_while_a_refresh_is_sampled_ahead(walk_prior):
+    """A helper thread still inside torch when the interpreter tears down can abort the process; the
+    exit handler stops it first (within one denoiser call), so a script that never closes its buffer
+    exits 0 with no sampling left running."""
+    import subprocess
+    import sys
+
+    _, path = walk_prior
+    code = (
+        "import atexit, sys\n"
+        "state = {}\n"
+        # registered before core.prior.gsi's handler, so it runs after it (atexit runs last-in first)
+        "atexit.register(lambda: print('stopped' if not state['ahead']._thread.is_alive() else 'still sampling'))\n"
+        "from core.diffusion.checkpoint import load_prior\n"
+        "from core.prior.gsi import GSIBuffer, _Ahead\n"
+        "from core.sim.vec_env import VecEnv\n"
+        "env = VecEnv(2, task='target_speed', seed=0, num_threads=1)\n"
+        "buf = GSIBuffer(load_prior(sys.argv[1]), env.spec, env.model, size=4096, batch=256)\n"
+        "state['ahead'] = _Ahead(buf._sample, 0, 4096)\n"  # what prefetch starts: a long one, under way at exit
+        "assert state['ahead']._thread.is_alive()\n"
+        "print('leaving')\n")
+    done = subprocess.run([sys.executable, "-c", code, str(path)], cwd=Path(__file__).resolve().parent.parent,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.split() == ["leaving", "stopped"], (done.stdout, done.stderr[-2000:])
+    assert "terminate called" not in done.stderr

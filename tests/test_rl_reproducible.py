@@ -78,6 +78,21 @@ def test_a_resumed_run_goes_on_exactly_as_one_never_stopped(tmp_path, tiny_prior
     assert all(torch.equal(a.state_dict()[k], b.state_dict()[k]) for k in a.state_dict())
 
 
+def test_gsi_sampled_ahead_trains_the_same_run(tmp_path, tiny_prior):
+    """gsi_prefetch samples each refresh on a helper thread while the loop goes on: the run is the
+    same, number for number, as one whose refreshes sample in the loop."""
+    kw = dict(prior=tiny_prior, state_init="gsi", gsi_size=16, gsi_every=2, iterations=6)
+    ahead = _cfg(tmp_path / "ahead", **kw)
+    inline = _cfg(tmp_path / "inline", gsi_prefetch=False, **kw)
+    assert ahead.gsi_prefetch and not inline.gsi_prefetch
+    train(ahead)
+    train(inline)
+    assert _rows(ahead.out) == _rows(inline.out)
+    a, _ = load_policy(RunDir(ahead.out).latest_checkpoint())
+    b, _ = load_policy(RunDir(inline.out).latest_checkpoint())
+    assert all(torch.equal(a.state_dict()[k], b.state_dict()[k]) for k in a.state_dict())
+
+
 def test_a_rollout_state_of_another_version_resumes_with_fresh_episodes(tmp_path):
     """A checkpoint whose env state does not fit (written by a version whose task kept other state)
     still resumes: fresh episodes, said in the log and the events."""

@@ -8,9 +8,15 @@ cones clipped to the MJCF's limits, velocities capped at speeds no real clip rea
 body lifted so no geom is below the floor.
 ``GSIBuffer`` keeps a ring buffer of such states, sampled by the recipe's ε-function (the
 same one the reward uses), and refreshes part of it every few iterations. No dataset is
-read at any point.
+read at any point. A trainer can have the next refresh sampled ahead on a low-priority
+thread (``prefetch``): the same states land in the same slots at the same iteration as
+when ``refresh`` samples them itself, but the sampling uses the core the PPO update
+leaves idle instead of stalling the loop.
 """
 from __future__ import annotations
+
+import atexit
+import threading
 
 import numpy as np
 
@@ -140,6 +146,7 @@ class GSIBuffer:
         self._states: InitStates | None = None  # sampled at first use, so a resumed run's restore samples it once
         self._next = 0
         self.generated = 0
+        self._ahead: _Ahead | None = None  # the next refresh, being sampled on a helper thread
 
     _FIELDS = ("qpos", "qvel", "hist_pos", "hist_rot", "hist_vel", "hist_ang")
 
@@ -157,27 +164,46 @@ class GSIBuffer:
         return cls(prior, env.spec, env.model, eps_fn=eps_fn, size=size, refresh_count=max(1, size // 4), seed=seed)
 
     def _generate(self, n: int) -> InitStates:
+        states = self._sample(self.generated, n)
+        self.generated += n
+        return states
+
+    def _sample(self, start: int, n: int, cancel: threading.Event | None = None) -> InitStates:
+        """States ``start`` .. ``start + n - 1`` of the seed's stream (a pure function of the two).
+        With ``cancel``, it stops with ``Cancelled`` at the next denoiser call once the event is set."""
         import torch
 
         from core.diffusion.sampling import ddim_sample, ddpm_sample
 
+        def checked(x, t, _eps=self.eps_fn):
+            if cancel.is_set():
+                raise Cancelled
+            return _eps(x, t)
+
+        eps_fn = self.eps_fn if cancel is None else checked
         out = []
         for i in range(0, n, self.batch):
             k = min(self.batch, n - i)
             # The seed's stream, keyed by the batch's first index: with seed + index, seeds 0 and 256 shared batches
-            key = np.random.SeedSequence(self.seed, spawn_key=(self.generated + i,))
+            key = np.random.SeedSequence(self.seed, spawn_key=(start + i,))
             g = torch.Generator().manual_seed(int(key.generate_state(1, np.uint64)[0]) >> 1)
             shape = (k, self.prior.window, self.prior.channels)
             if self.sampler == "ddpm":
-                x = ddpm_sample(self.eps_fn, self.prior.schedule, shape, generator=g)
+                x = ddpm_sample(eps_fn, self.prior.schedule, shape, generator=g)
             else:
-                x = ddim_sample(self.eps_fn, self.prior.schedule, shape, steps=self.steps, generator=g)
+                x = ddim_sample(eps_fn, self.prior.schedule, shape, steps=self.steps, generator=g)
             out.append(self.prior.denormalize(x).numpy())
-        self.generated += n
         return windows_to_states(self.spec, self.prior.layout, np.concatenate(out), self.model)
 
     def _fill(self, n: int) -> None:
-        new = self._generate(n)
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead.start == self.generated and ahead.n == n:
+            new = ahead.result()  # sampled ahead: the very states _generate would make
+            self.generated += n
+        else:
+            if ahead is not None:
+                ahead.stop()
+            new = self._generate(n)
         if self._states is None:
             self._states = new
             return
@@ -187,10 +213,25 @@ class GSIBuffer:
         self._next = int((self._next + n) % self.size)
 
     def refresh(self) -> None:
-        """Overwrite the oldest ``refresh_count`` states with new samples."""
+        """Overwrite the oldest ``refresh_count`` states with new samples (those ``prefetch`` sampled
+        ahead, once they are done)."""
         if self._states is None:  # the first fill comes first
             self._fill(self.size)
         self._fill(min(self.refresh_count, self.size))
+
+    def prefetch(self) -> None:
+        """Start sampling the next refresh's states on a low-priority helper thread; ``refresh`` takes
+        them (waiting if they are not done yet). Anything else that moves the buffer (``restore``, a
+        first fill) makes them stale, and they are then dropped unused."""
+        if self._states is None or self._ahead is not None:
+            return
+        self._ahead = _Ahead(self._sample, self.generated, min(self.refresh_count, self.size))
+
+    def close(self) -> None:
+        """Stop sampling ahead (within one denoiser call) and wait for the helper thread to end."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None:
+            ahead.stop()
 
     def position(self) -> dict:
         """How far the buffer has come (JSON-able): ``restore`` rebuilds it from this and the seed."""
@@ -205,6 +246,7 @@ class GSIBuffer:
             generated, nxt = int(position["generated"]), int(position["next"])
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"bad GSI position {position!r} ({exc})") from None
+        self.close()  # what was being sampled ahead was for the position being replaced
         if generated == 0 and nxt == 0:  # never used: it stays unsampled until it is
             self._states, self.generated, self._next = None, 0, 0
             return
@@ -230,3 +272,59 @@ class GSIBuffer:
     def __call__(self, ids, rng: np.random.Generator) -> InitStates:
         pick = rng.integers(0, len(self.states), size=len(ids))
         return self.states.take(pick)
+
+
+class Cancelled(Exception):
+    """Sampling ahead was stopped (``GSIBuffer.close``, a restore, the interpreter's exit)."""
+
+
+class _Ahead:
+    """One refresh's states, sampled on a helper thread at the lowest CPU priority, so it takes what
+    the loop leaves idle. A daemon thread, stopped at exit by ``_stop_all``: a thread still inside
+    torch when the interpreter tears down aborts the process ("terminate called without an active
+    exception"), so none may outlive the atexit handlers."""
+
+    def __init__(self, sample, start: int, n: int):
+        self.start, self.n = start, n
+        self._out: InitStates | None = None
+        self._error: BaseException | None = None
+        self._cancel = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(sample,), name="gsi-prefetch", daemon=True)
+        with _LIVE_LOCK:
+            _LIVE.add(self)
+        self._thread.start()
+
+    def _run(self, sample) -> None:
+        from core.thread_priority import lower_current_thread
+
+        lower_current_thread(19)
+        try:
+            self._out = sample(self.start, self.n, self._cancel)
+        except BaseException as exc:  # re-raised where the states are taken
+            self._error = exc
+        finally:
+            with _LIVE_LOCK:
+                _LIVE.discard(self)
+
+    def result(self) -> InitStates:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        assert self._out is not None
+        return self._out
+
+    def stop(self) -> None:
+        self._cancel.set()
+        self._thread.join()
+
+
+_LIVE: set[_Ahead] = set()  # helper threads still sampling
+_LIVE_LOCK = threading.Lock()
+
+
+@atexit.register
+def _stop_all() -> None:
+    with _LIVE_LOCK:
+        live = list(_LIVE)
+    for ahead in live:
+        ahead.stop()

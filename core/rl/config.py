@@ -97,6 +97,9 @@ class TrainerConfig:
     """GSI buffer size (reference 4096; generation costs CPU time)."""
     gsi_every: int = 50
     """Refresh a quarter of the GSI buffer every this many iterations (reference 50)."""
+    gsi_prefetch: bool = True
+    """Sample each refresh ahead on a low-priority thread, in the time the PPO update leaves a core
+    idle (the same states, in the same slots, at the same iteration as without)."""
     checkpoint_every: int = 10
     """Save a checkpoint every this many iterations (and always at the end or on stop)."""
     keep_checkpoints: int = 3
@@ -118,7 +121,7 @@ class TrainerConfig:
                   "motion_dataset", "discriminator"):
             if not isinstance(getattr(self, k), str):
                 raise ConfigError(f"{k} must be a string, got {getattr(self, k)!r}")
-        for k in ("global_obs", "random_single_timestep", "reward_bf16", "overlap_reward"):
+        for k in ("global_obs", "random_single_timestep", "reward_bf16", "overlap_reward", "gsi_prefetch"):
             if not isinstance(getattr(self, k), bool):
                 raise ConfigError(f"{k} must be true or false, got {getattr(self, k)!r}")
         for k in ("seed", "max_rollbacks"):

@@ -345,6 +345,8 @@ class Trainer:
         self.samples += T * N
         if cfg.state_init == "gsi" and self.iteration % cfg.gsi_every == 0:
             self.gsi.refresh()
+        if cfg.state_init == "gsi" and cfg.gsi_prefetch:
+            self.gsi.prefetch()  # the next refresh's states, sampled while the loop goes on (a no-op if under way)
         # the refresh is part of the iteration's cost (a quarter of the buffer by DDPM: ~5 s every 50
         # iterations of the CPU target-speed runs, ~9 % of their time), so sps and the CPU hours count it
         t4 = time.perf_counter()
@@ -384,6 +386,8 @@ class Trainer:
             return self._loop(callback)
 
     def _close(self) -> None:
+        if self.gsi is not None:
+            self.gsi.close()  # a refresh being sampled ahead stops: nothing of this run outlives it
         self.env.close()
         if self.scorer is not None:
             self.scorer.shutdown(wait=True, cancel_futures=True)
