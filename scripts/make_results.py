@@ -174,7 +174,7 @@ def noise_check_section(recs: dict) -> str:
 # PPO's clip range in every CPU experiment; these runs measure what smaller steps do.
 LR_SWEEPS = [
     ["target_speed_task08_cpu", "target_speed_task08_cpu_seed1", "target_speed_task08_cpu_seed2",
-     "target_speed_task08_lr3e5_cpu", "target_speed_task08_lr1e5_cpu"],
+     "target_speed_task08_lr3e5_cpu", "target_speed_task08_lr3e5_cpu_seed1", "target_speed_task08_lr1e5_cpu"],
     ["imitation_spinkick_cpu", "imitation_spinkick_lr3e5_cpu"],
 ]
 
