@@ -21,7 +21,7 @@ from core.jobs.run_dir import RunDir
 from viewers.plots import CurvesPlot, StreamPlot
 
 PREFERRED_METRICS = ("reward_total_mean", "reward_task_mean", "reward_prior_mean", "mean_return",
-                     "episode_length", "sds_loss_normalized", "return_mean")
+                     "episode_length", "sds_loss_normalized", "return_mean", "kl", "clip_frac")
 REFRESH_MS = 2000
 
 
