@@ -229,8 +229,10 @@ def lr_sweep_section(recs: dict) -> str:
         "1e-4). KL per update is KL(rollout policy || updated policy) over the whole rollout, summed over "
         "the 28 action dimensions; ratios clipped is the share of samples whose probability ratio left "
         "PPO's [0.8, 1.2] during the update. Both, and the training episode length and prior reward per "
-        "step, are means over the 20 iterations up to the compared one (runs written before 2026-12-13 "
-        "kept no KL in their records: —).", "", *[b + "\n" for b in blocks]])
+        "step, are read off the run record's curve (means over 20 iterations, at most 200 points a run) "
+        "at its last point at or before the compared iteration, so for a long run up to 1/200 of its "
+        "length earlier; a mean, one update that moved far can dominate it. Runs written before "
+        "2026-12-13 kept no KL in their records: —.", "", *[b + "\n" for b in blocks]])
 
 
 def reward_by_speed_section(recs: dict) -> str:

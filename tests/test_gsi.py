@@ -300,21 +300,41 @@ def test_prefetched_refreshes_put_the_same_states_in_the_same_slots(walk_prior):
         ahead.prefetch()  # before the first fill there is nothing to sample ahead of
         assert ahead._ahead is None
         assert len(inline.states) == len(ahead.states) == 8  # the first fills
-        for _ in range(3):
-            ahead.prefetch()
-            ahead.prefetch()  # one under way: a second call starts nothing
-            assert ahead._ahead is not None and ahead._ahead.start == ahead.generated
-            inline.refresh()
 
-            def sampled_again(start, n):
-                raise AssertionError("refresh sampled what prefetch had sampled")
-
-            ahead._sample = sampled_again  # the helper thread holds the real one
-            ahead.refresh()
-            del ahead._sample
-            assert ahead._ahead is None and ahead.position() == inline.position()
+        def same():
+            assert ahead.position() == inline.position()
             for name in GSIBuffer._FIELDS:
                 assert np.array_equal(getattr(ahead.states, name), getattr(inline.states, name)), name
+
+        def sampled_again(start, n):
+            raise AssertionError("refresh sampled what prefetch had sampled")
+
+        for k in range(3):
+            ahead.prefetch()
+            ahead.prefetch()  # one under way: a second call starts nothing
+            assert ahead._ahead is not None and ahead._ahead.start == ahead.generated and ahead.prefetches == k + 1
+            ahead._ahead._thread.join()  # done by the time of the refresh
+            inline.refresh()
+            ahead._sample = sampled_again  # the helper thread held the real one
+            ahead.refresh()
+            del ahead._sample
+            assert ahead._ahead is None and ahead.served_ahead == k + 1
+            same()
+        # Not done by the refresh: it is told to stop and the refresh samples the same states itself.
+        ahead.prefetch()
+        pending = ahead._ahead
+        pending.done = lambda: False
+        inline.refresh()
+        ahead.refresh()
+        assert ahead.served_ahead == 3 and pending._cancel.is_set()
+        same()
+        ahead.prefetch()  # sampled for 3 states, and the refresh asks for 2: not taken
+        ahead._ahead._thread.join()
+        inline.refresh_count = ahead.refresh_count = 2
+        inline.refresh()
+        ahead.refresh()
+        assert ahead.served_ahead == 3
+        same()
         ahead.prefetch()
         pending = ahead._ahead
         ahead.restore(inline.position())
@@ -323,6 +343,12 @@ def test_prefetched_refreshes_put_the_same_states_in_the_same_slots(walk_prior):
         pending = ahead._ahead
         ahead.close()
         assert ahead._ahead is None and not pending._thread.is_alive()
+        # A stop ends a long sampling at its next denoiser call rather than at its end.
+        from core.prior.gsi import Cancelled, _Ahead
+
+        long = _Ahead(ahead._sample, 0, 4096)
+        long.stop()
+        assert isinstance(long._error, Cancelled)
     finally:
         env.close()
 

@@ -81,12 +81,18 @@ def test_a_resumed_run_goes_on_exactly_as_one_never_stopped(tmp_path, tiny_prior
 def test_gsi_sampled_ahead_trains_the_same_run(tmp_path, tiny_prior):
     """gsi_prefetch samples each refresh on a helper thread while the loop goes on: the run is the
     same, number for number, as one whose refreshes sample in the loop."""
+    from core.rl.trainer import Trainer
+
     kw = dict(prior=tiny_prior, state_init="gsi", gsi_size=16, gsi_every=2, iterations=6)
     ahead = _cfg(tmp_path / "ahead", **kw)
     inline = _cfg(tmp_path / "inline", gsi_prefetch=False, **kw)
     assert ahead.gsi_prefetch and not inline.gsi_prefetch
-    train(ahead)
-    train(inline)
+    trainers = []
+    for cfg in (ahead, inline):
+        trainers.append(Trainer(cfg))
+        trainers[-1].run_loop(None)
+    # the trainer starts a sampling ahead after every iteration but while one is under way; none without
+    assert trainers[0].gsi.prefetches >= 2 and trainers[1].gsi.prefetches == 0
     assert _rows(ahead.out) == _rows(inline.out)
     a, _ = load_policy(RunDir(ahead.out).latest_checkpoint())
     b, _ = load_policy(RunDir(inline.out).latest_checkpoint())

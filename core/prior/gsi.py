@@ -147,6 +147,7 @@ class GSIBuffer:
         self._next = 0
         self.generated = 0
         self._ahead: _Ahead | None = None  # the next refresh, being sampled on a helper thread
+        self.prefetches = self.served_ahead = 0  # samplings started ahead; refreshes that took one
 
     _FIELDS = ("qpos", "qvel", "hist_pos", "hist_rot", "hist_vel", "hist_ang")
 
@@ -197,12 +198,16 @@ class GSIBuffer:
 
     def _fill(self, n: int) -> None:
         ahead, self._ahead = self._ahead, None
-        if ahead is not None and ahead.start == self.generated and ahead.n == n:
+        if ahead is not None and ahead.start == self.generated and ahead.n == n and ahead.done():
             new = ahead.result()  # sampled ahead: the very states _generate would make
             self.generated += n
+            self.served_ahead += 1
         else:
+            # Not ready (or for another position): waiting on a lowest-priority thread could take far
+            # longer than sampling here, when other busy processes share the cores, so it is told to
+            # stop and the states (a pure function of their indices) are sampled at this priority.
             if ahead is not None:
-                ahead.stop()
+                ahead.stop(wait=False)
             new = self._generate(n)
         if self._states is None:
             self._states = new
@@ -214,21 +219,23 @@ class GSIBuffer:
 
     def refresh(self) -> None:
         """Overwrite the oldest ``refresh_count`` states with new samples (those ``prefetch`` sampled
-        ahead, once they are done)."""
+        ahead, if they are done by now)."""
         if self._states is None:  # the first fill comes first
             self._fill(self.size)
         self._fill(min(self.refresh_count, self.size))
 
     def prefetch(self) -> None:
         """Start sampling the next refresh's states on a low-priority helper thread; ``refresh`` takes
-        them (waiting if they are not done yet). Anything else that moves the buffer (``restore``, a
-        first fill) makes them stale, and they are then dropped unused."""
+        them if they are done by then (else it samples them itself). Anything else that moves the
+        buffer (``restore``) makes them stale, and they are then dropped unused."""
         if self._states is None or self._ahead is not None:
             return
         self._ahead = _Ahead(self._sample, self.generated, min(self.refresh_count, self.size))
+        self.prefetches += 1
 
     def close(self) -> None:
-        """Stop sampling ahead (within one denoiser call) and wait for the helper thread to end."""
+        """Stop sampling ahead and wait for the helper thread to end (at its next denoiser call, or
+        when a conversion to states under way is done)."""
         ahead, self._ahead = self._ahead, None
         if ahead is not None:
             ahead.stop()
@@ -292,7 +299,12 @@ class _Ahead:
         self._thread = threading.Thread(target=self._run, args=(sample,), name="gsi-prefetch", daemon=True)
         with _LIVE_LOCK:
             _LIVE.add(self)
-        self._thread.start()
+        try:
+            self._thread.start()
+        except BaseException:
+            with _LIVE_LOCK:
+                _LIVE.discard(self)
+            raise
 
     def _run(self, sample) -> None:
         from core.thread_priority import lower_current_thread
@@ -306,6 +318,9 @@ class _Ahead:
             with _LIVE_LOCK:
                 _LIVE.discard(self)
 
+    def done(self) -> bool:
+        return not self._thread.is_alive()
+
     def result(self) -> InitStates:
         self._thread.join()
         if self._error is not None:
@@ -313,9 +328,10 @@ class _Ahead:
         assert self._out is not None
         return self._out
 
-    def stop(self) -> None:
+    def stop(self, wait: bool = True) -> None:
         self._cancel.set()
-        self._thread.join()
+        if wait:
+            self._thread.join()
 
 
 _LIVE: set[_Ahead] = set()  # helper threads still sampling
