@@ -85,6 +85,7 @@ def unfused_adam():
 
 
 def train_sps(out: Path, iters: int, fused_adam: bool = True, **kw) -> dict:
+    from core.jobs.run_record import wall_seconds
     from core.rl.config import TrainerConfig
     from core.rl.trainer import train
 
@@ -96,7 +97,7 @@ def train_sps(out: Path, iters: int, fused_adam: bool = True, **kw) -> dict:
         train(cfg, callback=lambda r: rows.append(r) or cpu.append(time.process_time()) or True)
     rows = rows[1:]
     samples = sum(cfg.samples_per_iteration for _ in rows)
-    total = sum(r["time_rollout"] + r["time_reward"] + r["time_update"] + r["time_gsi"] for r in rows)
+    total = sum(wall_seconds(r) for r in rows)
     return {"sps": samples / total, "cpu": (cpu[-1] - cpu[0]) / len(rows),
             "rollout": np.mean([r["time_rollout"] for r in rows]),
             "reward": np.mean([r["time_reward"] for r in rows]), "update": np.mean([r["time_update"] for r in rows]),

@@ -32,6 +32,7 @@ from core.diffusion.checkpoint import checkpoint_file, export_prior  # noqa: E40
 from core.errors import SMPError  # noqa: E402
 from core.files import atomic_write_text  # noqa: E402
 from core.jobs.run_dir import RunDir  # noqa: E402
+from core.jobs.run_record import wall_seconds  # noqa: E402
 from core.rl.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 
 DEMO = ROOT / "resources" / "demo"
@@ -149,8 +150,7 @@ def run_section(run: RunDir) -> str:
     it = int(header["iteration"])
     rows = [r for r in run.metrics() if r["iteration"] <= it]
     last = rows[-1] if rows else {}
-    hours = sum(r.get("time_rollout", 0) + r.get("time_reward", 0) + r.get("time_update", 0)
-                + r.get("time_gsi", 0) for r in rows) / 3600
+    hours = sum(wall_seconds(r) for r in rows) / 3600
     prior = ROOT / cfg["prior"]
     refs = f"; reference clips `{cfg['motion_dataset']}`" if cfg.get("motion_dataset") else ""
     return f"""## `{run.path.relative_to(ROOT)}`

@@ -201,8 +201,7 @@ def lr_sweep_section(recs: dict) -> str:
             continue
         key = _metric_key(names[0])
         by_iter = [{e["iteration"]: e for e in recs[n]["evals"] if e.get(key) is not None} for n in names]
-        reached = Counter(i for d in by_iter for i in d)
-        it = max(reached, key=lambda i: (reached[i], i)) if reached else None
+        it = _most_evaluated(by_iter)
         lines = [f"`{names[0]}` and its variants at iteration {it if it is not None else '—'}:", "",
                  "| run | actor lr | seed | KL per update | ratios clipped | episode length | prior reward | "
                  f"{key} (eval) | falls (eval) |", "|---|---|---|---|---|---|---|---|---|"]
@@ -323,6 +322,14 @@ def _metric_key(name: str) -> str:
     return next((key for n, _, key, _, _ in EXPERIMENTS if n == name), "normalized_task_return")
 
 
+def _most_evaluated(by_iter: list[dict]) -> int | None:
+    """The iteration the most runs were evaluated at (the larger on a tie), given each run's
+    {iteration: evaluation}: a run still training must not pull a comparison down to the one run
+    evaluated furthest."""
+    reached = Counter(i for d in by_iter for i in d)
+    return max(reached, key=lambda i: (reached[i], i)) if reached else None
+
+
 def seeds_section(recs: dict) -> str:
     """The seeds of each experiment side by side at the iteration the most of them were evaluated at:
     each seed's value and fall rate, their mean and range. Empty when no run has other seeds."""
@@ -330,10 +337,7 @@ def seeds_section(recs: dict) -> str:
     for base, names in seed_groups(recs).items():
         key = _metric_key(base)
         by_iter = [{e["iteration"]: e for e in recs[n]["evals"] if e.get(key) is not None} for n in names]
-        # The iteration the most seeds were evaluated at (the larger on a tie): a seed still training
-        # must not pull the comparison down to the one run evaluated furthest.
-        reached = Counter(i for d in by_iter for i in d)
-        it = max(reached, key=lambda i: (reached[i], i)) if reached else None
+        it = _most_evaluated(by_iter)
         cells, values = [], []
         for n, d in zip(names, by_iter):
             seed = recs[n]["config"].get("seed", "?")

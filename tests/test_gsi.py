@@ -245,7 +245,7 @@ def test_a_buffer_is_rebuilt_from_its_position():
 
 def test_gsi_buffer_refreshes_during_training(walk_prior, tmp_path):
     """Reference: 4096 states, 1024 (a quarter) regenerated every 50 iterations; ours: gsi_size and gsi_every."""
-    from core.jobs.run_record import _wall_seconds
+    from core.jobs.run_record import wall_seconds
     from core.rl.config import TrainerConfig
     from core.rl.trainer import Trainer
 
@@ -268,7 +268,7 @@ def test_gsi_buffer_refreshes_during_training(walk_prior, tmp_path):
         # a refresh is part of its iteration: samples/s and the run's CPU hours count its time
         parts = row["time_rollout"] + row["time_reward"] + row["time_update"] + row["time_gsi"]
         assert row["sps"] == pytest.approx(cfg.samples_per_iteration / parts, rel=1e-6)
-        assert _wall_seconds(row) == pytest.approx(parts, rel=1e-9)
+        assert wall_seconds(row) == pytest.approx(parts, rel=1e-9)
         return True
 
     t.run_loop(record)

@@ -53,7 +53,8 @@ def _mean(rows: list[dict], key: str) -> float | None:
 TIME_KEYS = ("time_rollout", "time_reward", "time_update", "time_gsi")
 
 
-def _wall_seconds(row: dict) -> float:
+def wall_seconds(row: dict) -> float:
+    """A metrics row's wall-clock seconds: its rollout, reward, update and GSI parts."""
     return sum(float(row.get(k) or 0.0) for k in TIME_KEYS)
 
 
@@ -100,11 +101,11 @@ def record_from_run(run: RunDir) -> dict | None:
         if not isinstance(ev.get("iteration"), int):
             continue
         upto = [r for r in rows if r["iteration"] <= ev["iteration"]]
-        wall = sum(_wall_seconds(r) for r in upto)
+        wall = sum(wall_seconds(r) for r in upto)
         trained = {"iterations": upto[-1]["iteration"] if upto else 0, "samples": upto[-1]["samples"] if upto else 0,
                    "cpu_hours": wall * threads / 3600.0}
         evals.append({**_scalars(ev), "trained": trained})
-    wall = sum(_wall_seconds(r) for r in rows)
+    wall = sum(wall_seconds(r) for r in rows)
     return {"format": FORMAT, "run": run.path.name, "source": FROM_FOLDER, "origin": _origin(rows[0]),
             "config": cfg, "status": run.status(), "iterations": rows[-1]["iteration"], "samples": rows[-1]["samples"],
             "cpu_hours": wall * threads / 3600.0, "evals": evals,
