@@ -111,15 +111,19 @@ def _queue(args: argparse.Namespace) -> int:
 
 
 def _job_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--task", required=True, help="task name (target_speed, steering, target_location, ...)")
+    # No defaults here: an option left out takes the experiment's value, or the job's default (JobSpec).
+    p.add_argument("--experiment", metavar="TOML", help="start from an experiment config "
+                   "(resources/experiments/*.toml, as `train --config` takes); the options below override it")
+    p.add_argument("--task", help="task name (target_speed, steering, target_location, ...); "
+                   "required without --experiment")
     p.add_argument("--recipe", help="recipe JSON (prior + style/CFG/masks)")
     p.add_argument("--prior", help="prior checkpoint (when no recipe is given)")
     p.add_argument("--style", help="style label for a style prior")
-    p.add_argument("--w-prior", type=float, default=0.5)
-    p.add_argument("--w-task", type=float, default=0.5)
-    p.add_argument("--envs", type=int, default=64)
-    p.add_argument("--iterations", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--w-prior", type=float, help="weight of the prior reward (default 0.5)")
+    p.add_argument("--w-task", type=float, help="weight of the task reward (default 0.5)")
+    p.add_argument("--envs", type=int, help="parallel envs (default 64)")
+    p.add_argument("--iterations", type=int, help="PPO iterations (default 100)")
+    p.add_argument("--seed", type=int, help="random seed (default 0)")
     p.add_argument("--on-ray", action="store_true", help="run this job on the Ray cluster (`queue run --ray`)")
     p.add_argument("--cpus", type=float, default=0.0, help="CPUs to reserve on Ray (0: the worker's threads)")
     p.add_argument("--gpus", type=float, default=0.0, help="GPUs to reserve on Ray")

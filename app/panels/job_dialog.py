@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 from PySide6.QtWidgets import (QCheckBox, QComboBox, QDialog, QDialogButtonBox, QDoubleSpinBox, QFileDialog,
-                               QFormLayout, QHBoxLayout, QLineEdit, QPushButton, QSpinBox, QWidget)
+                               QFormLayout, QHBoxLayout, QLineEdit, QPlainTextEdit, QPushButton, QSpinBox,
+                               QWidget)
 
-from core.errors import ConfigError
+from core.errors import ConfigError, SMPError
+from core.jobs.experiments import describe_settings, list_experiments, spec_from_experiment
 from core.jobs.queue import JobSpec
 from core.tasks.registry import task_names
 
@@ -50,6 +52,22 @@ class JobDialog(QDialog):
         super().__init__(parent)
         self.setWindowTitle("Queue training")
         base = base or JobSpec()
+        # What the fields below do not show: an experiment's other settings (its PPO table, the task's
+        # settings, ...), kept as the job's extra so the queued job trains what the experiment does.
+        self._extra = dict(base.extra)
+        self._title = base.title
+        self.experiment = QComboBox()
+        self.experiment.addItem("none: the fields below, trainer defaults for the rest", "")
+        for path in list_experiments():
+            self.experiment.addItem(path.stem, str(path))
+        self.experiment.setToolTip("start from an experiment config (resources/experiments): it fills the fields "
+                                   "below and carries its other settings (PPO, task settings) into the job")
+        # Read-only text that scrolls: an experiment's description and settings run to many lines.
+        self.experiment_note = QPlainTextEdit()
+        self.experiment_note.setReadOnly(True)
+        self.experiment_note.setFixedHeight(7 * self.fontMetrics().lineSpacing())
+        self.experiment_note.setPlaceholderText("the experiment's description and its other settings")
+        self._note(describe_settings(self._extra) if self._extra else "")
         self.task = QComboBox()
         self.task.addItems(task_names())
         self.task.setCurrentText(base.task)
@@ -100,6 +118,8 @@ class JobDialog(QDialog):
         self.sweep.toggled.connect(lambda on: self.seed.setEnabled(not on))
 
         form = QFormLayout(self)
+        form.addRow("Experiment", self.experiment)
+        form.addRow(self.experiment_note)
         form.addRow("Task", self.task)
         form.addRow("Recipe", _path_row(self.recipe, "Choose a recipe", "Recipes (*.json)"))
         form.addRow("Prior", _path_row(self.prior, "Choose a prior checkpoint", "Priors (*.safetensors)"))
@@ -119,6 +139,39 @@ class JobDialog(QDialog):
         buttons.accepted.connect(self.accept)
         buttons.rejected.connect(self.reject)
         form.addRow(buttons)
+        self.experiment.currentIndexChanged.connect(self._experiment_changed)
+
+    def _experiment_changed(self, index: int) -> None:
+        path = self.experiment.itemData(index)
+        if not path:
+            self._extra, self._title = {}, ""
+            self._note("")
+            return
+        try:
+            spec = spec_from_experiment(path)
+        except SMPError as exc:  # a broken file: say so, and keep the fields as they were
+            self._extra, self._title = {}, ""
+            self._note(f"Not used: {exc}", error=True)
+            self.experiment.blockSignals(True)
+            self.experiment.setCurrentIndex(0)
+            self.experiment.blockSignals(False)
+            return
+        self._extra, self._title = dict(spec.extra), spec.title
+        self.task.setCurrentText(spec.task)
+        self.recipe.setText(spec.recipe)
+        self.prior.setText(spec.prior)
+        self.styles.setText(spec.style)
+        self.w_prior.setValue(spec.w_prior)
+        self.w_task.setValue(spec.w_task)
+        self.envs.setValue(spec.num_envs)
+        self.iterations.setValue(spec.iterations)
+        self.seed.setValue(spec.seed)
+        self.threads.setValue(spec.torch_threads)
+        self._note(describe_settings(self._extra))
+
+    def _note(self, text: str, error: bool = False) -> None:
+        self.experiment_note.setPlainText(text)
+        self.experiment_note.setStyleSheet("QPlainTextEdit { color: #c0392b; }" if error else "")
 
     def base_spec(self) -> JobSpec:
         styles = [s.strip() for s in self.styles.text().split(",") if s.strip()]
@@ -127,7 +180,7 @@ class JobDialog(QDialog):
                        w_prior=self.w_prior.value(), w_task=self.w_task.value(), num_envs=self.envs.value(),
                        iterations=self.iterations.value(), seed=self.seed.value(),
                        torch_threads=self.threads.value(), runner=self.runner.currentText(),
-                       cpus=self.cpus.value(), gpus=self.gpus.value())
+                       cpus=self.cpus.value(), gpus=self.gpus.value(), extra=dict(self._extra), title=self._title)
 
     def _runner_changed(self, runner: str) -> None:
         self.cpus.setEnabled(runner == "ray")

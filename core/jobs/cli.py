@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from core.errors import ConfigError
 from core.jobs.queue import JobQueue, JobSpec
 
 FINAL = ("finished", "failed", "cancelled")
@@ -23,10 +24,21 @@ def open_queue(runs: str | Path, max_concurrent: int | None = None) -> JobQueue:
     return q
 
 
+# Option -> JobSpec field, for the options that leave the experiment's (or the job's default) value when omitted.
+_OPTION_FIELDS = {"task": "task", "recipe": "recipe", "prior": "prior", "style": "style", "w_prior": "w_prior",
+                  "w_task": "w_task", "envs": "num_envs", "iterations": "iterations", "seed": "seed"}
+
+
 def spec_from_args(a) -> JobSpec:
-    return JobSpec(task=a.task, recipe=a.recipe or "", prior=a.prior or "", style=a.style or "",
-                   w_prior=a.w_prior, w_task=a.w_task, num_envs=a.envs, iterations=a.iterations, seed=a.seed,
-                   runner="ray" if a.on_ray else "local", cpus=a.cpus, gpus=a.gpus)
+    given = {f: getattr(a, opt) for opt, f in _OPTION_FIELDS.items() if getattr(a, opt) is not None}
+    given.update(runner="ray" if a.on_ray else "local", cpus=a.cpus, gpus=a.gpus)
+    if a.experiment:
+        from core.jobs.experiments import spec_from_experiment
+
+        return spec_from_experiment(a.experiment, **given)
+    if "task" not in given:
+        raise ConfigError("queue add/sweep: give --task, or --experiment with a config that names one")
+    return JobSpec(**given)
 
 
 def add_cmd(a) -> int:

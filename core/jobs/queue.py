@@ -40,7 +40,7 @@ DONE = ("finished", "failed", "cancelled")
 DEFAULT_ENTRY = "core.rl.trainer:train"
 RUNNERS = ("local", "ray")
 # Trainer config keys a job sets from its own fields (core/jobs/worker.py trainer_config), by field.
-OWN_TRAINER_KEYS = {"out": "the run folder", "name": "the label", "task": "task", "prior": "prior",
+OWN_TRAINER_KEYS = {"out": "the run folder", "name": "title", "task": "task", "prior": "prior",
                     "recipe": "recipe", "style": "style", "prior_weight": "w_prior", "task_weight": "w_task",
                     "num_envs": "num_envs", "iterations": "iterations", "seed": "seed",
                     "torch_threads": "torch_threads"}
@@ -80,6 +80,8 @@ class JobSpec:
     """CPUs the Ray runner reserves for the job; 0: ``torch_threads``. The local runner ignores it."""
     gpus: float = 0.0
     """GPUs the Ray runner reserves for the job (may be fractional). The local runner ignores it."""
+    title: str = ""
+    """What the job is, at the head of its label instead of the task (an experiment's name)."""
 
     def __post_init__(self) -> None:
         for k in ("num_envs", "iterations", "torch_threads"):
@@ -90,6 +92,9 @@ class JobSpec:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
+        for k in ("task", "recipe", "prior", "style", "title"):
+            if not isinstance(getattr(self, k), str):
+                raise ConfigError(f"job {k} must be a string, got {getattr(self, k)!r}")
         if not isinstance(self.extra, dict):
             raise ConfigError(f"job extra must be a table of trainer config keys, got {self.extra!r}")
         if ":" not in self.entry:
@@ -117,7 +122,7 @@ class JobSpec:
         return float(self.cpus) if self.cpus > 0 else float(self.torch_threads)
 
     def label(self) -> str:
-        bits = [self.task]
+        bits = [self.title or self.task]
         if self.style:
             bits.append(self.style)
         elif self.recipe:

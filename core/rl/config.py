@@ -237,19 +237,24 @@ def parse_override(text: str) -> tuple[str, object]:
     return key.strip(), value
 
 
+def read_trainer_doc(path: str | Path) -> dict:
+    """A trainer config TOML as its table, with the paths that are relative to the file made absolute;
+    not yet checked (``TrainerConfig.from_dict`` does that)."""
+    path = Path(path)
+    doc = read_toml(path, "trainer config")
+    for k in ("recipe", "motion_dataset"):
+        if doc.get(k) and isinstance(doc[k], str) and not Path(doc[k]).is_absolute():
+            doc[k] = str((path.parent / doc[k]).resolve())
+    return doc
+
+
 def load_trainer_config(path: str | Path | None = None, overrides: dict | list[str] | None = None) -> TrainerConfig:
     """A TrainerConfig from a TOML file (or defaults) plus overrides (dotted keys allowed)."""
     doc: dict = {}
-    base = Path.cwd()
     source = "<overrides>"
     if path is not None:
-        path = Path(path)
         source = str(path)
-        doc = read_toml(path, "trainer config")
-        base = path.parent
-        for k in ("recipe", "motion_dataset"):
-            if doc.get(k) and isinstance(doc[k], str) and not Path(doc[k]).is_absolute():
-                doc[k] = str((base / doc[k]).resolve())
+        doc = read_trainer_doc(path)
     items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides or [])
     for k, v in items:
         _set_dotted(doc, k, v)

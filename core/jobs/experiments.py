@@ -1,0 +1,66 @@
+"""An experiment config (``resources/experiments/*.toml``, what ``main.py train --config`` takes) as a job.
+
+The queue's own job fields (task, prior, weights, envs, iterations, seed, ...) are only part of
+what an experiment sets: the PPO settings measured for this machine (networks, action std,
+actor rate), the task's settings, the initial-state rule and so on live in the rest of the file.
+``spec_from_experiment`` maps the file's keys onto the job's fields and carries the rest in
+``JobSpec.extra``, so the queued job trains what ``main.py train --config`` would, with only the
+run folder chosen by the queue. The job holds a copy of the settings, not the path: editing the
+file later does not change a job already queued, and the queue file alone says what a job ran.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from core.jobs.queue import OWN_TRAINER_KEYS, JobSpec
+from core.paths import RESOURCES
+from core.rl.config import TrainerConfig, read_trainer_doc
+
+EXPERIMENTS = RESOURCES / "experiments"
+# The trainer keys the queue decides itself: where the run goes.
+QUEUE_DECIDES = ("out",)
+# Trainer key -> JobSpec field, for the keys a job sets from its own fields.
+FIELD_OF = {"name": "title", "task": "task", "prior": "prior", "recipe": "recipe", "style": "style",
+            "prior_weight": "w_prior", "task_weight": "w_task", "num_envs": "num_envs",
+            "iterations": "iterations", "seed": "seed", "torch_threads": "torch_threads"}
+
+
+def list_experiments(folder: str | Path = EXPERIMENTS) -> list[Path]:
+    """The experiment TOMLs in ``folder``, by name."""
+    folder = Path(folder)
+    return sorted(folder.glob("*.toml")) if folder.is_dir() else []
+
+
+def spec_from_experiment(path: str | Path, **fields) -> JobSpec:
+    """The job that trains experiment ``path``; ``fields`` set JobSpec fields on top (seed, runner, ...).
+
+    The file is checked as ``main.py train`` checks it (ConfigError naming the file and the key)."""
+    path = Path(path)
+    doc = read_trainer_doc(path)
+    cfg = TrainerConfig.from_dict(dict(doc), str(path))  # refuses unknown keys and bad values by name
+    own = {field_name: getattr(cfg, key) for key, field_name in FIELD_OF.items()}
+    own["title"] = own["title"] or path.stem
+    extra = {k: v for k, v in doc.items() if k not in OWN_TRAINER_KEYS}
+    if "reward" not in extra:  # the job would otherwise decide it from whether a prior is named
+        extra["reward"] = cfg.reward
+    spec = JobSpec(**own, extra=extra)
+    return replace(spec, **fields) if fields else spec
+
+
+def describe_settings(extra: dict, description_chars: int = 240) -> str:
+    """What a job's ``extra`` sets, as text: its description (cut short), then a line per setting,
+    a table's keys dotted (``ppo.actor_lr = 3e-05``)."""
+    flat: list[str] = []
+    for key, value in extra.items():
+        if key == "description":
+            continue
+        if isinstance(value, dict):
+            flat += [f"{key}.{k} = {v}" for k, v in value.items()]
+        else:
+            flat.append(f"{key} = {value}")
+    text = str(extra.get("description", "")).strip()
+    if len(text) > description_chars:
+        text = text[:description_chars].rsplit(" ", 1)[0] + " ..."
+    settings = "Also sets:\n" + "\n".join(f"  {line}" for line in flat) if flat else ""
+    return "\n\n".join(t for t in (text, settings) if t)

@@ -1,0 +1,133 @@
+"""Experiment configs as queue jobs: the queued job trains what `main.py train --config` trains."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from core.errors import ConfigError
+from core.jobs.experiments import FIELD_OF, QUEUE_DECIDES, describe_settings, list_experiments, spec_from_experiment
+from core.jobs.queue import OWN_TRAINER_KEYS, JobQueue
+from core.jobs.worker import trainer_config
+from core.rl.config import TrainerConfig, load_trainer_config
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = """
+name = "tiny_speed"
+description = "a two-iteration target-speed run without a prior"
+task = "target_speed"
+task_config = { speed_range = [1.0, 2.0] }
+reward = "none"
+num_envs = 4
+rollout_steps = 8
+iterations = 2
+seed = 5
+
+[ppo]
+actor_hidden = [32, 16]
+critic_hidden = [24]
+action_std = 0.02
+actor_lr = 3e-5
+"""
+
+
+def test_the_mapping_covers_every_key_a_job_owns():
+    assert set(FIELD_OF) | set(QUEUE_DECIDES) == set(OWN_TRAINER_KEYS)
+    assert not set(FIELD_OF) & set(QUEUE_DECIDES)
+
+
+@pytest.mark.parametrize("path", list_experiments(), ids=lambda p: p.stem)
+def test_every_shipped_experiment_queues_as_itself(path, tmp_path):
+    spec = spec_from_experiment(path)
+    spec.check_submittable()
+    job_cfg = TrainerConfig.from_dict(trainer_config(spec, tmp_path / "run")).to_dict()
+    own = load_trainer_config(path).to_dict()
+    differ = {k for k in own if own[k] != job_cfg[k]} - {"out", "name"}  # the queue names the run and its folder
+    assert not differ, {k: (own[k], job_cfg[k]) for k in differ}
+    assert job_cfg["name"] == spec.label() and spec.label().startswith(own["name"] or path.stem)
+    assert job_cfg["out"] == str(tmp_path / "run")
+
+
+def test_fields_given_override_the_experiment_and_a_sweep_keeps_its_settings(tmp_path):
+    p = tmp_path / "tiny_speed.toml"
+    p.write_text(TINY)
+    spec = spec_from_experiment(p, seed=9, iterations=7)
+    assert (spec.title, spec.task, spec.seed, spec.iterations, spec.num_envs) == ("tiny_speed", "target_speed", 9, 7, 4)
+    assert spec.extra["ppo"]["actor_lr"] == 3e-5 and spec.label() == "tiny_speed-s9"
+    q = JobQueue(tmp_path / "queue.json")
+    jobs = q.add_sweep(spec, [], [0, 1])
+    assert [j.spec.seed for j in jobs] == [0, 1] and all(j.spec.extra == spec.extra for j in jobs)
+    p.write_text(TINY.replace("3e-5", "1e-3"))  # the job holds a copy: editing the file changes nothing queued
+    assert JobQueue(tmp_path / "queue.json").jobs[0].spec.extra["ppo"]["actor_lr"] == 3e-5
+    text = describe_settings(spec.extra)
+    assert text.startswith("a two-iteration") and "ppo.actor_lr = 3e-05" in text and "reward = none" in text
+
+
+@pytest.mark.parametrize("bad, named", [("ppo.actor_rate = 1e-4", "ppo.actor_rate"),
+                                        ("num_env = 4", "num_env"),
+                                        ("iterations = 'many'", "iterations")])
+def test_a_broken_experiment_is_refused_with_the_file_and_key_named(tmp_path, bad, named):
+    p = tmp_path / "broken.toml"
+    key, value = bad.split(" = ")
+    if key.startswith("ppo."):
+        p.write_text(TINY.replace("[ppo]\n", f"[ppo]\n{key[4:]} = {value}\n"))
+    else:
+        p.write_text(f"{key} = {value}\n" + TINY.replace(f"\n{key} = ", "\n# "))
+    with pytest.raises(ConfigError) as err:
+        spec_from_experiment(p)
+    assert str(p) in str(err.value) and named.split(".")[-1] in str(err.value)
+
+
+def main(*args):
+    return subprocess.run([sys.executable, str(ROOT / "main.py"), *args], capture_output=True, text=True,
+                          timeout=300, cwd=ROOT)
+
+
+def test_a_job_queued_from_an_experiment_trains_its_settings_in_a_worker(tmp_path):
+    exp = tmp_path / "tiny_speed.toml"
+    exp.write_text(TINY)
+    runs = str(tmp_path / "runs")
+    r = main("queue", "--runs", runs, "add", "--experiment", str(exp), "--seed", "3")
+    assert r.returncode == 0 and "tiny_speed-s3" in r.stdout, r.stderr
+    r = main("queue", "--runs", runs, "run", "--poll-seconds", "0.5")
+    assert r.returncode == 0 and "1 finished" in r.stdout, r.stderr + r.stdout
+    run_dir = Path(json.loads((tmp_path / "runs/queue.json").read_text())["jobs"][0]["run_dir"])
+    cfg = json.loads((run_dir / "spec.json").read_text())["config"]
+    assert (cfg["seed"], cfg["num_envs"], cfg["rollout_steps"], cfg["task_config"]) == (3, 4, 8, {"speed_range": [1.0, 2.0]})
+    assert (cfg["ppo"]["actor_hidden"], cfg["ppo"]["critic_hidden"], cfg["ppo"]["actor_lr"]) == ([32, 16], [24], 3e-5)
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [row["iteration"] for row in rows] == [1, 2] and rows[-1]["samples"] == 2 * 4 * 8
+
+
+def test_queue_add_without_task_or_experiment_says_what_to_give(tmp_path):
+    r = main("queue", "--runs", str(tmp_path / "runs"), "add", "--iterations", "3")
+    assert r.returncode == 2 and "--task" in r.stderr and "--experiment" in r.stderr and "Traceback" not in r.stderr
+    r = main("queue", "--runs", str(tmp_path / "runs"), "add", "--experiment", str(tmp_path / "nope.toml"))
+    assert r.returncode == 2 and "nope.toml" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "runs/queue.json").exists() or not json.loads(
+        (tmp_path / "runs/queue.json").read_text())["jobs"]
+
+
+def test_the_job_dialog_starts_from_an_experiment(qtbot, tmp_path, monkeypatch):
+    from app.panels import job_dialog
+
+    good, broken = tmp_path / "tiny_speed.toml", tmp_path / "broken.toml"
+    good.write_text(TINY)
+    broken.write_text("num_env = 4\n")
+    monkeypatch.setattr(job_dialog, "list_experiments", lambda: [broken, good])
+    dlg = job_dialog.JobDialog()
+    qtbot.addWidget(dlg)
+    assert dlg.base_spec().extra == {} and dlg.experiment.count() == 3
+    dlg.experiment.setCurrentIndex(2)
+    spec = dlg.base_spec()
+    assert (spec.title, spec.task, spec.num_envs, spec.iterations, spec.seed, spec.w_task) == (
+        "tiny_speed", "target_speed", 4, 2, 5, 1.0)
+    assert spec.extra["ppo"]["actor_hidden"] == [32, 16] and "ppo.actor_lr = 3e-05" in dlg.experiment_note.toPlainText()
+    dlg.seed.setValue(11)  # the fields still edit the job
+    assert dlg.base_spec().seed == 11 and dlg.base_spec().extra == spec.extra
+    dlg.experiment.setCurrentIndex(1)  # a broken file: named, nothing carried, the choice undone
+    assert "broken.toml" in dlg.experiment_note.toPlainText() and "num_env" in dlg.experiment_note.toPlainText()
+    assert dlg.experiment.currentIndex() == 0 and dlg.base_spec().extra == {} and dlg.base_spec().title == ""
