@@ -268,7 +268,9 @@ def test_gsi_buffer_refreshes_during_training(walk_prior, tmp_path):
         # a refresh is part of its iteration: samples/s and the run's CPU hours count its time
         parts = row["time_rollout"] + row["time_reward"] + row["time_update"] + row["time_gsi"]
         assert row["sps"] == pytest.approx(cfg.samples_per_iteration / parts, rel=1e-6)
-        assert wall_seconds(row) == pytest.approx(parts, rel=1e-9)
+        # the start (here the first fill of the buffer) goes to the first row's CPU time, not to its sps
+        assert (row["time_setup"] > 0) == (row["iteration"] == 1)
+        assert wall_seconds(row) == pytest.approx(parts + row["time_setup"], rel=1e-9)
         return True
 
     t.run_loop(record)

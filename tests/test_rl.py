@@ -78,6 +78,8 @@ def test_smp_training_end_to_end_and_resume(tmp_path, tiny_prior):
     assert res2.iteration == 4 and [r["iteration"] for r in seen[2:]] == [3, 4]
     assert [r["iteration"] for r in run.metrics()] == [1, 2, 3, 4]
     assert "resumed" in [e["event"] for e in run.events()]
+    # each start's cost (building the run, reading the checkpoint) is in the first row after it
+    assert [r["time_setup"] > 0 for r in run.metrics()] == [True, False, True, False]
     mu = load_checkpoint(run.latest_checkpoint())[0]["reward_state"]["inner"]
     assert mu["count"] == 4 * 128  # the reward normalizer carried over
     assert [i for i, _ in run.list_checkpoints()] == [2, 3, 4]  # keep_checkpoints = 3

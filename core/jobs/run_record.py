@@ -49,12 +49,14 @@ def _mean(rows: list[dict], key: str) -> float | None:
     return sum(vals) / len(vals) if vals else None
 
 
-# a row's wall-clock parts; rows written before 2026-12-13 have no time_gsi (their GSI refreshes went uncounted)
-TIME_KEYS = ("time_rollout", "time_reward", "time_update", "time_gsi")
+# A row's wall-clock parts. Older rows lack the last two: time_gsi before 2026-12-13 (GSI refreshes went
+# uncounted), time_setup before the evening of that day (a start's cost, carried by the first row after it).
+TIME_KEYS = ("time_rollout", "time_reward", "time_update", "time_gsi", "time_setup")
 
 
 def wall_seconds(row: dict) -> float:
-    """A metrics row's wall-clock seconds: its rollout, reward, update and GSI parts."""
+    """A metrics row's wall-clock seconds: its rollout, reward, update and GSI parts, and the cost of
+    the start before it when it is the first row of one."""
     return sum(float(row.get(k) or 0.0) for k in TIME_KEYS)
 
 

@@ -107,6 +107,8 @@ class EpisodeTracker:
 
 class Trainer:
     def __init__(self, cfg: TrainerConfig):
+        self._created = time.perf_counter()
+        self._setup_seconds = 0.0  # building the run and (re)starting it, counted in the next row
         self.cfg = cfg
         torch.set_num_threads(cfg.torch_threads)
         self.run = RunDir(cfg.out)
@@ -352,6 +354,7 @@ class Trainer:
         t4 = time.perf_counter()
         row = {"iteration": self.iteration, "samples": self.samples, "sps": T * N / (t4 - t0),
                "time_rollout": t1 - t0, "time_reward": t2 - t1, "time_update": t3 - t2, "time_gsi": t4 - t3,
+               "time_setup": self._setup_seconds,  # not in sps, which is the loop's rate
                **self.tracker.pop(),
                "reward_total_mean": float(total.mean()), "reward_task_mean": float(roll["r_task"].mean()),
                "reward_prior_mean": float(r_prior.mean()), "reward_prior_std": float(r_prior.std()),
@@ -362,6 +365,7 @@ class Trainer:
                "actor_lr": None if bad else stats.actor_lr, "update_skipped": bad,
                "nonfinite_updates": self.nonfinite_updates, "nonfinite_env_resets": int(self.env.nonfinite_resets),
                "nonfinite_rewards": int((~np.isfinite(total)).sum()), "nonfinite_obs": self.rollout_nonfinite_obs}
+        self._setup_seconds = 0.0
         return obs, row
 
     def score(self, row: dict) -> float:
@@ -409,6 +413,10 @@ class Trainer:
         # A resumed run steps on from where its envs were; one from an older checkpoint starts fresh
         # episodes (continuing the env RNG it saved).
         obs = self.resumed_obs if self.resumed_obs is not None else self.env.reset()[0]
+        # What a start costs before its first iteration: the envs and the prior built, a resume's
+        # checkpoint read and GSI states sampled again, a fresh run's first GSI fill (~16 s on the
+        # CPU target-speed runs). The first row carries it, so the run's CPU hours include every start.
+        self._setup_seconds = time.perf_counter() - self._created
         row, stopped = None, False
         try:
             while self.iteration < cfg.iterations:
