@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from core.errors import ConfigError
-from core.jobs.experiments import FIELD_OF, QUEUE_DECIDES, describe_settings, list_experiments, spec_from_experiment
+from core.jobs.experiments import (FIELD_OF, FILE_RELATIVE, QUEUE_DECIDES, describe_settings, list_experiments,
+                                   spec_from_experiment)
 from core.jobs.queue import OWN_TRAINER_KEYS, JobQueue
 from core.jobs.worker import trainer_config
 from core.rl.config import TrainerConfig, load_trainer_config
@@ -45,6 +46,10 @@ def test_every_shipped_experiment_queues_as_itself(path, tmp_path):
     spec.check_submittable()
     job_cfg = TrainerConfig.from_dict(trainer_config(spec, tmp_path / "run")).to_dict()
     own = load_trainer_config(path).to_dict()
+    for k in FILE_RELATIVE:  # the job keeps them relative to the project, where its worker runs
+        if job_cfg[k]:
+            assert not Path(job_cfg[k]).is_absolute() and (ROOT / job_cfg[k]).resolve() == Path(own[k]), k
+            job_cfg[k] = own[k]
     differ = {k for k in own if own[k] != job_cfg[k]} - {"out", "name"}  # the queue names the run and its folder
     assert not differ, {k: (own[k], job_cfg[k]) for k in differ}
     assert job_cfg["name"] == spec.label() and spec.label().startswith(own["name"] or path.stem)
@@ -128,6 +133,57 @@ def test_the_job_dialog_starts_from_an_experiment(qtbot, tmp_path, monkeypatch):
     assert spec.extra["ppo"]["actor_hidden"] == [32, 16] and "ppo.actor_lr = 3e-05" in dlg.experiment_note.toPlainText()
     dlg.seed.setValue(11)  # the fields still edit the job
     assert dlg.base_spec().seed == 11 and dlg.base_spec().extra == spec.extra
+    dlg.task.setCurrentText("getup")  # which has no speed_range: the dialog stays open and says why
+    dlg.accept()
+    assert dlg.result() != dlg.DialogCode.Accepted and "speed_range" in dlg.experiment_note.toPlainText()
+    dlg.task.setCurrentText("target_speed")
+    dlg.accept()
+    assert dlg.result() == dlg.DialogCode.Accepted
     dlg.experiment.setCurrentIndex(1)  # a broken file: named, nothing carried, the choice undone
     assert "broken.toml" in dlg.experiment_note.toPlainText() and "num_env" in dlg.experiment_note.toPlainText()
     assert dlg.experiment.currentIndex() == 0 and dlg.base_spec().extra == {} and dlg.base_spec().title == ""
+
+
+def test_a_field_given_works_out_the_defaults_again_as_train_config_does():
+    """Weights the file leaves to the defaults follow the task the job ends up with."""
+    path = ROOT / "resources/experiments/imitation_run.toml"
+    imitation = spec_from_experiment(path)
+    assert (imitation.w_prior, imitation.w_task) == (1.0, 0.0)
+    speed = spec_from_experiment(path, task="target_speed", seed=4)
+    want = load_trainer_config(path, {"task": "target_speed"})
+    assert (speed.task, speed.seed, speed.w_prior, speed.w_task) == ("target_speed", 4, 0.5, 0.5)
+    assert (want.prior_weight, want.task_weight) == (0.5, 0.5)
+    with pytest.raises(ConfigError, match="num_envs"):  # the fields given are checked with the file
+        spec_from_experiment(path, num_envs=0)
+
+
+def test_a_prior_weighted_zero_keeps_the_reward_a_gsi_experiment_needs(tmp_path):
+    path = ROOT / "resources/experiments/dodgeball_cpu.toml"
+    spec = spec_from_experiment(path, w_prior=0.0)
+    cfg = TrainerConfig.from_dict(trainer_config(spec, tmp_path / "run"))
+    want = load_trainer_config(path, {"prior_weight": 0.0})
+    assert (cfg.reward, cfg.prior_weight, cfg.state_init) == (want.reward, 0.0, "gsi") == ("smp", 0.0, "gsi")
+
+
+def test_queue_sweeps_an_experiments_seeds_and_refuses_what_its_worker_would(tmp_path):
+    exp = tmp_path / "tiny_speed.toml"
+    exp.write_text(TINY)
+    runs = str(tmp_path / "runs")
+    r = main("queue", "--runs", runs, "sweep", "--experiment", str(exp), "--seeds", "1", "2")
+    assert r.returncode == 0, r.stderr
+    jobs = json.loads((tmp_path / "runs/queue.json").read_text())["jobs"]
+    assert [j["spec"]["seed"] for j in jobs] == [1, 2] and {j["spec"]["title"] for j in jobs} == {"tiny_speed"}
+    # getup has no speed_range: refused now, by name, rather than by the worker later
+    r = main("queue", "--runs", runs, "add", "--experiment", str(exp), "--task", "getup")
+    assert r.returncode == 2 and "speed_range" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert len(json.loads((tmp_path / "runs/queue.json").read_text())["jobs"]) == 2
+
+
+def test_a_free_text_name_makes_a_plain_run_folder(tmp_path):
+    from core.jobs.local_runner import prepare_run_dir
+    from core.jobs.queue import Job, JobSpec
+
+    job = Job(id="abc123", spec=JobSpec(title="speed/lr 3e-5: ../x"))
+    rd = prepare_run_dir(tmp_path, job)
+    assert rd.path.parent == tmp_path and "/" not in rd.path.name and " " not in rd.path.name
+    assert rd.path.name.endswith("-speed_lr_3e-5_.._x-s0-abc123")

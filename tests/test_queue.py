@@ -76,7 +76,10 @@ def test_jobs_submitted_now_may_not_override_their_own_fields(tmp_path):
     # AMP through extra: the reward extra names, weighted by the job's w_prior.
     amp = trainer_config(JobSpec(w_prior=0.5, extra={"reward": "amp", "motion_dataset": "d.toml"}), tmp_path / "r")
     assert amp["reward"] == "amp" and amp["prior_weight"] == 0.5
-    assert trainer_config(JobSpec(w_prior=0.0, extra={"reward": "amp"}), tmp_path / "r")["reward"] == "none"
+    # a reward extra names is kept at weight 0, as `train --config` keeps it (GSI needs the SMP prior)
+    zero = trainer_config(JobSpec(w_prior=0.0, extra={"reward": "amp"}), tmp_path / "r")
+    assert (zero["reward"], zero["prior_weight"]) == ("amp", 0.0)
+    assert trainer_config(JobSpec(prior="p.safetensors", w_prior=0.0), tmp_path / "r")["reward"] == "none"
     smp = trainer_config(JobSpec(prior="p.safetensors"), tmp_path / "r")
     assert smp["reward"] == "smp" and smp["prior_weight"] == 0.5
     assert trainer_config(JobSpec(), tmp_path / "r")["reward"] == "none"

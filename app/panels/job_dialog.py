@@ -78,6 +78,7 @@ class JobDialog(QDialog):
         self.w_prior = QDoubleSpinBox()
         self.w_task = QDoubleSpinBox()
         for box, v in ((self.w_prior, base.w_prior), (self.w_task, base.w_task)):
+            box.setDecimals(3)
             box.setRange(0.0, 10.0)
             box.setSingleStep(0.1)
             box.setValue(v)
@@ -168,6 +169,19 @@ class JobDialog(QDialog):
         self.seed.setValue(spec.seed)
         self.threads.setValue(spec.torch_threads)
         self._note(describe_settings(self._extra))
+
+    def accept(self) -> None:
+        """Closes only on a job its worker will take: a refusal (a bad seed list, a setting the task does
+        not have, GSI without the SMP prior) is shown in the note and the dialog stays open."""
+        from core.jobs.worker import check_job
+
+        try:
+            check_job(self.base_spec())
+            self.sweep_axes()
+        except SMPError as exc:
+            self._note(f"Not queued: {exc}", error=True)
+            return
+        super().accept()
 
     def _note(self, text: str, error: bool = False) -> None:
         self.experiment_note.setPlainText(text)

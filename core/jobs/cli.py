@@ -30,15 +30,21 @@ _OPTION_FIELDS = {"task": "task", "recipe": "recipe", "prior": "prior", "style":
 
 
 def spec_from_args(a) -> JobSpec:
+    """The job the options describe, checked as its worker will check it (ConfigError if not)."""
+    from core.jobs.worker import check_job
+
     given = {f: getattr(a, opt) for opt, f in _OPTION_FIELDS.items() if getattr(a, opt) is not None}
     given.update(runner="ray" if a.on_ray else "local", cpus=a.cpus, gpus=a.gpus)
     if a.experiment:
         from core.jobs.experiments import spec_from_experiment
 
-        return spec_from_experiment(a.experiment, **given)
-    if "task" not in given:
+        spec = spec_from_experiment(a.experiment, **given)
+    elif "task" not in given:
         raise ConfigError("queue add/sweep: give --task, or --experiment with a config that names one")
-    return JobSpec(**given)
+    else:
+        spec = JobSpec(**given)
+    check_job(spec)
+    return spec
 
 
 def add_cmd(a) -> int:

@@ -14,7 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from core.jobs.queue import OWN_TRAINER_KEYS, JobSpec
-from core.paths import RESOURCES
+from core.paths import PROJECT_ROOT, RESOURCES
 from core.rl.config import TrainerConfig, read_trainer_doc
 
 EXPERIMENTS = RESOURCES / "experiments"
@@ -24,6 +24,10 @@ QUEUE_DECIDES = ("out",)
 FIELD_OF = {"name": "title", "task": "task", "prior": "prior", "recipe": "recipe", "style": "style",
             "prior_weight": "w_prior", "task_weight": "w_task", "num_envs": "num_envs",
             "iterations": "iterations", "seed": "seed", "torch_threads": "torch_threads"}
+KEY_OF = {field_name: key for key, field_name in FIELD_OF.items()}
+# Paths a config resolves against its own folder: kept relative to the project when inside it, as the
+# worker runs in the project folder, so a job also runs on a Ray node whose checkout lives elsewhere.
+FILE_RELATIVE = ("recipe", "motion_dataset")
 
 
 def list_experiments(folder: str | Path = EXPERIMENTS) -> list[Path]:
@@ -35,17 +39,23 @@ def list_experiments(folder: str | Path = EXPERIMENTS) -> list[Path]:
 def spec_from_experiment(path: str | Path, **fields) -> JobSpec:
     """The job that trains experiment ``path``; ``fields`` set JobSpec fields on top (seed, runner, ...).
 
-    The file is checked as ``main.py train`` checks it (ConfigError naming the file and the key)."""
+    Fields the file also sets replace its keys before the defaults that depend on others are worked
+    out, as ``main.py train --config X key=value`` does: another task gets that task's default
+    weights unless the file sets them. The result is checked as ``main.py train`` checks it
+    (ConfigError naming the file and the key)."""
     path = Path(path)
     doc = read_trainer_doc(path)
+    for k in FILE_RELATIVE:
+        if doc.get(k) and Path(doc[k]).is_relative_to(PROJECT_ROOT):
+            doc[k] = str(Path(doc[k]).relative_to(PROJECT_ROOT))
+    doc.update({KEY_OF[f]: v for f, v in fields.items() if f in KEY_OF})
     cfg = TrainerConfig.from_dict(dict(doc), str(path))  # refuses unknown keys and bad values by name
     own = {field_name: getattr(cfg, key) for key, field_name in FIELD_OF.items()}
     own["title"] = own["title"] or path.stem
     extra = {k: v for k, v in doc.items() if k not in OWN_TRAINER_KEYS}
     if "reward" not in extra:  # the job would otherwise decide it from whether a prior is named
         extra["reward"] = cfg.reward
-    spec = JobSpec(**own, extra=extra)
-    return replace(spec, **fields) if fields else spec
+    return replace(JobSpec(**own, extra=extra), **{f: v for f, v in fields.items() if f not in KEY_OF})
 
 
 def describe_settings(extra: dict, description_chars: int = 240) -> str:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -122,7 +123,9 @@ def prepare_run_dir(runs_root: Path, job: Job) -> RunDir:
     half-made folder is removed, and the job stays as it was.
     """
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    rd = RunDir(Path(runs_root) / f"{stamp}-{job.name}-{job.id}")
+    # the label is free text (an experiment's name, a style): in a folder name only plain characters
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", job.name).strip("._") or "job"
+    rd = RunDir(Path(runs_root) / f"{stamp}-{safe}-{job.id}")
     try:
         rd.create()
         atomic_write_text(rd.path / JOB_FILE, json.dumps(asdict(job.spec), indent=2))

@@ -25,7 +25,7 @@ import sys
 import traceback
 from pathlib import Path
 
-from core.jobs.queue import JobSpec
+from core.jobs.queue import DEFAULT_ENTRY, JobSpec
 from core.jobs.run_dir import RunDir
 
 JOB_FILE = "job.json"
@@ -46,16 +46,28 @@ def should_continue(*_args, **_kwargs) -> bool:
 
 def trainer_config(spec: JobSpec, run_dir: Path) -> dict:
     """The trainer config keys (``core.rl.config.TrainerConfig``) of a job; ``extra`` overrides the rest."""
-    # The prior's reward: SMP from the job's recipe or prior, or another one extra names (e.g. AMP).
-    reward = spec.extra.get("reward") or ("smp" if spec.recipe or spec.prior else "none")
-    has_prior = reward != "none" and spec.w_prior > 0
-    cfg = {"out": str(run_dir), "name": spec.label(), "task": spec.task, "reward": reward if has_prior else "none",
+    # The prior's reward: the one extra names (an experiment's, or AMP), kept as given as `train --config`
+    # keeps it (GSI needs the SMP prior even at weight 0); else SMP when the job names a recipe or a
+    # prior and weights it, and none otherwise.
+    named = spec.extra.get("reward")
+    reward = named or ("smp" if (spec.recipe or spec.prior) and spec.w_prior > 0 else "none")
+    cfg = {"out": str(run_dir), "name": spec.label(), "task": spec.task, "reward": reward,
            "prior": spec.prior, "recipe": spec.recipe, "style": spec.style,
-           "prior_weight": float(spec.w_prior) if has_prior else 0.0, "task_weight": float(spec.w_task),
+           "prior_weight": float(spec.w_prior) if reward != "none" else 0.0, "task_weight": float(spec.w_task),
            "num_envs": spec.num_envs, "iterations": spec.iterations, "seed": spec.seed,
            "torch_threads": spec.torch_threads, "threads": 2}
     cfg.update({k: v for k, v in spec.extra.items() if k != "reward"})  # the reward is decided above
     return cfg
+
+
+def check_job(spec: JobSpec) -> None:
+    """Refuse at queueing what the worker would refuse at start: the trainer config of a job with the
+    default entry is checked as the trainer checks it (ConfigError naming the key and the job)."""
+    if spec.entry != DEFAULT_ENTRY:
+        return
+    from core.rl.config import TrainerConfig
+
+    TrainerConfig.from_dict(trainer_config(spec, Path("runs/<the job's folder>")), f"job {spec.label()}")
 
 
 def resolve_entry(entry: str):
