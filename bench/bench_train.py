@@ -142,6 +142,11 @@ def main(argv=None) -> int:
                 gsi = dict(reward="smp", prior=p, reward_bf16=True, state_init="gsi", gsi_size=320, gsi_every=4)
                 cases.append(("ppo+smp w128 l1 bf16, GSI sampled in the loop", dict(gsi, gsi_prefetch=False)))
                 cases.append(("ppo+smp w128 l1 bf16, GSI sampled ahead", dict(gsi, gsi_prefetch=True)))
+                # the update on the sim's threads, which wait meanwhile (update_threads)
+                cases.append((f"ppo+smp w128 l1 bf16, update on {a.threads} threads",
+                              dict(reward="smp", prior=p, reward_bf16=True, update_threads=a.threads)))
+                cases.append((f"ppo+smp w128 l1 bf16, GSI sampled ahead, update on {a.threads} threads",
+                              dict(gsi, gsi_prefetch=True, update_threads=a.threads)))
         if a.prior:
             cases.append(("ppo+smp --prior bf16", dict(reward="smp", prior=a.prior, reward_bf16=True)))
         rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", "", "", f"{base_cpu:.2f}", "1.00"]]

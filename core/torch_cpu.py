@@ -1,4 +1,4 @@
-"""Denormal floats flushed to zero while the engine's torch math runs.
+"""How the engine's torch math runs on the CPU: denormal floats flushed to zero, and a block's threads.
 
 Denormals (|x| < 1.2e-38 in float32) take a slow microcode path on x86 unless the FTZ/DAZ flags
 are set, and long trainings make them on their own: the AMP discriminator's dead ReLU units
@@ -36,3 +36,19 @@ def denormals_flushed():
         _depth.n = depth
         if depth == 0:
             torch.set_flush_denormal(False)
+
+
+@contextmanager
+def torch_threads(n: int):
+    """torch's intra-op thread count set to ``n`` inside the block (0: left as it is), then restored.
+
+    The threads torch adds run with the floating-point flags they started with, not this thread's:
+    denormals are not flushed in their share of the work (``denormals_flushed`` sets this thread's)."""
+    old = torch.get_num_threads()
+    if n and n != old:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if n and n != old:
+            torch.set_num_threads(old)

@@ -51,9 +51,14 @@ prior() {  # $1 = prior config name
     $py main.py prior train --config resources/priors/$1.toml --out runs/priors/$1 \
         --set progress_bar=false --set threads=1 >>runs/priors/$1/log.txt 2>&1
 }
+# A chain alone on the machine can give the PPO update the sim's idle threads: UPDATE_THREADS=2
+# nohup scripts/long_runs.sh CHAIN & (the trainer's update_threads; 8-13% more samples/s on 2 cores,
+# docs/benchmarks.md). Two chains side by side keep the default: each update would stall on the
+# other's busy core.
+UPDATE=update_threads=${UPDATE_THREADS:-0}
 train_run() {  # $1 = experiment name, then optional KEY=VALUE overrides for the trainer
     mkdir -p runs/train/$1
-    $py main.py train --config resources/experiments/$1.toml "${@:2}" >>runs/train/$1/log.txt 2>&1
+    $py main.py train --config resources/experiments/$1.toml $UPDATE "${@:2}" >>runs/train/$1/log.txt 2>&1
 }
 frozen_prior() {  # $1 = prior run, $2 = its step: an exported (EMA-only) copy at that step for a policy's reward, once
     local copy=runs/priors/$1_$(( $2 / 1000 ))k.safetensors step
@@ -79,7 +84,7 @@ seeded() {  # $1 = experiment, $2 = seed, then overrides: the experiment again u
     # runs/train/$1_seed$2 (make_results.py sets its seeds side by side), evaluated like policy's runs
     local run=$1_seed$2
     mkdir -p runs/train/$run
-    $py main.py train --config resources/experiments/$1.toml seed=$2 out=runs/train/$run "${@:3}" \
+    $py main.py train --config resources/experiments/$1.toml seed=$2 out=runs/train/$run $UPDATE "${@:3}" \
         >>runs/train/$run/log.txt 2>&1 && { evaluated runs/train/$run ||
         $py main.py eval runs/train/$run --checkpoint latest >>runs/train/$run/log.txt 2>&1; }
 }

@@ -167,3 +167,21 @@ def test_a_resumed_run_continues_the_reward_noise(tmp_path, tiny_prior):
             broken.resume(latest)
     finally:
         broken._close()
+
+
+def test_the_update_on_more_threads_is_one_run_too_and_may_change_on_resume(tmp_path, tiny_prior):
+    """update_threads runs the PPO update on more torch threads (the sim's, idle meanwhile): the same
+    config still gives the same run, torch's thread count is the run's torch_threads again once the
+    update is done, and a resumed run may change it (it orders float sums, nothing the run's rules
+    depend on)."""
+    from test_rl import TINY_PPO
+
+    kw = dict(prior=tiny_prior, threads=2, update_threads=2, ppo=dict(TINY_PPO, actor_hidden=[256, 128]),
+              num_envs=32, rollout_steps=16)  # minibatches of 128 x 256 units: big enough to split
+    (rows_a, w_a), (rows_b, w_b) = _run_twice_after_other_work(tmp_path, "threads", **kw)
+    assert rows_a == rows_b and all(torch.equal(w_a[k], w_b[k]) for k in w_a)
+    assert torch.get_num_threads() == 1  # torch_threads, which the trainer sets for the rest
+    first = _cfg(tmp_path / "resumed", **kw)
+    train(first)
+    res = train(dataclasses.replace(first, iterations=3, update_threads=0))
+    assert res.iteration == 3 and RunDir(first.out).read_spec()["config"]["update_threads"] == 0

@@ -19,7 +19,10 @@ from core.prior.amp import AMPConfig
 from core.rl.ppo import PPOConfig
 from core.values import is_finite_number
 
-RESUME_SAFE = ("iterations", "checkpoint_every", "keep_checkpoints", "max_rollbacks", "name", "description")
+# Settings a resumed run may change: how long it goes and how it is kept, and update_threads (the order
+# of the update's float sums, nothing the run's rules depend on).
+RESUME_SAFE = ("iterations", "checkpoint_every", "keep_checkpoints", "max_rollbacks", "name", "description",
+               "update_threads")
 
 
 @dataclass
@@ -85,6 +88,13 @@ class TrainerConfig:
     torch_threads: int = 1
     """torch CPU threads. 1 by default: on a 2-core box shared with MuJoCo's pool (or other jobs), 2 torch
     threads made the PPO update 2-30x slower (thread barriers stall when a core is busy; bench/bench_train.py)."""
+    update_threads: int = 0
+    """torch CPU threads for the PPO update alone; 0: ``torch_threads``. The sim's threads wait while the
+    networks update, so on a machine this run has to itself the update can use them: 2 cut it from
+    0.27 to 0.19 s on 2 cores (networks [512, 256], 2048 samples). With other busy processes (several
+    queue jobs) keep 0: torch's thread barriers stall on a busy core. Not the AMP discriminator's
+    update: torch's extra threads do not flush denormals (core/torch_cpu.py), and its weight decay
+    makes them; the PPO networks train without decay."""
     substeps: int = 4
     """Physics substeps per 30 Hz control step (4 x 1/120 s or 10 x 1/300 s)."""
     episode_seconds: float | None = None
@@ -124,7 +134,7 @@ class TrainerConfig:
         for k in ("global_obs", "random_single_timestep", "reward_bf16", "overlap_reward", "gsi_prefetch"):
             if not isinstance(getattr(self, k), bool):
                 raise ConfigError(f"{k} must be true or false, got {getattr(self, k)!r}")
-        for k in ("seed", "max_rollbacks"):
+        for k in ("seed", "max_rollbacks", "update_threads"):
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ConfigError(f"{k} must be an integer >= 0, got {v!r}")

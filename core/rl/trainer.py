@@ -31,7 +31,7 @@ from core.rl import checkpoint as ckpt
 from core.rl.config import RESUME_SAFE, TrainerConfig
 from core.rl.ppo import PPO, Batch, compute_gae
 from core.rl.rewards import RewardModel, build_reward
-from core.torch_cpu import denormals_flushed
+from core.torch_cpu import denormals_flushed, torch_threads
 
 Callback = Callable[[dict], bool | None]
 
@@ -327,7 +327,8 @@ class Trainer:
                       logp=roll["logp"].reshape(-1), advantages=adv.reshape(-1), targets=targets.reshape(-1))
         snapshot = copy.deepcopy(self.ppo.state())
         finite_inputs = bool(torch.isfinite(batch.advantages).all() and torch.isfinite(batch.targets).all())
-        stats = self.ppo.update(batch, N, self.gen) if finite_inputs else None
+        with torch_threads(cfg.update_threads):  # the sim's threads wait meanwhile
+            stats = self.ppo.update(batch, N, self.gen) if finite_inputs else None
         bad = stats is None or stats.nonfinite
         if bad:
             self.ppo.load_state(snapshot)
