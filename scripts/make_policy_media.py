@@ -63,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ckpt = resolve_checkpoint(run, a.checkpoint)
         from app.policy_video import render_policy
+        from core.rl.checkpoint import load_checkpoint
         from viewers.offscreen import contact_sheet
 
         out = Path(a.out)
@@ -70,7 +71,10 @@ def main(argv: list[str] | None = None) -> int:
         name = run.path.name
         mp4 = render_policy(ckpt, out / f"policy_{name}.mp4", seconds=a.seconds)
         motions, lengths = rollout_motion(ckpt, a.seconds)
-        rows = [(f"{m.name}: {m.num_frames - 1} steps", m) for m in motions[:4]]  # the sheet adds the duration
+        # which checkpoint the sheet shows: a run's media are often made after it trained on
+        iteration = load_checkpoint(ckpt)[0].get("iteration")
+        at = f"iteration {iteration}, " if iteration is not None else ""
+        rows = [(f"{at}{m.name}: {m.num_frames - 1} steps", m) for m in motions[:4]]  # the sheet adds the duration
         png = contact_sheet(rows, out / f"policy_{name}.png", frames_per_row=8, cell_width=150, cell_height=200)
     except SMPError as exc:
         print(f"error: {exc}", file=sys.stderr)
