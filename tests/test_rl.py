@@ -73,6 +73,8 @@ def test_smp_training_end_to_end_and_resume(tmp_path, tiny_prior):
     net, _ = load_policy(run.latest_checkpoint())
     assert all(torch.isfinite(v).all() for v in net.state_dict().values())
 
+    # An evaluation of iteration 1 (main.py eval writes the same record): that checkpoint outlives the pruning.
+    run.write_eval({"checkpoint": str(run.checkpoint_path(1)), "iteration": 1, "normalized_task_return": 0.1})
     # Rerun the same command with more iterations: continues at 3.
     res2 = train(dataclasses.replace(cfg, iterations=4), callback=lambda row: seen.append(row) or True)
     assert res2.iteration == 4 and [r["iteration"] for r in seen[2:]] == [3, 4]
@@ -82,7 +84,7 @@ def test_smp_training_end_to_end_and_resume(tmp_path, tiny_prior):
     assert [r["time_setup"] > 0 for r in run.metrics()] == [True, False, True, False]
     mu = load_checkpoint(run.latest_checkpoint())[0]["reward_state"]["inner"]
     assert mu["count"] == 4 * 128  # the reward normalizer carried over
-    assert [i for i, _ in run.list_checkpoints()] == [2, 3, 4]  # keep_checkpoints = 3
+    assert [i for i, _ in run.list_checkpoints()] == [1, 2, 3, 4]  # keep_checkpoints = 3, and the evaluated one
     assert run.best_path.exists()
 
     # A different setting in the same folder is refused, naming it.

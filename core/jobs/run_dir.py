@@ -230,9 +230,14 @@ class RunDir:
         return cks[-1][1] if cks else None
 
     def prune_checkpoints(self, keep: int) -> None:
-        """Delete all but the newest ``keep`` periodic checkpoints."""
+        """Delete all but the newest ``keep`` periodic checkpoints and those an evaluation names: the
+        policy behind a result stays to play, film and evaluate again (a run's media were made from
+        a later checkpoint than its results when the evaluated one was gone)."""
+        evaluated = {Path(str(e.get("checkpoint") or "")).name for e in self.evals()}
         cks = self.list_checkpoints()
         for _, p in cks[:max(0, len(cks) - max(1, keep))]:
+            if p.name in evaluated:
+                continue
             try:
                 p.unlink()
             except FileNotFoundError:

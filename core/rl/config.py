@@ -113,7 +113,7 @@ class TrainerConfig:
     checkpoint_every: int = 10
     """Save a checkpoint every this many iterations (and always at the end or on stop)."""
     keep_checkpoints: int = 3
-    """Periodic checkpoints kept (plus best.safetensors)."""
+    """Periodic checkpoints kept (plus best.safetensors, and every one an evaluation in evals.jsonl names)."""
     max_rollbacks: int = 5
     """Consecutive non-finite updates tolerated (each rolled back) before the run fails."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
