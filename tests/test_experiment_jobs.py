@@ -187,3 +187,14 @@ def test_a_free_text_name_makes_a_plain_run_folder(tmp_path):
     rd = prepare_run_dir(tmp_path, job)
     assert rd.path.parent == tmp_path and "/" not in rd.path.name and " " not in rd.path.name
     assert rd.path.name.endswith("-speed_lr_3e-5_.._x-s0-abc123")
+
+
+def test_a_dialog_built_from_a_job_shows_and_keeps_it(qtbot):
+    from app.panels.job_dialog import JobDialog
+    from core.jobs.queue import JobSpec
+
+    base = JobSpec(task="steering", prior="p.safetensors", style="old", w_prior=0.25, w_task=0.75, num_envs=16,
+                   iterations=7, seed=4, torch_threads=2, title="mine", extra={"ppo": {"actor_lr": 3e-5}})
+    dlg = JobDialog(base=base)
+    qtbot.addWidget(dlg)
+    assert dlg.base_spec() == base and "ppo.actor_lr = 3e-05" in dlg.experiment_note.toPlainText()
