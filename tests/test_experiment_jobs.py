@@ -198,3 +198,75 @@ def test_a_dialog_built_from_a_job_shows_and_keeps_it(qtbot):
     dlg = JobDialog(base=base)
     qtbot.addWidget(dlg)
     assert dlg.base_spec() == base and "ppo.actor_lr = 3e-05" in dlg.experiment_note.toPlainText()
+
+
+def test_a_job_is_refused_when_queued_for_what_its_prior_cannot_give(tmp_path):
+    """The prior, the recipe and the styles a job names are checked when it is queued (the dialog and
+    `queue add/sweep` call check_job), each refusal naming what is wrong, not when the worker starts."""
+    from core.errors import SMPError
+    from core.jobs.queue import JobSpec
+    from core.jobs.worker import check_job
+    from core.prior.recipe import Recipe, masked, style
+    from tests.studio_helpers import tiny_prior
+
+    prior = str(tiny_prior(tmp_path))  # styles "happy" and "sad"
+    check_job(JobSpec(task="steering", prior=prior, style="happy"))
+    check_job(JobSpec(task="steering", prior=prior), styles=["happy", "sad"])
+
+    def refused(spec, *words, styles=None):
+        with pytest.raises(SMPError) as info:
+            check_job(spec, styles)
+        assert all(w in str(info.value) for w in words), str(info.value)
+
+    refused(JobSpec(task="steering", prior=prior, style="zombie"), "unknown style 'zombie'", "happy, sad")
+    refused(JobSpec(task="steering", prior=prior), "'zombie'", styles=["happy", "zombie"])
+    refused(JobSpec(task="steering", prior=str(tmp_path / "nope.safetensors")), "nope.safetensors")
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(b"\x00" * 64)
+    refused(JobSpec(task="steering", prior=str(garbage)), "garbage.safetensors")
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text("{not json")
+    refused(JobSpec(task="steering", recipe=str(bad_json)), "bad.json")
+    lacking = tmp_path / "lacking.json"
+    Recipe(prior=prior, root=style("zombie")).save(lacking)
+    refused(JobSpec(task="steering", recipe=str(lacking)), "unknown style 'zombie'")
+    overlap = tmp_path / "overlap.json"
+    Recipe(prior=prior, root=masked([(["upper"], style("happy")), (["upper"], style("sad"))])).save(overlap)
+    refused(JobSpec(task="steering", recipe=str(overlap)), "overlaps")
+    good = tmp_path / "good.json"
+    Recipe(prior=prior, root=style("sad", 2.0)).save(good)
+    check_job(JobSpec(task="steering", recipe=str(good)))
+    # a recipe names its styles: a style (or a style sweep) beside it would be ignored, so it is refused
+    refused(JobSpec(task="steering", recipe=str(good), style="happy"), "style", "recipe")
+    refused(JobSpec(task="steering", recipe=str(good)), "recipe", styles=["happy", "sad"])
+
+
+def test_the_job_dialog_refuses_a_style_sweep_over_a_recipe_and_a_style_its_prior_lacks(qtbot, tmp_path):
+    from app.panels.job_dialog import JobDialog
+    from core.prior.recipe import Recipe, style
+    from tests.studio_helpers import tiny_prior
+
+    prior = str(tiny_prior(tmp_path))
+    recipe = tmp_path / "sad.json"
+    Recipe(prior=prior, root=style("sad")).save(recipe)
+    dlg = JobDialog()
+    qtbot.addWidget(dlg)
+    dlg.task.setCurrentText("steering")
+    dlg.recipe.setText(str(recipe))
+    dlg.sweep.setChecked(True)
+    dlg.styles.setText("happy, sad")
+    dlg.seeds.setText("0-1")
+    dlg.accept()  # every job would train the recipe's "sad", whatever its name said
+    assert dlg.result() != dlg.DialogCode.Accepted and "recipe" in dlg.experiment_note.toPlainText()
+    dlg.recipe.setText("")
+    dlg.prior.setText(prior)
+    dlg.styles.setText("happy, zombie")
+    dlg.accept()
+    assert dlg.result() != dlg.DialogCode.Accepted and "zombie" in dlg.experiment_note.toPlainText()
+    dlg.seeds.setText("3-1")
+    dlg.styles.setText("happy, sad")
+    dlg.accept()
+    assert dlg.result() != dlg.DialogCode.Accepted and "counts down" in dlg.experiment_note.toPlainText()
+    dlg.seeds.setText("1-3")
+    dlg.accept()
+    assert dlg.result() == dlg.DialogCode.Accepted

@@ -185,29 +185,28 @@ def test_preview_errors_are_messages_in_the_panel(qtbot, editor, prior, foreign_
     assert pv.preview() is False and not pv.busy
     assert "prior" in pv.message.text().lower()
 
-    # A recipe naming a style the prior lacks (loaded from a file, so the style box has it).
+    # A recipe naming a style the prior lacks (loaded from a file, so the style box has it): refused
+    # before any work starts, as the editor's header check knows the prior's styles.
     editor.set_recipe(Recipe(prior=str(prior), root=style("angry", 1.5)))
     assert editor.recipe().root["style"] == "angry"
     _click(qtbot, pv.preview_button)
-    qtbot.waitUntil(lambda: len(failed) == 1, timeout=WAIT_MS)
-    assert "'angry'" in pv.message.text() and "happy, sad" in pv.message.text()
+    assert not pv.busy and "'angry'" in pv.message.text() and "happy, sad" in pv.message.text()
 
-    # A prior for another character.
+    # A prior for another character: only loading it tells, so the background work fails and says so.
     assert editor.set_prior(str(foreign_prior))
     editor.mode_uncond.setChecked(True)
     _click(qtbot, pv.preview_button)
-    qtbot.waitUntil(lambda: len(failed) == 2, timeout=WAIT_MS)
+    qtbot.waitUntil(lambda: len(failed) == 1, timeout=WAIT_MS)
     assert "robot_dog" in pv.message.text() and "character" in pv.message.text()
 
-    # A corrupt checkpoint: not even its header reads.
+    # A corrupt checkpoint: not even its header reads, so it is refused up front too.
     bad = tmp_path / "broken.safetensors"
     bad.write_bytes(b"\x00" * 64)
     editor.prior_edit.setText(str(bad))
     editor._changed()
     _click(qtbot, pv.preview_button)
-    qtbot.waitUntil(lambda: len(failed) == 3, timeout=WAIT_MS)
-    assert "broken.safetensors" in pv.message.text()
-    assert "Traceback" not in " ".join(failed)
+    assert not pv.busy and "broken.safetensors" in pv.message.text()
+    assert "Traceback" not in " ".join(failed) and len(failed) == 1
     assert pv.preview_button.isEnabled() and not pv.busy  # ready for the next try
 
 

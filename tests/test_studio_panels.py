@@ -133,10 +133,12 @@ def test_prior_editor_builds_saves_and_loads_recipes(qtbot, settings, tmp_path):
     from app.panels.prior_editor import UNCOND, PriorEditorPanel
     from core.prior.recipe import Recipe
 
+    from tests.studio_helpers import tiny_prior
+
     panel = PriorEditorPanel(settings)
     qtbot.addWidget(panel)
-    panel._set_style_items(["happy", "sad"])  # as read from a prior's header
-    panel.prior_edit.setText(str(tmp_path / "prior.safetensors"))
+    assert panel.set_prior(str(tiny_prior(tmp_path)))  # styles "happy" and "sad", read from its header
+    assert panel.styles == ["happy", "sad"]
     panel.name_edit.setText("happy walk")
     panel.mode_style.setChecked(True)
     panel.style_box.setCurrentText("happy")
@@ -167,6 +169,46 @@ def test_prior_editor_builds_saves_and_loads_recipes(qtbot, settings, tmp_path):
     assert "Choose a prior" in panel.status.text()
     with qtbot.waitSignal(panel.error):
         assert panel.save(tmp_path / "bad.json") is False
+
+
+def test_prior_editor_refuses_what_a_training_job_would(qtbot, tmp_path):
+    """A style the prior lacks, overlapping masks and a file that is not a prior are refused in the
+    editor (status and Save), not hours later by the job: the checks are the trainer's."""
+    from app.panels.prior_editor import PriorEditorPanel
+    from core.prior.recipe import Recipe, masked, style
+    from tests.studio_helpers import tiny_prior
+
+    prior = str(tiny_prior(tmp_path))
+    panel = PriorEditorPanel(None)
+    qtbot.addWidget(panel)
+
+    lacking = tmp_path / "zombie.json"
+    Recipe(prior=prior, root=style("zombie"), name="z").save(lacking)
+    assert panel.load(lacking)  # loaded and shown as the file says it...
+    assert panel.style_box.currentText() == "zombie"
+    assert json.loads(panel.preview.toPlainText())["root"]["style"] == "zombie"
+    assert "unknown style 'zombie'" in panel.status.text() and "happy, sad" in panel.status.text()
+    assert not panel.save(tmp_path / "out.json") and not (tmp_path / "out.json").exists()  # ...but not saved
+    panel.style_box.setCurrentText("sad")
+    assert panel.status.text().startswith("Recipe ") and panel.save(tmp_path / "out.json")
+
+    overlap = tmp_path / "overlap.json"
+    Recipe(prior=prior, root=masked([(["upper"], style("happy")), (["upper"], style("sad"))])).save(overlap)
+    assert panel.load(overlap)
+    assert "overlaps" in panel.status.text()
+    assert not panel.save(tmp_path / "overlap_out.json")
+
+    not_a_prior = tmp_path / "policy.safetensors"
+    not_a_prior.write_bytes(b"not a checkpoint at all")
+    with qtbot.waitSignal(panel.error):
+        assert panel.set_prior(str(not_a_prior)) is False
+    assert json.loads(panel.preview.toPlainText())["prior"] == str(not_a_prior)  # the box shows what Save would write
+    assert "cannot read the prior" in panel.status.text()
+    assert not panel.save(tmp_path / "bad_prior.json")
+    panel.mode_style.setChecked(True)
+    panel.style_box.setCurrentText("happy")
+    panel.prior_edit.setText(prior)  # typed, not confirmed: Save reads it before it writes
+    assert panel.save(tmp_path / "typed.json") and Recipe.load(tmp_path / "typed.json").prior == prior
 
 
 # --- checkpoints ------------------------------------------------------------------------------

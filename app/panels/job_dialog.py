@@ -12,19 +12,18 @@ from core.tasks.registry import task_names
 
 
 def parse_seeds(text: str) -> list[int]:
-    """Non-negative seeds: "0,1,2", "0-4" (inclusive) or a mix: "0-2, 7"."""
+    """Non-negative seeds: "0,1,2", "0-4" (inclusive) or a mix: "0-2, 7"; a range must count up."""
     seeds: list[int] = []
     for part in (p.strip() for p in text.split(",")):
         if not part:
             continue
         try:
-            if "-" in part:
-                a, b = part.split("-", 1)
-                seeds += list(range(int(a), int(b) + 1))
-            else:
-                seeds.append(int(part))
+            lo, hi = (int(v) for v in part.split("-", 1)) if "-" in part else (int(part), int(part))
         except ValueError:
             raise ConfigError(f"seeds: {part!r} is not a number or a range like 0-4") from None
+        if hi < lo:
+            raise ConfigError(f"seeds: the range {part!r} counts down; write it low to high, like {hi}-{lo}")
+        seeds += list(range(lo, hi + 1))
     return seeds
 
 
@@ -175,8 +174,8 @@ class JobDialog(QDialog):
         from core.jobs.worker import check_job
 
         try:
-            check_job(self.base_spec())
-            self.sweep_axes()
+            axes = self.sweep_axes()
+            check_job(self.base_spec(), axes[0] if axes else None)
         except SMPError as exc:
             self._note(f"Not queued: {exc}", error=True)
             return

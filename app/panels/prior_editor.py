@@ -3,8 +3,11 @@
 Architecture: the panel edits a ``core.prior.recipe.Recipe`` through widgets and never keeps a
 second copy of the truth: ``recipe()`` builds one from the widgets (validated by
 ``Recipe.from_dict``), ``set_recipe()`` pushes one into the widgets with signals blocked. The
-prior's style vocabulary is read from the checkpoint header (``read_checkpoint``), without
-building the network. A saved recipe is what the training queue's jobs take. Preview and
+prior's style vocabulary and feature layout are read from the checkpoint header (``read_checkpoint``),
+without building the network, and ``checked_recipe()`` checks the recipe against them
+(``core.prior.recipe.check_recipe``: styles the prior lacks, overlapping masks): the status, Save and
+Preview take only what a training job would take. A loaded recipe that names a style the prior lacks
+still shows that style, so the user sees what the file says and why it is refused. A saved recipe is what the training queue's jobs take. Preview and
 Inspect (``app.panels.prior_preview.RecipePreview``) run the recipe the widgets describe in the
 background; their results leave through ``samples_ready`` and ``inspection_ready``.
 """
@@ -18,9 +21,9 @@ from PySide6.QtWidgets import (QButtonGroup, QComboBox, QDoubleSpinBox, QFileDia
                                QTableWidget, QVBoxLayout, QWidget)
 
 from app.panels.prior_preview import RecipePreview
-from core.character.humanoid import BODY_GROUPS
-from core.errors import SMPError
-from core.prior.recipe import CFG_RANGE, Recipe, masked, style, uncond
+from core.character.humanoid import BODY_GROUPS, humanoid
+from core.errors import ConfigError, SMPError
+from core.prior.recipe import CFG_RANGE, Recipe, check_recipe, masked, style, uncond
 
 UNCOND = "(unconditional)"
 PRESETS: dict[str, list[str]] = {
@@ -30,12 +33,17 @@ PRESETS: dict[str, list[str]] = {
 PRIOR_KEY = "prior_editor/prior"
 
 
-def prior_styles(path: str | Path) -> list[str]:
-    """The style vocabulary of a prior checkpoint (header only)."""
+def prior_vocabulary(path: str | Path):
+    """(styles, feature layout) of a prior checkpoint, from its header: what a recipe on it is checked against."""
     from core.diffusion.checkpoint import read_checkpoint
+    from core.motion.features import FeatureLayout
 
     header, _ = read_checkpoint(path)
-    return list(header.get("styles", []))
+    try:
+        layout = FeatureLayout.from_dict(header["layout"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{path}: the prior's feature layout is unreadable ({exc})") from None
+    return list(header.get("styles", [])), layout
 
 
 def _part(style_name: str, cfg: float) -> dict:
@@ -51,7 +59,14 @@ class PriorEditorPanel(QWidget):
     def __init__(self, settings: QSettings | None = None, parent=None):
         super().__init__(parent)
         self.settings = settings
-        self.styles: list[str] = []
+        self.spec = humanoid()
+        self.styles: list[str] = []  # the style combos' items: the prior's styles, then any a loaded recipe names
+        # What the prior path was last read as (its styles and layout, or why it could not be read): the
+        # recipe is checked against it, so the status and Save agree with what a training job will accept.
+        self._read_path: str | None = None
+        self._vocab: list[str] = []
+        self._layout = None
+        self._prior_error = ""
         self.name_edit = QLineEdit()
         self.prior_edit = QLineEdit()
         self.prior_edit.setPlaceholderText("prior checkpoint (.safetensors or its folder)")
@@ -117,7 +132,7 @@ class PriorEditorPanel(QWidget):
         lay.addWidget(self.preview, 1)
         lay.addLayout(brow)
         lay.addWidget(self.status)
-        self.previewer = RecipePreview(self.recipe)
+        self.previewer = RecipePreview(self.checked_recipe, self.spec)
         self.previewer.samples_ready.connect(self.samples_ready)
         self.previewer.inspection_ready.connect(self.inspection_ready)
         lay.addWidget(self.previewer)
@@ -141,20 +156,29 @@ class PriorEditorPanel(QWidget):
 
     # --- prior and styles ---------------------------------------------------------------
     def set_prior(self, path: str) -> bool:
+        """Read a prior's styles for the combos; False (and the reason in the status) if it is not a prior."""
         self.prior_edit.setText(path)
-        if not path:
+        ok = self._read_prior(path)
+        if ok:
+            self._set_style_items(self._vocab)
+            if self.settings is not None:
+                self.settings.setValue(PRIOR_KEY, path)
+        elif path:
+            self.error.emit(f"Cannot read the prior: {self._prior_error}")
+        else:
             self._set_style_items([])
+        self._changed()
+        return ok
+
+    def _read_prior(self, path: str) -> bool:
+        self._read_path, self._vocab, self._layout, self._prior_error = path, [], None, ""
+        if not path:
             return False
         try:
-            styles = prior_styles(path)
+            self._vocab, self._layout = prior_vocabulary(path)
         except (SMPError, OSError) as exc:
-            self.status.setText(f"Cannot read the prior: {exc}")
-            self.error.emit(f"Cannot read the prior {path}: {exc}")
+            self._prior_error = str(exc)
             return False
-        self._set_style_items(styles)
-        if self.settings is not None:
-            self.settings.setValue(PRIOR_KEY, path)
-        self._changed()
         return True
 
     def _set_style_items(self, styles: list[str]) -> None:
@@ -225,9 +249,20 @@ class PriorEditorPanel(QWidget):
         return masked(parts, rest=_part(self.rest_box.currentText(), self.cfg_weight()))
 
     def recipe(self) -> Recipe:
-        """The recipe the widgets describe; DataError says what is missing or wrong."""
+        """The recipe the widgets describe, checked on its own; DataError says what is missing or wrong."""
         d = Recipe(prior=self.prior_edit.text().strip(), root=self.root(), name=self.name_edit.text().strip())
         return Recipe.from_dict(d.to_dict(), "<prior editor>")
+
+    def checked_recipe(self) -> Recipe:
+        """``recipe()`` checked against its prior as a training job checks it: the prior must be a prior
+        and have the styles the recipe names, and the masks must not overlap (SMPError says which)."""
+        r = self.recipe()
+        if r.prior != self._read_path:  # typed, not yet confirmed with Enter
+            self._read_prior(r.prior)
+        if self._prior_error:
+            raise ConfigError(f"cannot read the prior: {self._prior_error}")
+        check_recipe(r.root, self._vocab, self._layout, self.spec)
+        return r
 
     def set_recipe(self, r: Recipe) -> None:
         widgets = [self.name_edit, self.style_box, self.rest_box, self.cfg_slider, self.modes]
@@ -235,7 +270,7 @@ class PriorEditorPanel(QWidget):
             w.blockSignals(True)
         try:
             self.name_edit.setText(r.name)
-            self.set_prior(r.prior) if Path(r.prior).exists() else self.prior_edit.setText(r.prior)
+            self.set_prior(r.prior)
             root = r.root
             if root["kind"] == "uncond":
                 self.mode_uncond.setChecked(True)
@@ -276,7 +311,7 @@ class PriorEditorPanel(QWidget):
         self.style_box.setEnabled(self.mode_style.isChecked())
         self.cfg_slider.setEnabled(not self.mode_uncond.isChecked())
         try:
-            r = self.recipe()
+            r = self.checked_recipe()
         except SMPError as exc:
             self.preview.setPlainText(Recipe(prior=self.prior_edit.text(), root=self.root(),
                                              name=self.name_edit.text()).to_json())
@@ -299,7 +334,7 @@ class PriorEditorPanel(QWidget):
 
     def save(self, path: str | Path) -> bool:
         try:
-            self.recipe().save(path)
+            self.checked_recipe().save(path)
         except SMPError as exc:
             self.status.setText(str(exc))
             self.error.emit(f"Recipe not saved: {exc}")

@@ -21,6 +21,15 @@ from core.motion.features import FeatureLayout, FeatureNormalizer
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
+def style_index(styles: list[str], name: str) -> int:
+    """Where a style name sits in a prior's vocabulary; ConfigError lists the known ones. A function of
+    the vocabulary alone, so what only has a checkpoint's header (the editor, the queue) checks alike."""
+    if name not in styles:
+        known = ", ".join(styles) if styles else "none (this prior is unconditional)"
+        raise ConfigError(f"unknown style {name!r}; known styles: {known}")
+    return styles.index(name)
+
+
 @dataclass
 class Prior:
     denoiser: Denoiser  # the EMA weights, in eval mode
@@ -80,10 +89,7 @@ class Prior:
         if style is None:
             return null
         if isinstance(style, str):
-            if style not in self.styles:
-                known = ", ".join(self.styles) if self.styles else "none (this prior is unconditional)"
-                raise ConfigError(f"unknown style {style!r}; known styles: {known}")
-            return self.styles.index(style)
+            return style_index(self.styles, style)
         i = int(style)
         if not 0 <= i <= null:
             raise ConfigError(f"style index {i} is out of range 0..{null} ({null} = unconditional)")

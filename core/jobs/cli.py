@@ -29,8 +29,9 @@ _OPTION_FIELDS = {"task": "task", "recipe": "recipe", "prior": "prior", "style":
                   "w_task": "w_task", "envs": "num_envs", "iterations": "iterations", "seed": "seed"}
 
 
-def spec_from_args(a) -> JobSpec:
-    """The job the options describe, checked as its worker will check it (ConfigError if not)."""
+def spec_from_args(a, styles: list[str] | None = None) -> JobSpec:
+    """The job the options describe, checked as its worker will check it (ConfigError if not), under
+    each of a sweep's ``styles``."""
     from core.jobs.worker import check_job
 
     given = {f: getattr(a, opt) for opt, f in _OPTION_FIELDS.items() if getattr(a, opt) is not None}
@@ -43,7 +44,7 @@ def spec_from_args(a) -> JobSpec:
         raise ConfigError("queue add/sweep: give --task, or --experiment with a config that names one")
     else:
         spec = JobSpec(**given)
-    check_job(spec)
+    check_job(spec, styles)
     return spec
 
 
@@ -56,7 +57,7 @@ def add_cmd(a) -> int:
 
 def sweep_cmd(a) -> int:
     q = open_queue(a.runs)
-    jobs = q.add_sweep(spec_from_args(a), a.styles, a.seeds)
+    jobs = q.add_sweep(spec_from_args(a, a.styles), a.styles, a.seeds)
     print(f"queued {len(jobs)} jobs ({len(a.styles)} styles x {len(a.seeds)} seeds) in {q.path}")
     return 0
 

@@ -60,14 +60,23 @@ def trainer_config(spec: JobSpec, run_dir: Path) -> dict:
     return cfg
 
 
-def check_job(spec: JobSpec) -> None:
-    """Refuse at queueing what the worker would refuse at start: the trainer config of a job with the
-    default entry is checked as the trainer checks it (ConfigError naming the key and the job)."""
+def check_job(spec: JobSpec, styles: list[str] | None = None) -> None:
+    """Refuse at queueing what the worker would refuse at start, for a job with the default entry: its
+    trainer config, checked as the trainer checks it (ConfigError naming the key and the job), and what
+    the config's prior reward reads (``core.rl.rewards.check_prior_inputs``: the prior or recipe file,
+    its character, its styles). ``styles``: the styles a sweep gives the job, each checked in its place."""
     if spec.entry != DEFAULT_ENTRY:
         return
-    from core.rl.config import TrainerConfig
+    from dataclasses import replace
 
-    TrainerConfig.from_dict(trainer_config(spec, Path("runs/<the job's folder>")), f"job {spec.label()}")
+    from core.rl.config import TrainerConfig
+    from core.rl.rewards import check_prior_inputs
+
+    cfg = None
+    for st in (styles or [spec.style]):
+        one = replace(spec, style=st)
+        cfg = TrainerConfig.from_dict(trainer_config(one, Path("runs/<the job's folder>")), f"job {one.label()}")
+    check_prior_inputs(cfg, styles or None)
 
 
 def resolve_entry(entry: str):

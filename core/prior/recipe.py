@@ -136,33 +136,66 @@ def _check_part(p: Any, source: str, where: str, depth: int = 0) -> None:
             _check_part(p["rest"], source, f"{where}.rest", depth + 1)
 
 
-def compile_recipe(part: dict, prior, spec) -> EpsFn:
-    """The ε-function of a part tree on a loaded prior (validates styles and masks)."""
+def check_recipe(part: dict, styles: list[str], layout, spec) -> None:
+    """Refuse (ConfigError) what ``compile_recipe`` would refuse on a prior with these styles and this
+    feature layout, without the prior: a style it lacks, a body group the character lacks, masks that
+    overlap, channels no part claims and no 'rest' fills. For the editor and the queue, which read
+    only the checkpoint's header, so a recipe is refused where it is made, not when a job starts."""
     _check_part(part, "<recipe>", "root")
-    kind = part["kind"]
-    if kind == "uncond":
-        return prior.eps_fn(None)
-    if kind == "style":
-        return prior.eps_fn(part["style"], float(part.get("cfg_weight", 1.0)))
-    layout = prior.layout
+    _check_tree(part, styles, layout, spec)
+
+
+def _check_tree(part: dict, styles: list[str], layout, spec) -> None:
+    from core.diffusion.prior import style_index
+
+    if part["kind"] == "style":
+        style_index(styles, part["style"])
+    elif part["kind"] == "masked":
+        _masks(part, layout, spec)
+        for q in part["parts"]:
+            _check_tree(q["recipe"], styles, layout, spec)
+        if "rest" in part:
+            _check_tree(part["rest"], styles, layout, spec)
+
+
+def _masks(part: dict, layout, spec) -> list[np.ndarray]:
+    """A masked part's channel masks: one per part, then the rest's (the channels no part claims) if any."""
     claimed = np.zeros(layout.per_frame, dtype=bool)
-    fns, masks = [], []
+    masks = []
     for i, q in enumerate(part["parts"]):
         try:
             m = layout.group_mask(spec, q["groups"])
         except (ValueError, KeyError) as exc:
             raise ConfigError(f"recipe part {i}: {exc}") from None
         if (m & claimed).any():
-            raise ConfigError(f"recipe part {i} ({q['groups']}) overlaps an earlier part's channels; masks must not overlap")
+            raise ConfigError(f"recipe part {i} ({', '.join(q['groups'])}) overlaps an earlier part's channels; "
+                              "masks must not overlap")
         claimed |= m
-        fns.append(compile_recipe(q["recipe"], prior, spec))
         masks.append(m)
     if not claimed.all():
         if "rest" not in part:
             raise ConfigError(f"the masks cover {int(claimed.sum())} of {layout.per_frame} feature channels; "
                               "add parts for the rest or a 'rest' recipe")
-        fns.append(compile_recipe(part["rest"], prior, spec))
         masks.append(~claimed)
+    return masks
+
+
+def compile_recipe(part: dict, prior, spec) -> EpsFn:
+    """The ε-function of a part tree on a loaded prior (``check_recipe`` first)."""
+    check_recipe(part, prior.styles, prior.layout, spec)
+    return _compile(part, prior, spec)
+
+
+def _compile(part: dict, prior, spec) -> EpsFn:
+    kind = part["kind"]
+    if kind == "uncond":
+        return prior.eps_fn(None)
+    if kind == "style":
+        return prior.eps_fn(part["style"], float(part.get("cfg_weight", 1.0)))
+    masks = _masks(part, prior.layout, spec)
+    fns = [_compile(q["recipe"], prior, spec) for q in part["parts"]]
+    if len(masks) > len(fns):
+        fns.append(_compile(part["rest"], prior, spec))
     mask_t = torch.as_tensor(np.stack(masks), dtype=torch.float32)  # (P, C)
 
     def composed(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:

@@ -49,7 +49,7 @@ class TrainerConfig:
     recipe: str = ""
     """Recipe JSON (composition of styles/masks); its prior is used when ``prior`` is empty."""
     style: str = ""
-    """Style label of a conditional prior ("" = unconditional); ignored with a recipe."""
+    """Style label of a conditional prior ("" = unconditional); not with a recipe, which names its own."""
     cfg_weight: float = 1.0
     """Classifier-free guidance weight for ``style``."""
     prior_weight: float | None = None
@@ -155,6 +155,10 @@ class TrainerConfig:
             raise ConfigError(f"state_init must be 'default', 'reference' or 'gsi', got {self.state_init!r}")
         if self.state_init == "reference" and not self.motion_dataset:
             raise ConfigError("state_init = 'reference' needs motion_dataset (a dataset TOML)")
+        if self.recipe and self.style:
+            raise ConfigError(f"style ({self.style!r}) and recipe ({self.recipe!r}) are both set, but a recipe names "
+                              "its own styles and the trainer would ignore style: give one or the other (a sweep "
+                              "over styles takes a prior, not a recipe)")
         if self.state_init == "gsi" and self.reward != "smp":
             raise ConfigError("state_init = 'gsi' samples from the SMP prior; it needs reward = 'smp'")
         has_prior = self.reward != "none"

@@ -88,6 +88,10 @@ def _build_none(cfg, env) -> RewardModel:
 # ==========================================================================================
 def load_checked_prior(path: str, env):
     """Load a prior checkpoint and refuse it (MismatchError) if it was made for another character/layout."""
+    return _load_fitting_prior(path, env.spec, env.feature_layout)
+
+
+def _load_fitting_prior(path: str, spec, want):
     from core.diffusion.checkpoint import load_prior
 
     if not path:
@@ -95,15 +99,16 @@ def load_checked_prior(path: str, env):
     from core.paths import resolve_project_path
 
     prior = load_prior(resolve_project_path(path))
-    check_prior_matches(prior, env)
+    check_prior_matches(prior, spec, want)
     return prior
 
 
-def check_prior_matches(prior, env) -> None:
-    want = env.feature_layout
-    if prior.character_id != env.spec.character_id:
+def check_prior_matches(prior, spec, want) -> None:
+    """Refuse (MismatchError) a prior made for another character than ``spec`` or other windows than the
+    env's feature layout ``want``."""
+    if prior.character_id != spec.character_id:
         raise MismatchError(f"the prior was trained for character {prior.character_id!r}, but the env simulates "
-                            f"{env.spec.character_id!r}; train a prior on this character's motions")
+                            f"{spec.character_id!r}; train a prior on this character's motions")
     if prior.layout.frame != want.frame:
         raise MismatchError(f"the prior judges '{prior.layout.frame}'-frame windows, but this env makes "
                             f"'{want.frame}'-frame ones; " + ("set global_obs = true in the trainer config"
@@ -113,6 +118,32 @@ def check_prior_matches(prior, env) -> None:
     if (prior.window, prior.channels) != (want.window, want.per_frame):
         raise MismatchError(f"the prior's windows are {prior.window}x{prior.channels}, the env makes "
                             f"{want.window}x{want.per_frame}")
+
+
+def check_prior_inputs(cfg, styles: list[str] | None = None) -> None:
+    """What building this config's SMP reward would refuse, found before any env is built (the queue
+    checks a job with it when it is added, not hours later when it starts): a prior or recipe file that
+    is missing or of another kind, a prior for another character or feature frame, a style the prior
+    lacks (``styles``: each style a sweep will give the job; default the config's own), a recipe whose
+    styles or masks do not fit it. Loads the prior, which is small; builds no network path."""
+    if cfg.reward != "smp":
+        return
+    from core.character.humanoid import humanoid
+    from core.motion.features import feature_layout
+
+    spec = humanoid()  # the env's character and window layout (core.sim.vec_env)
+    prior = _load_fitting_prior(prior_path(cfg), spec,
+                                feature_layout(spec, frame="world" if cfg.global_obs else "heading"))
+    if cfg.recipe:
+        from core.prior.recipe import Recipe, check_recipe
+
+        check_recipe(Recipe.load(cfg.recipe).root, prior.styles, prior.layout, spec)
+        return
+    from core.diffusion.prior import style_index
+
+    for st in (styles if styles is not None else [cfg.style]):
+        if st:
+            style_index(prior.styles, st)
 
 
 class SMPRewardModel:
