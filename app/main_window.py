@@ -24,7 +24,8 @@ from pathlib import Path
 
 from PySide6.QtCore import QElapsedTimer, QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
-from PySide6.QtWidgets import (QDockWidget, QFileDialog, QLabel, QMainWindow, QMessageBox, QSlider, QWidget)
+from PySide6.QtWidgets import (QDockWidget, QFileDialog, QFrame, QLabel, QMainWindow, QMessageBox, QScrollArea, QSlider,
+                               QWidget)
 
 from app.checkpoint_loading import CheckpointLoading
 from app.ghost_control import GhostControl
@@ -84,7 +85,7 @@ class StudioWindow(QMainWindow):
         self.docks: dict[str, QDockWidget] = {}
         self._dock("Motions", self.motions, Qt.DockWidgetArea.LeftDockWidgetArea)
         self._dock("Checkpoints", self.checkpoints, Qt.DockWidgetArea.LeftDockWidgetArea)
-        self._dock("Prior editor", self.prior_editor, Qt.DockWidgetArea.RightDockWidgetArea)
+        self._dock("Prior editor", self.prior_editor, Qt.DockWidgetArea.RightDockWidgetArea, scroll=True)
         self._dock("Plots", self.plots, Qt.DockWidgetArea.BottomDockWidgetArea)
         self._dock("Training queue", self.queue_panel, Qt.DockWidgetArea.BottomDockWidgetArea)
         self.tabifyDockWidget(self.docks["Motions"], self.docks["Checkpoints"])
@@ -134,14 +135,25 @@ class StudioWindow(QMainWindow):
         panel.error.connect(lambda text: self.show_error(text))
         # Preview's samples play from the Motions dock; Inspect judges the clip last loaded there.
         panel.samples_ready.connect(self.motions.show_samples)
-        self.motions.motion_loaded.connect(panel.previewer.set_clip)
+        # Inspect judges the clip the user chose last; a Preview's first sample only while none was chosen.
+        self.motions.clip_chosen.connect(panel.previewer.set_clip)
+        self.motions.motion_loaded.connect(
+            lambda m, path: panel.previewer.set_clip(m, path) if panel.previewer.clip is None else None)
         panel.inspection_ready.connect(lambda label, res: (self.plots.add_inspection(label, res),
                                                            self.docks["Plots"].raise_()))
         return panel
 
-    def _dock(self, title: str, widget: QWidget, area) -> QDockWidget:
+    def _dock(self, title: str, widget: QWidget, area, scroll: bool = False) -> QDockWidget:
+        """A dock holding ``widget``; with ``scroll`` inside a scroll area, so a panel taller than the
+        screen (the prior editor needs ~600 px) does not set the window's minimum height."""
         d = QDockWidget(title, self)
         d.setObjectName(title.lower().replace(" ", "_") + "_dock")
+        if scroll:
+            area_widget = QScrollArea()
+            area_widget.setWidgetResizable(True)
+            area_widget.setFrameShape(QFrame.Shape.NoFrame)
+            area_widget.setWidget(widget)
+            widget = area_widget
         d.setWidget(widget)
         self.addDockWidget(area, d)
         self.docks[title] = d
@@ -385,11 +397,15 @@ class StudioWindow(QMainWindow):
         self._refresh_controls()
 
     def step(self, frames: int = 1) -> None:
+        """Step the clip ``frames`` frames (back when negative), or a policy one control step forward (a
+        simulation does not run backwards: Step back is off while a policy plays)."""
         if self.policy is not None:
             if frames > 0:
                 self.policy_paused = True
                 if not self._finish_policy_step():  # nothing was in flight: one step, waited for
                     self._run_policy(self.stepper.step_now)
+                if self.policy is not None and self._policy_sample is not None:
+                    self._show_policy_label()
         elif self.player.motion is not None:
             self.player.step(frames)
             if frames > 0:
@@ -397,8 +413,22 @@ class StudioWindow(QMainWindow):
         self._refresh_controls()
 
     def reset(self) -> None:
+        """Back to the start: of the clip, or of the policy's episode (the same start state again, from
+        the player's seed, so a reset replays what was seen)."""
         if self.policy is None:
             self.player.reset()
+        else:
+            self._finish_policy_step()  # the step in flight lands first
+            if self.policy is None:  # it failed, and the policy was stopped
+                return
+            self.policy.restart()
+            self._policy_sample = None
+            self._policy_start_qpos = self.policy.qpos()
+            self.view.set_state(self._policy_start_qpos[:self.model.nq])
+            self.markers = self.policy.markers()
+            self.ghost.restart()
+            self.ghost.update(0.0, self._policy_start_qpos)
+            self.time_label.setText(f"policy: episode restarted  |  {self.view.frames_per_second():.0f} fps")
         self._refresh_controls()
 
     def _set_slow(self, on: bool) -> None:
@@ -486,8 +516,7 @@ class StudioWindow(QMainWindow):
                 self._policy_time -= step
                 if self._clock_label.elapsed() >= 250:  # a status-bar repaint per step would be GUI time for nothing
                     self._clock_label.restart()
-                    self.time_label.setText(f"policy step {self._policy_sample.step}  |  "
-                                            f"{self.view.frames_per_second():.0f} fps")
+                    self._show_policy_label()
             if self.policy is None:  # the step failed and the policy was stopped
                 return
             if self._policy_time > 4 * step:
@@ -499,6 +528,11 @@ class StudioWindow(QMainWindow):
             self._refresh_controls()
             self.rec.advance(dt * self.player.speed)
 
+    def _show_policy_label(self) -> None:
+        s = self._policy_sample
+        self.time_label.setText(f"policy step {s.step} (episode step {s.episode_step})  |  "
+                                f"{self.view.frames_per_second():.0f} fps")
+
     def _refresh_controls(self, move_slider: bool = True) -> None:
         p = self.player
         if self.policy is None:
@@ -509,6 +543,7 @@ class StudioWindow(QMainWindow):
         self.play_action.setText("Pause" if playing else "Play")
         self.stop_policy_action.setEnabled(self.policy is not None)
         self.slider.setEnabled(self.policy is None and p.motion is not None)
+        self.back_action.setEnabled(self.policy is None)
         if move_slider:
             self.slider.blockSignals(True)
             self.slider.setValue(int(round(p.phase() * 1000)))

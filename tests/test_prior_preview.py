@@ -106,8 +106,11 @@ def test_preview_samples_the_recipe_into_the_motions_dock(qtbot, editor, setting
     pv.samples_spin.setValue(5)
     pv.steps_spin.setValue(7)
     pv.seed_spin.setValue(4)
+    chosen = []
+    motions.clip_chosen.connect(lambda m, _p: chosen.append(m))
     with qtbot.waitSignal(motions.motion_loaded, timeout=WAIT_MS) as played:
         _click(qtbot, pv.preview_button)
+    assert chosen == []  # the sample a Preview plays by itself is not a clip the user chose to inspect
     items = motions.sample_items()
     assert len(items) == 5 and motions.samples_group.text(0) == SAMPLES_GROUP
     assert [i.text(0) for i in items] == [f"sample {k}" for k in range(1, 6)]
@@ -125,7 +128,7 @@ def test_preview_samples_the_recipe_into_the_motions_dock(qtbot, editor, setting
 
     with qtbot.waitSignal(motions.motion_loaded, timeout=5000) as clicked:
         motions._on_item(items[2])  # clicking another sample plays it
-    assert clicked.args[0] is motions.samples[2]
+    assert clicked.args[0] is motions.samples[2] and chosen == [motions.samples[2]]  # and it is the one to inspect
 
     # Another seed is another draw, and it replaces the last one under the same group.
     pv.seed_spin.setValue(5)
@@ -299,12 +302,23 @@ def test_preview_plays_a_sample_in_the_viewer(qtbot, tmp_path, prior):
         qtbot.waitUntil(lambda: seen.append(w.player.time) or (len(seen) > 2 and seen[-1] < max(seen) - 0.1),
                         timeout=20_000)
         assert max(seen) > 0.2
-        assert ed.previewer.clip is first  # what Inspect would judge now
+        assert ed.previewer.clip is first  # what Inspect would judge now: no clip was chosen before
 
         with qtbot.waitSignal(ed.inspection_ready, timeout=WAIT_MS):
             _click(qtbot, ed.previewer.inspect_button)
         qtbot.waitUntil(lambda: w.plots.tabs.currentWidget() is w.plots.inspection, timeout=5000)
         assert any(n.startswith("sample 1 · ") for n in w.plots.inspection.curve_names())
+        ed.previewer.wait(WAIT_MS)
+
+        # A clip the user loads is the one to inspect, and a later Preview's first sample leaves it so.
+        from core.motion.storage import save_motion
+
+        clip = tmp_path / "rest.npz"
+        save_motion(rest_motion(12, name="rest"), clip)
+        assert w.motions.load(clip) and ed.previewer.clip.name == "rest"
+        _click(qtbot, ed.previewer.preview_button)
+        qtbot.waitUntil(lambda: w.player.motion is not None and w.player.motion.name == "sample 1", timeout=WAIT_MS)
+        assert ed.previewer.clip.name == "rest"
         ed.previewer.wait(WAIT_MS)
     finally:
         w.close()

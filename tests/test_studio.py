@@ -164,8 +164,17 @@ def test_checkpoint_browser_plays_a_policy_with_live_rewards(qtbot, make, tiny_r
     assert np.isfinite(y).all() and ((y >= 0) & (y <= 1)).all()
     qpos = w.policy.qpos()
     assert np.isfinite(qpos).all()
+    first = w._policy_start_qpos.copy()
+    w.step(1)  # pauses, steps once, and the label says where it is
+    assert w.policy_paused and f"policy step {w._policy_sample.step} " in w.time_label.text()
+    assert not w.back_action.isEnabled()  # a simulation does not step back
+    w.reset_action.trigger()  # the episode again, from the same start state
+    assert w.policy.episode_steps == 0 and np.allclose(w.policy.qpos(), first)
+    assert "restarted" in w.time_label.text()
+    w.step(1)
+    assert w._policy_sample.episode_step == 1
     w.stop_policy_action.trigger()
-    assert w.policy is None
+    assert w.policy is None and w.back_action.isEnabled()
 
     w.checkpoints.tree.setCurrentItem(top)
     w.checkpoints.curves_button.click()

@@ -49,6 +49,16 @@ def test_stream_plot_one_curve_per_series(qtbot):
     assert p.curve_names() == [] and len(p.buffer) == 0
 
 
+def test_a_dashed_series_leaves_the_one_it_covers_in_view(qtbot):
+    from PySide6.QtCore import Qt
+
+    p = StreamPlot("t", capacity=10, redraw_ms=0, dashed=("total",))
+    qtbot.addWidget(p)
+    p.append(r_smp=0.5, total=0.5)  # imitation: task weight 0, so the total is r_smp
+    styles = {n: p._curves[n].opts["pen"].style() for n in p.curve_names()}
+    assert styles == {"r_smp": Qt.PenStyle.SolidLine, "total": Qt.PenStyle.DashLine}
+
+
 def _write_run(path: Path, n: int, scale: float) -> Path:
     path.mkdir(parents=True)
     with open(path / "metrics.jsonl", "w") as f:

@@ -18,6 +18,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import pyqtgraph as pg
+from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QGraphicsItem
 
 PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
@@ -89,11 +90,14 @@ class StreamPlot(pg.PlotWidget):
     _made = 0  # instances so far: each starts its redraw clock half a period after the one before
 
     def __init__(self, title: str = "", capacity: int = 600, y_label: str = "", redraw_ms: float = 200.0,
-                 parent=None):
+                 dashed: tuple[str, ...] = (), parent=None):
+        """``dashed``: series drawn dashed, so a series they coincide with still shows beneath them (the
+        total reward equals r_smp when the task's weight is 0)."""
         super().__init__(parent=parent)
         self.setBackground("w")
         self.buffer = RingBuffer(capacity)
         self.redraw_ms = redraw_ms
+        self.dashed = tuple(dashed)
         self._curves: dict[str, pg.PlotDataItem] = {}
         # Two plots fed by the same sample would otherwise redraw in the same pass of the event loop,
         # and their repaints would add up into one longer stall.
@@ -128,7 +132,8 @@ class StreamPlot(pg.PlotWidget):
         for i, name in enumerate(self.buffer.series):
             curve = self._curves.get(name)
             if curve is None:
-                curve = self.plot([], [], name=name, pen=pg.mkPen(colour(len(self._curves)), width=2))
+                dash = Qt.PenStyle.DashLine if name in self.dashed else Qt.PenStyle.SolidLine
+                curve = self.plot([], [], name=name, pen=pg.mkPen(colour(len(self._curves)), width=2, style=dash))
                 self._curves[name] = curve
             x, y = self.buffer.get(name)
             curve.setData(x, y, connect="finite")

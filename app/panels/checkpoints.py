@@ -20,8 +20,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from PySide6.QtCore import QSettings, Qt, Signal
-from PySide6.QtWidgets import (QAbstractItemView, QFileDialog, QHBoxLayout, QLineEdit, QPushButton, QTreeWidget,
-                               QTreeWidgetItem, QVBoxLayout, QWidget)
+from PySide6.QtWidgets import (QAbstractItemView, QFileDialog, QHBoxLayout, QHeaderView, QLineEdit, QPushButton,
+                               QTreeWidget, QTreeWidgetItem, QVBoxLayout, QWidget)
 
 from core.jobs.run_dir import RunDir
 from core.paths import PROJECT_ROOT, RESOURCES
@@ -166,6 +166,10 @@ class CheckpointsPanel(QWidget):
         self.tree = QTreeWidget()
         self.tree.setHeaderLabels(["Run / checkpoint", "Status", "Iter", "Total", "Task", "Prior", "Eval"])
         self.tree.setColumnWidth(0, 220)
+        # Run names share long prefixes (target_speed_task08_cpu, ..._seed1): keep both ends in view.
+        self.tree.setTextElideMode(Qt.TextElideMode.ElideMiddle)
+        for col in range(1, 7):  # the numbers are short: each column as wide as its widest, never clipped
+            self.tree.header().setSectionResizeMode(col, QHeaderView.ResizeMode.ResizeToContents)
         self.tree.setSelectionMode(QAbstractItemView.SelectionMode.ExtendedSelection)
         buttons = QHBoxLayout()
         for b in (refresh, self.curves_button, self.compare_button, self.play_button):

@@ -42,7 +42,10 @@ def motion_files(folder: Path) -> list[Path]:
 
 
 class MotionsPanel(QWidget):
-    motion_loaded = Signal(object, str)  # (Motion, path)
+    motion_loaded = Signal(object, str)  # (Motion, path): whatever plays next, a file or a prior sample
+    # A clip the user chose (a file, or a sample they picked), for the prior inspector; not the first sample
+    # a Preview plays by itself, which would silently replace the clip they meant to inspect.
+    clip_chosen = Signal(object, str)
     error = Signal(str)
 
     def __init__(self, settings: QSettings, parent=None):
@@ -190,6 +193,7 @@ class MotionsPanel(QWidget):
         self.message.setText(f"{motion.name or path.stem}: {motion.num_frames} frames at {motion.fps:.4g} Hz, "
                              f"{motion.duration:.2f} s")
         self.motion_loaded.emit(motion, str(path))
+        self.clip_chosen.emit(motion, str(path))
         return True
 
     def _select_path(self, path: str) -> None:
@@ -219,7 +223,7 @@ class MotionsPanel(QWidget):
         self.samples_description = description
         self._fill_samples()
         if self.samples:
-            self.play_sample(0)
+            self.play_sample(0, chosen=False)
 
     def _fill_samples(self) -> None:
         if self.samples_group is None:
@@ -240,7 +244,8 @@ class MotionsPanel(QWidget):
         g = self.samples_group
         return [g.child(i) for i in range(g.childCount())] if g is not None else []
 
-    def play_sample(self, index: int) -> None:
+    def play_sample(self, index: int, chosen: bool = True) -> None:
+        """Play sample ``index``; ``chosen``: the user picked it (it becomes the clip to inspect)."""
         m = self.samples[index]
         self.current_path = f"{SAMPLES_GROUP}/{index}"  # not a file: samples live only in memory
         items = self.sample_items()
@@ -250,3 +255,5 @@ class MotionsPanel(QWidget):
         self.message.setText(f"{m.name}: {m.num_frames} frames at {m.fps:.4g} Hz, {m.duration:.2f} s "
                              f"({self.samples_description})")
         self.motion_loaded.emit(m, "")
+        if chosen:
+            self.clip_chosen.emit(m, "")

@@ -38,7 +38,7 @@ class PlotsPanel(QWidget):
         ll = QHBoxLayout(live)
         ll.setContentsMargins(0, 0, 0, 0)
         self.loss_plot = StreamPlot("SDS loss per noise level", y_label="loss")
-        self.reward_plot = StreamPlot("Rewards", y_label="reward")
+        self.reward_plot = StreamPlot("Rewards", y_label="reward", dashed=("total",))
         ll.addWidget(self.loss_plot)
         ll.addWidget(self.reward_plot)
         self.tabs.addTab(live, "Live")
