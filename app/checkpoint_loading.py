@@ -97,6 +97,7 @@ class CheckpointLoading(QObject):
             self.window.play_player(what[1], players[0])
         else:
             self.window.compare_players(players)
+            self.window.statusBar().showMessage(f"Comparing {', '.join(Path(p).name for p in what[1:])}", 8000)
 
     def _failed(self, _label: str, reason: str) -> None:
         what, self._loading = self._loading, None

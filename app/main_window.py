@@ -110,6 +110,7 @@ class StudioWindow(QMainWindow):
         self.checkpoints.play_requested.connect(self.load_checkpoint)
         self.checkpoints.run_opened.connect(self.open_run)
         self.checkpoints.compare_requested.connect(self.load_comparison)
+        self.checkpoints.error.connect(lambda text: self.statusBar().showMessage(text, 6000))  # a hint, not a box
 
         self.resize(1400, 900)
         self._default_state = self.saveState(LAYOUT_VERSION)

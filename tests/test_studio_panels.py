@@ -258,3 +258,18 @@ def test_checkpoint_browser_shows_each_checkpoints_evaluation(qtbot, settings, t
     assert run_origin({"config": {"seed": 3}, "code": {"commit": "0123456789abcdef", "dirty": True}}) == \
         "seed 3, code 0123456789 with uncommitted changes"
     assert run_origin({"config": {"seed": 3}}) == "seed 3, code version not recorded"
+
+
+def test_prior_editor_keeps_a_masked_recipes_rest_weight(qtbot, tmp_path):
+    from app.panels.prior_editor import PriorEditorPanel
+    from core.prior.recipe import Recipe, masked, style
+    from tests.studio_helpers import tiny_prior
+
+    prior = str(tiny_prior(tmp_path))
+    r = Recipe(prior=prior, root=masked([(["upper"], style("happy", 1.5))], rest=style("sad", 2.0)), name="mix")
+    r.save(tmp_path / "mix.json")
+    panel = PriorEditorPanel(None)
+    qtbot.addWidget(panel)
+    assert panel.load(tmp_path / "mix.json")
+    assert panel.checked_recipe() == r and panel.cfg_label.text() == "CFG 2.0 (rest)"
+    assert panel.save(tmp_path / "again.json") and Recipe.load(tmp_path / "again.json") == r

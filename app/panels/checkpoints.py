@@ -146,6 +146,7 @@ class CheckpointsPanel(QWidget):
     play_requested = Signal(str)
     run_opened = Signal(str)
     compare_requested = Signal(str, str)
+    error = Signal(str)  # a request the panel cannot carry out, for the status bar
 
     def __init__(self, settings: QSettings, parent=None):
         super().__init__(parent)
@@ -281,11 +282,13 @@ class CheckpointsPanel(QWidget):
     def _play_selected(self) -> None:
         item = self.tree.currentItem()
         if item is None:
+            self.error.emit("Select a run or one of its checkpoints to play")
             return
         if item.data(0, KIND_ROLE) == "run":  # a run: its newest checkpoint
             if item.childCount():
                 item = item.child(0) if item.child(0).text(1) != "best" or item.childCount() == 1 else item.child(1)
             else:
+                self.error.emit(f"{item.text(0)} has no checkpoint yet")
                 return
         self.play_requested.emit(item.data(0, PATH_ROLE))
 

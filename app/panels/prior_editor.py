@@ -196,8 +196,17 @@ class PriorEditorPanel(QWidget):
         if not self.styles and self.mode_style.isChecked():
             self.mode_uncond.setChecked(True)
 
+    def _start_folder(self) -> str:
+        """Where the file dialogs open: the current prior's folder, else the project's runs/priors."""
+        current = self.prior_edit.text().strip()
+        if current and Path(current).parent.is_dir():
+            return str(Path(current).parent)
+        priors = Path("runs") / "priors"
+        return str(priors.resolve()) if priors.is_dir() else ""
+
     def _choose_prior(self) -> None:
-        p, _ = QFileDialog.getOpenFileName(self, "Choose a prior checkpoint", "", "Priors (*.safetensors)")
+        p, _ = QFileDialog.getOpenFileName(self, "Choose a prior checkpoint", self._start_folder(),
+                                           "Priors (*.safetensors)")
         if p:
             self.set_prior(p)
 
@@ -236,8 +245,7 @@ class PriorEditorPanel(QWidget):
     def cfg_weight(self) -> float:
         return self.cfg_slider.value() / 10.0
 
-    def _on_cfg(self, v: int) -> None:
-        self.cfg_label.setText(f"CFG {v / 10:.1f}")
+    def _on_cfg(self, _v: int) -> None:
         self._changed()
 
     def root(self) -> dict:
@@ -279,7 +287,6 @@ class PriorEditorPanel(QWidget):
                 self._ensure_style(root["style"])
                 self.style_box.setCurrentText(root["style"])
                 self.cfg_slider.setValue(int(round(10 * float(root.get("cfg_weight", 1.0)))))
-                self.cfg_label.setText(f"CFG {self.cfg_weight():.1f}")
             else:
                 self.mode_masked.setChecked(True)
                 rows = []
@@ -293,6 +300,7 @@ class PriorEditorPanel(QWidget):
                 rest_style = rest.get("style", UNCOND) if rest.get("kind") == "style" else UNCOND
                 self._ensure_style(rest_style)
                 self.rest_box.setCurrentText(rest_style)
+                self.cfg_slider.setValue(int(round(10 * float(rest.get("cfg_weight", 1.0)))))  # Guidance is the rest's
                 self.set_parts(rows)
         finally:
             for w in widgets:
@@ -310,6 +318,8 @@ class PriorEditorPanel(QWidget):
         self.rest_box.setEnabled(masked_mode)
         self.style_box.setEnabled(self.mode_style.isChecked())
         self.cfg_slider.setEnabled(not self.mode_uncond.isChecked())
+        # In masked mode each part has its own weight in the table; the slider weights the rest's style.
+        self.cfg_label.setText(f"CFG {self.cfg_weight():.1f}" + (" (rest)" if masked_mode else ""))
         try:
             r = self.checked_recipe()
         except SMPError as exc:
@@ -344,11 +354,11 @@ class PriorEditorPanel(QWidget):
         return True
 
     def _choose_load(self) -> None:
-        p, _ = QFileDialog.getOpenFileName(self, "Load a recipe", "", "Recipes (*.json)")
+        p, _ = QFileDialog.getOpenFileName(self, "Load a recipe", self._start_folder(), "Recipes (*.json)")
         if p:
             self.load(p)
 
     def _choose_save(self) -> None:
-        p, _ = QFileDialog.getSaveFileName(self, "Save the recipe", "", "Recipes (*.json)")
+        p, _ = QFileDialog.getSaveFileName(self, "Save the recipe", self._start_folder(), "Recipes (*.json)")
         if p:
             self.save(p if p.endswith(".json") else p + ".json")
