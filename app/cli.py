@@ -25,16 +25,16 @@ def _motion_convert(args: argparse.Namespace) -> int:
     from core.motion.storage import save_motion
     from core.motion.deepmimic import save_deepmimic
 
-    m = load_any(args.file, retarget_map=args.map)
-    if args.fps:
-        m = m.resampled(args.fps)
     out = Path(args.out)
+    if out.suffix.lower() not in (".txt", ".json", ".npz"):  # before the clip is read, not after
+        raise SMPError(f"--out {out}: unknown output type; use .npz (SMP motion) or .txt (DeepMimic)")
+    m = load_any(args.file, retarget_map=args.map)
+    if args.fps is not None:  # 0 is not "keep the rate": resampled refuses it with the range
+        m = m.resampled(args.fps)
     if out.suffix.lower() in (".txt", ".json"):
         save_deepmimic(m, out)
-    elif out.suffix.lower() == ".npz":
-        save_motion(m, out)
     else:
-        raise SMPError(f"--out {out}: unknown output type; use .npz (SMP motion) or .txt (DeepMimic)")
+        save_motion(m, out)
     print(f"wrote {out} ({m.num_frames} frames at {m.fps:g} Hz)")
     return 0
 
@@ -80,8 +80,10 @@ def _prior_inspect(args: argparse.Namespace) -> int:
 
 
 def _prior_classifier(args: argparse.Namespace) -> int:
-    from core.eval.style_classifier import train_from_dataset
+    from core.eval.style_classifier import FORMAT, train_from_dataset
+    from core.files import check_replaceable
 
+    check_replaceable(args.out, FORMAT, "style classifier")  # before training, not after it
     clf = train_from_dataset(args.dataset)
     clf.save(args.out)
     acc = clf.metrics.get("val_accuracy")
@@ -105,7 +107,10 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _queue(args: argparse.Namespace) -> int:
     from core.jobs import cli as qcli
+    from core.paths import studio_runs_root
 
+    if args.runs is None:  # the studio's queue, wherever the command runs from
+        args.runs = str(studio_runs_root())
     return {"add": qcli.add_cmd, "sweep": qcli.sweep_cmd, "list": qcli.list_cmd, "run": qcli.run_cmd}[
         args.queue_command](args)
 
@@ -223,7 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
     studio.set_defaults(func=_studio)
 
     queue = sub.add_parser("queue", help="the training queue without a window (shared with the studio)")
-    queue.add_argument("--runs", default="runs/studio", help="runs folder holding queue.json (the studio's default)")
+    queue.add_argument("--runs", default=None,
+                       help="runs folder holding queue.json (default: the studio's, $SMP_RUNS_DIR or runs/studio "
+                            "in the project, from any folder)")
     qsub = queue.add_subparsers(dest="queue_command", required=True)
     qa = qsub.add_parser("add", help="queue one training job")
     _job_options(qa)

@@ -16,8 +16,9 @@ from pathlib import Path
 
 from PySide6.QtCore import QSettings
 
-from core.paths import PROJECT_ROOT
+from core.paths import studio_runs_root
 
+MAX_QUIT_AFTER_S = 86400.0  # a day: Qt's timer takes milliseconds in an int
 ORGANIZATION = "SMP"
 APPLICATION = "SMP Studio"
 
@@ -31,7 +32,7 @@ def studio_settings(path: str | Path | None = None) -> QSettings:
 
 
 def runs_root() -> Path:
-    return Path(os.environ.get("SMP_RUNS_DIR", PROJECT_ROOT / "runs" / "studio"))
+    return studio_runs_root()
 
 
 RAY_ADDRESS_KEY = "queue/ray_address"
@@ -118,7 +119,11 @@ def load_default_clip(window) -> bool:
 def run_studio(args=None) -> int:
     """Open the studio window playing the default clip; returns the application's exit code."""
     from app.motion_window import _application
+    from core.errors import ConfigError
 
+    quit_after = getattr(args, "quit_after", None)
+    if quit_after is not None and not 0 <= quit_after <= MAX_QUIT_AFTER_S:  # NaN fails both
+        raise ConfigError(f"--quit-after must be a number of seconds in 0..{MAX_QUIT_AFTER_S:g}, got {quit_after}")
     app, _ = _application()
     app.setOrganizationName(ORGANIZATION)
     app.setApplicationName(APPLICATION)
@@ -126,26 +131,30 @@ def run_studio(args=None) -> int:
     load_default_clip(window)
     window.show()
     play = getattr(args, "play", None)
+    failed = False  # a scripted run (--quit-after) that could not do what it was asked exits 1
     if play:
         checkpoint = demo_checkpoint(window) if play == "demo" else play
         if checkpoint is None or not window.play_checkpoint(str(checkpoint)):
             print(f"error: cannot play {play!r}: {window.statusBar().currentMessage() or 'no demo checkpoint'}",
                   file=sys.stderr)
+            failed = True
         else:
             print(f"playing {checkpoint}", flush=True)
-    quit_after = getattr(args, "quit_after", None)
     if quit_after is not None:
         from PySide6.QtCore import QTimer
 
         def finish() -> None:
+            nonlocal failed
             shot = getattr(args, "screenshot", None)
             if shot and not window.grab().save(str(shot)):
                 print(f"error: cannot save the screenshot to {shot}", file=sys.stderr)
+                failed = True
             window.close()
             app.quit()
 
         QTimer.singleShot(int(quit_after * 1000), finish)
-    return app.exec()
+    code = app.exec()
+    return 1 if failed and quit_after is not None and code == 0 else code
 
 
 def demo_checkpoint(window) -> str | None:

@@ -32,11 +32,27 @@ class SaveError(SMPError, OSError):
     """A file could not be written; the previous version (if any) is untouched."""
 
 
+def make_folder(folder: str | Path) -> Path:
+    """``folder`` and its parents, made if missing; SaveError (not a traceback) when a part of the path is
+    a file or cannot be made, naming that part."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        part = next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), folder)
+        raise SaveError(f"{folder}: cannot make this folder: {part} is a file, not a folder") from None
+    except OSError as exc:  # a read-only or full file system, no permission
+        raise SaveError(f"{folder}: cannot make this folder ({exc.strerror or exc})") from None
+    return folder
+
+
 @contextmanager
 def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO]:
     """Open a temporary file beside ``path``; on success fsync it and rename it over ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise SaveError(f"{path}: cannot save here: it is a folder; name a file")
+    make_folder(path.parent)
     sweep_stale_temps(path.parent, target=path.name)
     try:  # the writer's host and pid in the name tell a later sweep whether it is still mid-save
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.smp{os.getpid()}-{_HOST}.", suffix=".tmp", dir=path.parent)
@@ -85,8 +101,7 @@ def folder_lock(folder: str | Path, what: str = "a job") -> Iterator[None]:
     """
     import fcntl
 
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = make_folder(folder)
     f = open(folder / ".lock", "a+")
     try:
         fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -221,6 +236,35 @@ def read_json(path: str | Path, what: str):
         raise DataError(path, f"not valid JSON: {exc.msg}", where=f"line {exc.lineno}, column {exc.colno}") from None
     except RecursionError:
         raise DataError(path, f"cannot read the {what} (nested too deeply)") from None
+
+
+def safetensors_format(path: str | Path) -> str | None:
+    """The ``format`` an SMP Studio safetensors file declares in its metadata, read from the header alone;
+    None for a file that is not one (or has none)."""
+    import json
+
+    try:
+        with open(path, "rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            if not 0 < n <= 100_000_000:
+                return None
+            meta = json.loads(f.read(n)).get("__metadata__") or {}
+    except (OSError, ValueError, AttributeError):
+        return None
+    fmt = meta.get("format") if isinstance(meta, dict) else None
+    return fmt if isinstance(fmt, str) else None
+
+
+def check_replaceable(path: str | Path, fmt: str, what: str) -> None:
+    """Refuse (SaveError) to save a ``what`` over a file that is something else (a prior, a policy, any
+    other file): a mistyped --out must not destroy it. A file of the same ``fmt`` may be replaced."""
+    path = Path(path)
+    if path.is_dir():
+        raise SaveError(f"{path}: is a folder; name the {what} file to write (e.g. {path / 'x.safetensors'})")
+    if path.exists() and safetensors_format(path) != fmt:
+        found = safetensors_format(path)
+        raise SaveError(f"{path}: already holds {'a ' + repr(found) + ' file' if found else 'another file'}, "
+                        f"not a {what}; it is kept: choose another output file")
 
 
 def read_safetensors(path: str | Path, what: str):

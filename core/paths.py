@@ -37,3 +37,9 @@ def cache_dir() -> Path:
     p = Path(os.environ.get("SMP_CACHE_DIR", PROJECT_ROOT / "cache"))
     p.mkdir(parents=True, exist_ok=True)
     return p
+
+
+def studio_runs_root() -> Path:
+    """Where the studio keeps its queue (``queue.json``) and the runs it starts: ``$SMP_RUNS_DIR``, else
+    ``runs/studio`` in the project, wherever the program is started from."""
+    return Path(os.environ.get("SMP_RUNS_DIR", PROJECT_ROOT / "runs" / "studio"))

@@ -65,7 +65,8 @@ def test_evaluate_reports_style_accuracy_of_the_policys_windows(tmp_path, monkey
 
 
 def test_run_style_follows_what_training_rewarded(tmp_path):
-    """A recipe wins over ``style`` (training ignores the style beside a recipe); a composition has none."""
+    """A recipe's one whole-body style is the run's style (a config refuses ``style`` beside a recipe);
+    a composition has none."""
     from core.prior.recipe import Recipe, masked, style, uncond
     from core.rl.evaluate import run_style
 
@@ -73,7 +74,7 @@ def test_run_style_follows_what_training_rewarded(tmp_path):
     assert run_style(_cfg(tmp_path / "b")) is None
     one = tmp_path / "one.json"
     Recipe(prior="p", root=style("happy")).save(one)
-    assert run_style(_cfg(tmp_path / "c", recipe=str(one), style="sad")) == "happy"
+    assert run_style(_cfg(tmp_path / "c", recipe=str(one))) == "happy"
     mix = tmp_path / "mix.json"
     Recipe(prior="p", root=masked([(["upper"], style("happy"))], rest=uncond())).save(mix)
     assert run_style(_cfg(tmp_path / "d", recipe=str(mix))) is None

@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 from core.character.humanoid import CharacterSpec, humanoid  # noqa: E402
 from core.character.mujoco_pose import pose_to_qpos  # noqa: E402
 from core.errors import SMPError  # noqa: E402
+from core.files import make_folder  # noqa: E402
 from core.motion.motion import Motion  # noqa: E402
 
 # --- the look of the scene ------------------------------------------------------------------
@@ -281,6 +282,11 @@ def render_frames(motion: Motion, times: np.ndarray, width: int = 640, height: i
             r.close()
 
 
+MAX_SIDE = 8192  # pixels: beyond it an offscreen buffer fails on most GL drivers
+MAX_RENDER_FPS = 1000.0
+MAX_RENDER_SECONDS = 3600.0  # an hour of frames is already 108,000 images at 30 fps
+
+
 def render_motion(motion: Motion, out: Path, width: int = 640, height: int = 480, fps: float = 30,
                   seconds: float | None = None, camera: str = "track") -> Path:
     """Render ``motion`` kinematically on the humanoid and write it to ``out``.
@@ -292,9 +298,13 @@ def render_motion(motion: Motion, out: Path, width: int = 640, height: int = 480
     out = Path(out)
     if camera not in CAMERAS:
         raise ValueError(f"unknown camera {camera!r}; choose one of {', '.join(CAMERAS)}")
-    if width <= 0 or height <= 0 or fps <= 0:
-        raise SMPError(f"width, height and fps must be positive (got {width}x{height} at {fps} fps)")
+    if not (0 < width <= MAX_SIDE and 0 < height <= MAX_SIDE):
+        raise SMPError(f"--width and --height must be 1..{MAX_SIDE} pixels, got {width}x{height}")
+    if not (np.isfinite(fps) and 0 < fps <= MAX_RENDER_FPS):
+        raise SMPError(f"--fps must be a frame rate in (0, {MAX_RENDER_FPS:g}] Hz, got {fps}")
     seconds = motion.duration if seconds is None else float(seconds)
+    if not (np.isfinite(seconds) and 0 <= seconds <= MAX_RENDER_SECONDS):
+        raise SMPError(f"--seconds must be a length in 0..{MAX_RENDER_SECONDS:g} s, got {seconds}")
     n = max(1, int(np.floor(seconds * fps + 1e-6)) + 1)
     times = np.arange(n) / fps
     suffix = out.suffix.lower()
@@ -303,7 +313,7 @@ def render_motion(motion: Motion, out: Path, width: int = 640, height: int = 480
     if suffix == ".mp4":
         from viewers.video import VideoWriter
 
-        out.parent.mkdir(parents=True, exist_ok=True)
+        make_folder(out.parent)
         with VideoWriter(out, fps=fps) as writer:  # atomic: an interrupted render leaves no half file
             for img in render_frames(motion, times, width, height, camera):
                 writer.write(img)
@@ -312,7 +322,7 @@ def render_motion(motion: Motion, out: Path, width: int = 640, height: int = 480
         raise SMPError(f"--out {out}: unknown output type {suffix!r}; give a folder, a .mp4 or a .png")
     from PIL import Image
 
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     for i, img in enumerate(render_frames(motion, times, width, height, camera)):
         Image.fromarray(img).save(out / f"frame_{i:04d}.png")
     return out
@@ -369,6 +379,6 @@ def contact_sheet(motions: list[tuple[str, Motion]], out_png: Path, frames_per_r
                 x0 = pad + col * (cell_width + pad)
                 sheet.paste(img, (x0, y0 + label_h))
                 draw.text((x0 + 4, y0 + label_h + 3), f"t={t:.2f}s", fill=(30, 30, 30), font=small)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(out_png.parent)
     sheet.save(out_png)
     return out_png

@@ -16,7 +16,7 @@ import torch
 from core.character.humanoid import humanoid
 from core.diffusion import perturb
 from core.diffusion.sds import sds_losses
-from core.files import atomic_write_text
+from core.files import atomic_write_text, make_folder
 from core.motion.features import motion_windows
 
 ENSEMBLE = (22, 15, 8)
@@ -91,6 +91,6 @@ def plot_curves(result: dict, out_png: Path) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(out_png.parent)
     fig.savefig(out_png)
     plt.close(fig)

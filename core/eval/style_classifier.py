@@ -25,7 +25,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from core.errors import ConfigError, DataError
-from core.files import atomic_write_bytes
+from core.files import atomic_write_bytes, check_replaceable
 from core.motion.features import FeatureNormalizer, check_frame
 from core.torch_cpu import denormals_flushed
 
@@ -155,7 +155,9 @@ class StyleClassifier:
 
     # --- files ---------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
+        """Write the classifier (atomically); SaveError, and the file kept, when ``path`` holds another kind of file."""
         path = Path(path)
+        check_replaceable(path, FORMAT, "style classifier")
         tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in self.net.state_dict().items()}
         tensors["normalizer.mean"] = torch.as_tensor(self.normalizer.mean, dtype=torch.float64)
         tensors["normalizer.std"] = torch.as_tensor(self.normalizer.std, dtype=torch.float64)

@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import Iterator
 
-from core.files import atomic_write_text
+from core.files import atomic_write_text, make_folder
 
 CHECKPOINT_RE = re.compile(r"^iter_(\d{6,})\.safetensors$")
 BEST = "best.safetensors"
@@ -129,14 +129,14 @@ class RunDir:
 
     # --- writing -----------------------------------------------------------------------
     def create(self) -> None:
-        self.checkpoints_dir.mkdir(parents=True, exist_ok=True)
+        make_folder(self.checkpoints_dir)
 
     def write_spec(self, spec: dict) -> None:
         atomic_write_text(self.spec_file, json.dumps(_finite(spec), indent=2, sort_keys=True,
                                                      default=_json_default))
 
     def _append(self, path: Path, text: str) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        make_folder(path.parent)
         with open(path, "a+b") as f:
             end = f.seek(0, os.SEEK_END)
             if end:

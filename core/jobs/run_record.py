@@ -122,7 +122,6 @@ def write_record(path: str | Path, record: dict) -> bool:
     text = json.dumps(record, indent=1, sort_keys=True, allow_nan=False) + "\n"
     if path.exists() and path.read_text(encoding="utf-8") == text:
         return False
-    path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, text)
     return True
 

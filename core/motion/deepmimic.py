@@ -14,10 +14,9 @@ import numpy as np
 from core.character.humanoid import CharacterSpec, humanoid
 from core.errors import DataError
 from core.files import atomic_write_text, read_json
-from core.motion.motion import Motion
+from core.motion.motion import MAX_FRAMES, Motion  # MAX_FRAMES: an uneven clip put on a grid may not exceed it
 
 FRAME_WIDTH = 44
-MAX_FRAMES = 1_000_000  # resampling uneven frame times onto a grid may not exceed this
 
 # DeepMimic frame layout: (our body name, start column, "quat" | "angle").
 _LAYOUT = (

@@ -17,6 +17,8 @@ from core.errors import DataError
 from core.geom import quat
 
 LOOP_MODES = ("wrap", "clamp")
+FPS_RANGE = (1.0, 10_000.0)  # mocap is 24-480 Hz; a frame time of a second or a microsecond is a broken file
+MAX_FRAMES = 1_000_000  # 9 hours at 30 Hz: a clip, or a resampling of one, beyond this would fill the memory
 
 
 @dataclass(frozen=True)
@@ -47,8 +49,13 @@ class Motion:
                 or self.joint_rot.shape[0] != T or self.joint_rot.shape[2] != 4:
             raise DataError(src, f"inconsistent array shapes root_pos {self.root_pos.shape}, "
                                  f"root_rot {self.root_rot.shape}, joint_rot {self.joint_rot.shape}")
-        if not (np.isfinite(self.fps) and self.fps > 0):
-            raise DataError(src, f"frame rate must be a positive number, got {self.fps}")
+        if not (np.isfinite(self.fps) and FPS_RANGE[0] <= self.fps <= FPS_RANGE[1]):
+            raise DataError(src, f"frame rate must be {FPS_RANGE[0]:g}-{FPS_RANGE[1]:g} Hz, got {self.fps:g} Hz "
+                                 f"(a frame time of {1 / self.fps if self.fps else float('inf'):g} s)")
+        joints = _joint_count(self.character_id)
+        if joints is not None and self.joint_rot.shape[1] != joints:
+            raise DataError(src, f"joint_rot holds {self.joint_rot.shape[1]} joints per frame, but the character "
+                                 f"{self.character_id!r} has {joints}")
         if self.loop not in LOOP_MODES:
             raise DataError(src, f"loop mode must be one of {LOOP_MODES}, got {self.loop!r}")
         for label, arr in (("root position", self.root_pos), ("root rotation", self.root_rot),
@@ -138,9 +145,20 @@ class Motion:
         return pos, rot, jrot
 
     def resampled(self, fps: float = 30.0) -> "Motion":
-        """The clip at a new frame rate, covering the same time span."""
+        """The clip at a new frame rate, covering the same time span; DataError for a rate out of
+        ``FPS_RANGE`` or a result longer than ``MAX_FRAMES``."""
+        try:
+            fps = float(fps)
+        except (TypeError, ValueError):
+            fps = float("nan")
+        if not (np.isfinite(fps) and FPS_RANGE[0] <= fps <= FPS_RANGE[1]):
+            raise DataError(self.name or "<motion>", f"cannot resample to {fps} fps: the rate must be "
+                                                     f"{FPS_RANGE[0]:g}-{FPS_RANGE[1]:g} Hz")
         if abs(fps - self.fps) < 1e-9:
             return self
+        if self.duration * fps >= MAX_FRAMES:
+            raise DataError(self.name or "<motion>", f"{self.duration:g} s at {fps:g} fps would be more than the "
+                                                     f"{MAX_FRAMES} frames a clip may have")
         n = int(np.floor(self.duration * fps + 1e-3)) + 1
         t = np.arange(n) / fps
         pos, rot, jrot = self.sample(t)
@@ -226,3 +244,17 @@ def _forward_diff(x: np.ndarray) -> np.ndarray:
         return np.zeros_like(x)
     d = x[1:] - x[:-1]
     return np.concatenate([d, d[-1:]], axis=0)
+
+
+_JOINTS: dict[str, int] = {}
+
+
+def _joint_count(character_id: str) -> int | None:
+    """Joints per frame of a known character (the humanoid), None for one this build does not know."""
+    if character_id != CHARACTER_ID:
+        return None
+    if character_id not in _JOINTS:
+        from core.character.humanoid import humanoid
+
+        _JOINTS[character_id] = humanoid().num_joints
+    return _JOINTS[character_id]

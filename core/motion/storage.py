@@ -44,7 +44,10 @@ def load_motion_npz(path: str | Path) -> Motion:
             need = {"header", "root_pos", "root_rot", "joint_rot"}
             if not need <= names:
                 raise DataError(path, f"missing arrays {sorted(need - names)}; not an SMP motion file")
-            header = json.loads(bytes(z["header"].astype(np.uint8)).decode("utf-8"))
+            raw_header = z["header"]
+            if raw_header.dtype.kind not in "biu":  # the header is JSON text stored as bytes
+                raise DataError(path, f"the header array has dtype {raw_header.dtype}; expected bytes of JSON text")
+            header = json.loads(bytes(raw_header.astype(np.uint8)).decode("utf-8"))
             raw = {k: z[k] for k in ("root_pos", "root_rot", "joint_rot")}
             for k, a in raw.items():
                 if a.dtype.kind not in "biuf":  # complex, strings, dates: not pose numbers

@@ -23,6 +23,7 @@ from core.values import is_finite_number
 # of the update's float sums, nothing the run's rules depend on).
 RESUME_SAFE = ("iterations", "checkpoint_every", "keep_checkpoints", "max_rollbacks", "name", "description",
                "update_threads")
+MAX_SUBSTEPS = 64  # 10 x 1/300 s is the finest anyone runs; a million would never finish an iteration
 
 
 @dataclass
@@ -151,6 +152,11 @@ class TrainerConfig:
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"{k} must be a positive integer, got {v!r}")
+        if not self.out.strip():
+            raise ConfigError("out must name the run's folder (e.g. runs/train/my_run), got an empty string")
+        if self.substeps > MAX_SUBSTEPS:
+            raise ConfigError(f"substeps must be at most {MAX_SUBSTEPS} physics steps per control step, "
+                              f"got {self.substeps}")
         if self.state_init not in ("default", "reference", "gsi"):
             raise ConfigError(f"state_init must be 'default', 'reference' or 'gsi', got {self.state_init!r}")
         if self.state_init == "reference" and not self.motion_dataset:
@@ -234,8 +240,10 @@ def amp_from_dict(d: dict, source: str = "<config>") -> AMPConfig:
 def _set_dotted(doc: dict, key: str, value) -> None:
     parts = key.split(".")
     cur = doc
-    for p in parts[:-1]:
+    for i, p in enumerate(parts[:-1]):
         cur = cur.setdefault(p, {})
+        if not isinstance(cur, dict):  # task.x=1 where task is a name, not a table
+            raise ConfigError(f"override {key}: {'.'.join(parts[:i + 1])} is {cur!r}, not a table of settings")
     cur[parts[-1]] = value
 
 

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from core.errors import ConfigError, DataError
+from core.errors import ConfigError, DataError, MismatchError
 from core.eval.speed_tracking import SpeedTracking
 from core.jobs.run_dir import RunDir
 from core.rl.checkpoint import load_policy
@@ -57,7 +57,7 @@ STYLE_STRIDE = 3  # steps between the windows a style classifier judges (neighbo
 
 def run_style(cfg: TrainerConfig) -> str | None:
     """The style a run was trained towards: its recipe's, when the recipe is one whole-body style part
-    (training ignores ``style`` beside a recipe), else its ``style``; None for an unconditional run
+    (a config refuses ``style`` beside a recipe), else its ``style``; None for an unconditional run
     or a composition (masked parts have no single style to judge)."""
     if cfg.recipe:
         from core.prior.recipe import Recipe
@@ -160,6 +160,11 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     ``StyleClassifier``) adds the style accuracy for ``style`` (default: the run's own style)."""
     from core.rl.trainer import build_env, reference_init
 
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ConfigError(f"--episodes must be a whole number of episodes >= 1, got {episodes!r}")
+    if not Path(run_dir).is_dir():
+        raise DataError(run_dir, "no such run folder" if not Path(run_dir).exists() else
+                        "not a run folder (it is a file); give the folder a training wrote (runs/train/NAME)")
     run = RunDir(run_dir)
     path = resolve_checkpoint(run, checkpoint)
     net, header = load_policy(path)
@@ -171,6 +176,10 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     n = int(num_envs or min(cfg.num_envs, episodes))
     env = build_env(cfg, num_envs=n, seed=seed)
     try:
+        if (int(header["obs_size"]), int(header["act_size"])) != (env.obs_size, env.num_actions):
+            raise MismatchError(f"{path}: the policy takes {header['obs_size']} observations and gives "
+                                f"{header['act_size']} actions, but its config's env ({cfg.task}) has "
+                                f"{env.obs_size} and {env.num_actions}: the checkpoint's config was changed")
         judge = _style_judge(cfg, path, style_classifier, style, env) if style_classifier is not None else None
         smp, smp_skipped = _run_reward(cfg, header, env)
         if cfg.state_init == "reference":

@@ -125,7 +125,7 @@ def check_prior_inputs(cfg, styles: list[str] | None = None) -> None:
     checks a job with it when it is added, not hours later when it starts): a prior or recipe file that
     is missing or of another kind, a prior for another character or feature frame, a style the prior
     lacks (``styles``: each style a sweep will give the job; default the config's own), a recipe whose
-    styles or masks do not fit it. Loads the prior, which is small; builds no network path."""
+    styles or masks do not fit it, diffusion_steps beyond its noise levels. Loads the prior, which is small; builds no network path."""
     if cfg.reward != "smp":
         return
     from core.character.humanoid import humanoid
@@ -134,6 +134,7 @@ def check_prior_inputs(cfg, styles: list[str] | None = None) -> None:
     spec = humanoid()  # the env's character and window layout (core.sim.vec_env)
     prior = _load_fitting_prior(prior_path(cfg), spec,
                                 feature_layout(spec, frame="world" if cfg.global_obs else "heading"))
+    _check_timesteps(cfg, prior)
     if cfg.recipe:
         from core.prior.recipe import Recipe, check_recipe
 
@@ -258,9 +259,18 @@ def prior_path(cfg) -> str:
     return ""
 
 
+def _check_timesteps(cfg, prior) -> None:
+    n = prior.schedule.num_steps
+    bad = [t for t in cfg.diffusion_steps if not 0 <= t < n]
+    if bad:
+        raise ConfigError(f"diffusion_steps {cfg.diffusion_steps}: the prior has {n} noise levels, so each must be in "
+                          f"0..{n - 1} (the paper's ensemble is 0.44N, 0.30N, 0.16N; empty = that)")
+
+
 @register_reward("smp")
 def _build_smp(cfg, env) -> RewardModel:
     prior = load_checked_prior(prior_path(cfg), env)
+    _check_timesteps(cfg, prior)
     ts = tuple(cfg.diffusion_steps) or None
     return SMPRewardModel(prior, smp_eps_fn(cfg, prior, env), ts, cfg.sds_loss_scale,
                           cfg.reward_normalizer_samples, cfg.reward_bf16, cfg.random_single_timestep,
