@@ -218,7 +218,7 @@ def test_a_job_is_refused_when_queued_for_what_its_prior_cannot_give(tmp_path):
             check_job(spec, styles)
         assert all(w in str(info.value) for w in words), str(info.value)
 
-    refused(JobSpec(task="steering", prior=prior, style="zombie"), "unknown style 'zombie'", "happy, sad")
+    refused(JobSpec(task="steering", prior=prior, style="zombie"), prior, "unknown style 'zombie'", "happy, sad")
     refused(JobSpec(task="steering", prior=prior), "'zombie'", styles=["happy", "zombie"])
     refused(JobSpec(task="steering", prior=str(tmp_path / "nope.safetensors")), "nope.safetensors")
     garbage = tmp_path / "garbage.safetensors"
@@ -229,7 +229,7 @@ def test_a_job_is_refused_when_queued_for_what_its_prior_cannot_give(tmp_path):
     refused(JobSpec(task="steering", recipe=str(bad_json)), "bad.json")
     lacking = tmp_path / "lacking.json"
     Recipe(prior=prior, root=style("zombie")).save(lacking)
-    refused(JobSpec(task="steering", recipe=str(lacking)), "unknown style 'zombie'")
+    refused(JobSpec(task="steering", recipe=str(lacking)), str(lacking), "unknown style 'zombie'")
     overlap = tmp_path / "overlap.json"
     Recipe(prior=prior, root=masked([(["upper"], style("happy")), (["upper"], style("sad"))])).save(overlap)
     refused(JobSpec(task="steering", recipe=str(overlap)), "overlaps")

@@ -99,7 +99,10 @@ def _load_fitting_prior(path: str, spec, want):
     from core.paths import resolve_project_path
 
     prior = load_prior(resolve_project_path(path))
-    check_prior_matches(prior, spec, want)
+    try:
+        check_prior_matches(prior, spec, want)
+    except MismatchError as exc:
+        raise MismatchError(f"{path}: {exc}") from None
     return prior
 
 
@@ -135,16 +138,19 @@ def check_prior_inputs(cfg, styles: list[str] | None = None) -> None:
     prior = _load_fitting_prior(prior_path(cfg), spec,
                                 feature_layout(spec, frame="world" if cfg.global_obs else "heading"))
     _check_timesteps(cfg, prior)
-    if cfg.recipe:
-        from core.prior.recipe import Recipe, check_recipe
+    try:
+        if cfg.recipe:
+            from core.prior.recipe import Recipe, check_recipe
 
-        check_recipe(Recipe.load(cfg.recipe).root, prior.styles, prior.layout, spec)
-        return
-    from core.diffusion.prior import style_index
+            check_recipe(Recipe.load(cfg.recipe).root, prior.styles, prior.layout, spec)
+            return
+        from core.diffusion.prior import style_index
 
-    for st in (styles if styles is not None else [cfg.style]):
-        if st:
-            style_index(prior.styles, st)
+        for st in (styles if styles is not None else [cfg.style]):
+            if st:
+                style_index(prior.styles, st)
+    except ConfigError as exc:  # which file the refusal is about: the recipe, else the prior
+        raise ConfigError(f"{cfg.recipe or prior_path(cfg)}: {exc}") from None
 
 
 class SMPRewardModel:
@@ -272,7 +278,11 @@ def _build_smp(cfg, env) -> RewardModel:
     prior = load_checked_prior(prior_path(cfg), env)
     _check_timesteps(cfg, prior)
     ts = tuple(cfg.diffusion_steps) or None
-    return SMPRewardModel(prior, smp_eps_fn(cfg, prior, env), ts, cfg.sds_loss_scale,
+    try:
+        eps_fn = smp_eps_fn(cfg, prior, env)
+    except ConfigError as exc:  # a style or mask the prior cannot give: say which file asked for it
+        raise ConfigError(f"{cfg.recipe or prior_path(cfg)}: {exc}") from None
+    return SMPRewardModel(prior, eps_fn, ts, cfg.sds_loss_scale,
                           cfg.reward_normalizer_samples, cfg.reward_bf16, cfg.random_single_timestep,
                           seed=cfg.seed + 7919, chunk=cfg.reward_chunk)
 
