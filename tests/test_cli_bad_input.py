@@ -65,6 +65,8 @@ def test_trainer_settings_that_would_lose_work_or_never_finish(capsys, tmp_path)
         TrainerConfig(out="", **base)  # would train into whatever folder the command ran in
     with pytest.raises(SMPError, match="substeps must be at most"):
         TrainerConfig(out=str(tmp_path / "r"), substeps=1_000_000, **base)
+    with pytest.raises(SMPError, match="style .* conditions the SMP prior"):  # silently unused before
+        TrainerConfig(out=str(tmp_path / "r"), style="walk", **base)
     config = tmp_path / "tiny.toml"
     config.write_text('task = "target_speed"\nreward = "none"\nnum_envs = 2\nrollout_steps = 4\niterations = 1\n'
                       f'out = "{tmp_path / "run"}"\n')

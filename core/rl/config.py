@@ -165,6 +165,9 @@ class TrainerConfig:
             raise ConfigError(f"style ({self.style!r}) and recipe ({self.recipe!r}) are both set, but a recipe names "
                               "its own styles and the trainer would ignore style: give one or the other (a sweep "
                               "over styles takes a prior, not a recipe)")
+        if self.style and self.reward != "smp":
+            raise ConfigError(f"style ({self.style!r}) conditions the SMP prior, but reward is {self.reward!r}: set "
+                              "reward = 'smp' and a prior, or leave style out")
         if self.state_init == "gsi" and self.reward != "smp":
             raise ConfigError("state_init = 'gsi' samples from the SMP prior; it needs reward = 'smp'")
         has_prior = self.reward != "none"
