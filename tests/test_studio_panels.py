@@ -81,6 +81,11 @@ def test_plots_panel_live_and_training_curves(qtbot, tmp_path):
     assert panel.reward_plot.curve_names() == ["r_smp", "r_task", "total"]
     panel.append_live(None, r_smp=None, r_task=0.1, total=0.05)  # no prior: a gap in r_smp
 
+    fresh = tmp_path / "just_started"
+    fresh.mkdir()
+    panel.add_run(fresh)  # listed, no metrics line yet: the title says so rather than asking for a run
+    assert "no metrics yet" in panel.curves.getPlotItem().titleLabel.text
+    panel.run_list.takeItem(0)
     a = _write_run(tmp_path / "run_a", 10, 1.0)
     b = _write_run(tmp_path / "run_b", 6, 2.0)
     panel.add_run(a)

@@ -196,5 +196,11 @@ class PlotsPanel(QWidget):
                 rows = [r for r in self._rows(run) if "iteration" in r]
                 curves[Path(run).name] = ([r["iteration"] for r in rows],
                                           [r.get(metric) if r.get(metric) is not None else float("nan") for r in rows])
-        self.curves.set_title(metric or "Training (add a run folder)")
+        if metric:
+            title = metric
+        elif self.run_list.count():  # runs are listed, none has written a metrics line yet
+            title = "Training (no metrics yet: the first line comes after the first iteration)"
+        else:
+            title = "Training (add a run folder)"
+        self.curves.set_title(title)
         self.curves.set_curves(curves)
