@@ -45,8 +45,8 @@ def spec_from_experiment(path: str | Path, **fields) -> JobSpec:
     (ConfigError naming the file and the key)."""
     path = Path(path)
     doc = read_trainer_doc(path)
-    for k in FILE_RELATIVE:
-        if doc.get(k) and Path(doc[k]).is_relative_to(PROJECT_ROOT):
+    for k in FILE_RELATIVE:  # a value of another type is left for TrainerConfig to refuse, file and key named
+        if doc.get(k) and isinstance(doc[k], str) and Path(doc[k]).is_relative_to(PROJECT_ROOT):
             doc[k] = str(Path(doc[k]).relative_to(PROJECT_ROOT))
     doc.update({KEY_OF[f]: v for f, v in fields.items() if f in KEY_OF})
     cfg = TrainerConfig.from_dict(dict(doc), str(path))  # refuses unknown keys and bad values by name

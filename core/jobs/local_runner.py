@@ -170,7 +170,7 @@ class LocalRunner:
             raise ValueError(f"nice must be >= 0 (a worker cannot run above the studio), got {nice}")
         self.nice = nice
         self.queue = queue
-        self.runs_root = Path(runs_root)
+        self.runs_root = Path(runs_root).absolute()  # workers run in the project folder, not this one
         self.python = python
         self.extra_env = dict(env or {})
         self._procs: dict[str, subprocess.Popen] = {}

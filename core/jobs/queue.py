@@ -22,6 +22,7 @@ Status lifecycle::
 from __future__ import annotations
 
 import json
+import math
 import time
 import uuid
 from contextlib import contextmanager
@@ -44,6 +45,57 @@ OWN_TRAINER_KEYS = {"out": "the run folder", "name": "title", "task": "task", "p
                     "recipe": "recipe", "style": "style", "prior_weight": "w_prior", "task_weight": "w_task",
                     "num_envs": "num_envs", "iterations": "iterations", "seed": "seed",
                     "torch_threads": "torch_threads"}
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)  # JSON true is not a count
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _shown(v, limit: int = 80) -> str:
+    """A value read from the queue file, as JSON writes it (null, "abc"), cut short."""
+    text = json.dumps(v, default=str)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _is_time(v) -> bool:
+    return _is_number(v) and math.isfinite(v)
+
+
+Rule = tuple[Callable[[object], bool], str]
+# JobSpec field -> (test, what it must be). Every spec made is checked, one read back from a queue file
+# included; the submit-time rules (a seed >= 0, ...) are ``check_submittable``'s.
+SPEC_RULES: dict[str, Rule] = {
+    **{k: (lambda v: isinstance(v, str), "a string") for k in ("task", "recipe", "prior", "style", "title")},
+    **{k: (lambda v: _is_number(v) and v >= 0, "a number >= 0") for k in ("w_prior", "w_task", "cpus", "gpus")},
+    **{k: (lambda v: _is_int(v) and v >= 1, "a positive integer") for k in ("num_envs", "iterations",
+                                                                              "torch_threads")},
+    "seed": (_is_int, "an integer"),
+    "extra": (lambda v: isinstance(v, dict), "a table of trainer config keys"),
+    "entry": (lambda v: isinstance(v, str) and ":" in v, "'module:function'"),
+    "runner": (lambda v: isinstance(v, str) and v in RUNNERS, f"one of {RUNNERS}"),
+}
+# Job field (besides its spec) -> (test, what it must be), for a job read from a queue file.
+JOB_RULES: dict[str, Rule] = {
+    "id": (lambda v: isinstance(v, str) and v != "", "a non-empty string"),
+    "status": (lambda v: isinstance(v, str) and v in STATUSES, f"one of {STATUSES}"),
+    "run_dir": (lambda v: isinstance(v, str), "a string (the job's run folder, or empty)"),
+    # never 0 or negative: os.kill(0, ...) and os.kill(-n, ...) signal whole process groups
+    "pid": (lambda v: v is None or (_is_int(v) and 0 < v < 2**31), "a process id (an integer from 1 to 2**31 - 1) "
+            "or null"),
+    "attempts": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+    "message": (lambda v: isinstance(v, str), "a string"),
+    "created": (_is_time, "a time in seconds (a number)"),
+    "started": (lambda v: v is None or _is_time(v), "a time in seconds (a number) or null"),
+    "ended": (lambda v: v is None or _is_time(v), "a time in seconds (a number) or null"),
+    "sweep": (lambda v: isinstance(v, str), "a string"),
+    "runner_id": (lambda v: isinstance(v, str), "a string"),
+}
+JOB_REQUIRED = ("id", "spec", "status")
+QUEUE_KEYS = ("format", "version", "max_concurrent", "running_allowed", "jobs")
 
 
 @dataclass(frozen=True)
@@ -84,27 +136,11 @@ class JobSpec:
     """What the job is, at the head of its label instead of the task (an experiment's name)."""
 
     def __post_init__(self) -> None:
-        for k in ("num_envs", "iterations", "torch_threads"):
+        for k in self.__dataclass_fields__:
+            ok, expected = SPEC_RULES[k]
             v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f"job {k} must be a positive integer, got {v!r}")
-        for k in ("w_prior", "w_task"):
-            v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
-                raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
-        for k in ("task", "recipe", "prior", "style", "title"):
-            if not isinstance(getattr(self, k), str):
-                raise ConfigError(f"job {k} must be a string, got {getattr(self, k)!r}")
-        if not isinstance(self.extra, dict):
-            raise ConfigError(f"job extra must be a table of trainer config keys, got {self.extra!r}")
-        if ":" not in self.entry:
-            raise ConfigError(f"job entry must be 'module:function', got {self.entry!r}")
-        if self.runner not in RUNNERS:
-            raise ConfigError(f"job runner must be one of {RUNNERS}, got {self.runner!r}")
-        for k in ("cpus", "gpus"):
-            v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
-                raise ConfigError(f"job {k} must be a number >= 0, got {v!r}")
+            if not ok(v):
+                raise ConfigError(f"job {k} must be {expected}, got {v!r}")
 
     def check_submittable(self) -> None:
         """Rules for a job being queued now. Not applied when a queue file is read, so jobs a file
@@ -167,14 +203,6 @@ class Job:
         d = asdict(self)
         d["spec"] = asdict(self.spec)
         return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "Job":
-        d = dict(d)
-        spec = JobSpec.from_dict(d.pop("spec"))
-        if d.get("status") not in STATUSES:
-            raise ConfigError(f"job status must be one of {STATUSES}, got {d.get('status')!r}")
-        return cls(spec=spec, **d)
 
 
 Listener = Callable[[str | None], None]
@@ -260,9 +288,9 @@ class JobQueue:
         return job
 
     def add_sweep(self, base: JobSpec, styles: Iterable[str], seeds: Iterable[int]) -> list[Job]:
-        """One job per (style, seed); an empty style list sweeps seeds only."""
-        styles = [s for s in styles if s] or [base.style]
-        seeds = list(seeds) or [base.seed]
+        """One job per (style, seed), repeats dropped, in the order given; an empty style list sweeps seeds only."""
+        styles = list(dict.fromkeys(s for s in styles if s)) or [base.style]  # a repeat would queue a job twice
+        seeds = list(dict.fromkeys(int(sd) for sd in seeds)) or [base.seed]
         tag = uuid.uuid4().hex[:6]
         jobs = [Job(id=uuid.uuid4().hex[:10], spec=replace(base, style=st, seed=int(sd)), sweep=tag)
                 for st in styles for sd in seeds]
@@ -340,19 +368,76 @@ class JobQueue:
         atomic_write_text(self.path, json.dumps(doc, indent=1))
 
     def _load(self) -> None:
+        """Read the queue file, every field checked. A damaged file is refused with a ``DataError`` naming
+        the field (``jobs[2].pid``) and what it must be, and is never saved over: its jobs stay for the
+        user to fix, where quietly dropping or "repairing" one would lose them at the next save."""
         try:
             doc = json.loads(self.path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DataError(self.path, f"cannot read the queue file ({exc}); move it away to start empty") from None
+        except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad JSON or bad UTF-8
+            why = "nested too deeply" if isinstance(exc, RecursionError) else exc
+            raise DataError(self.path, f"cannot read the queue file ({why}); move it away to start empty") from None
         if not isinstance(doc, dict) or doc.get("format") != FORMAT:
             raise DataError(self.path, f"not a queue file (format must be {FORMAT!r})")
-        self.jobs = []
-        for i, d in enumerate(doc.get("jobs", [])):
-            try:
-                self.jobs.append(Job.from_dict(d))
-            except (ConfigError, TypeError, KeyError, AttributeError) as exc:
-                which = d.get("id") if isinstance(d, dict) else None
-                raise DataError(self.path, f"bad job entry {i + 1}" + (f" (id {which})" if which else "")
-                                + f": {exc}") from None
-        self.max_concurrent = max(1, int(doc.get("max_concurrent", 1)))
-        self.running_allowed = bool(doc.get("running_allowed", True))
+        unknown = sorted(set(doc) - set(QUEUE_KEYS))
+        if unknown:
+            raise self._damaged(None, f"unknown key(s) {unknown}; a queue file holds {list(QUEUE_KEYS)}")
+        version = doc.get("version", VERSION)
+        if not (_is_int(version) and 1 <= version <= VERSION):
+            raise self._damaged("version", f"must be an integer from 1 to {VERSION} (the queue formats this SMP "
+                                f"Studio reads), got {_shown(version)}")
+        max_concurrent = doc.get("max_concurrent", 1)
+        if not (_is_int(max_concurrent) and max_concurrent >= 1):
+            raise self._damaged("max_concurrent", f"must be how many jobs run at once (an integer >= 1), "
+                                f"got {_shown(max_concurrent)}")
+        running_allowed = doc.get("running_allowed", True)
+        if not isinstance(running_allowed, bool):
+            raise self._damaged("running_allowed", f"must be true or false (the queue's start/stop switch), "
+                                f"got {_shown(running_allowed)}")
+        entries = doc.get("jobs")
+        if not isinstance(entries, list):
+            raise self._damaged("jobs", f"must be a list of jobs, got {_shown(entries)}")
+        jobs: list[Job] = []
+        first_of: dict[str, int] = {}
+        for i, d in enumerate(entries):
+            job = self._job_from(i, d)
+            if job.id in first_of:  # every change finds its job by id: a twin would be changed in its place
+                raise self._damaged(f"jobs[{i}].id", f"{job.id!r} is also the id of jobs[{first_of[job.id]}]; "
+                                    f"every job needs its own id")
+            first_of[job.id] = i
+            jobs.append(job)
+        self.jobs, self.max_concurrent, self.running_allowed = jobs, max_concurrent, running_allowed
+
+    def _job_from(self, i: int, d) -> Job:
+        """Entry ``i`` of the file's jobs, checked field by field."""
+        at = f"jobs[{i}]"
+        if not isinstance(d, dict):
+            raise self._damaged(at, f"must be a job (an object with {list(JOB_REQUIRED)}), got {_shown(d)}")
+        of = f" (job {d['id']})" if isinstance(d.get("id"), str) and d["id"] else ""
+        missing = [k for k in JOB_REQUIRED if k not in d]
+        if missing:
+            raise self._damaged(at, f"lacks {missing}{of}")
+        unknown = sorted(set(d) - set(JOB_RULES) - {"spec"})
+        if unknown:
+            raise self._damaged(at, f"unknown field(s) {unknown}{of}; a job has {['spec', *JOB_RULES]}")
+        for k, v in d.items():
+            if k in JOB_RULES and not JOB_RULES[k][0](v):
+                raise self._damaged(f"{at}.{k}", f"must be {JOB_RULES[k][1]}, got {_shown(v)}{of}")
+        raw = d["spec"]
+        if not isinstance(raw, dict):
+            raise self._damaged(f"{at}.spec", f"must be an object of job settings, got {_shown(raw)}{of}")
+        unknown = sorted(set(raw) - set(SPEC_RULES))
+        if unknown:
+            raise self._damaged(f"{at}.spec", f"unknown field(s) {unknown}{of}; known: {sorted(SPEC_RULES)}")
+        for k, v in raw.items():
+            if not SPEC_RULES[k][0](v):
+                raise self._damaged(f"{at}.spec.{k}", f"must be {SPEC_RULES[k][1]}, got {_shown(v)}{of}")
+        try:
+            spec = JobSpec(**raw)
+        except ConfigError as exc:  # not expected after the checks above; still named, never a traceback
+            raise self._damaged(f"{at}.spec", f"{exc}{of}") from None
+        return Job(spec=spec, **{k: v for k, v in d.items() if k != "spec"})
+
+    def _damaged(self, where: str | None, problem: str) -> DataError:
+        """The error refusing a damaged queue file, at ``where`` (``jobs[2].pid``), saying the file is kept."""
+        return DataError(self.path, f"{problem}; the file is left as it is: correct it, or move it away to start "
+                         f"an empty queue", where=where)
