@@ -8,6 +8,7 @@ import numpy as np
 
 
 def train_cmd(config: str | None, dataset: str | None, out: str | None, steps: int | None, overrides: dict) -> int:
+    """``steps`` None means --steps was not given (the config's count stands); 0 or less is refused."""
     from core.diffusion.train import TrainConfig, load_train_config, train_prior
     from core.errors import ConfigError
 
@@ -18,8 +19,12 @@ def train_cmd(config: str | None, dataset: str | None, out: str | None, steps: i
     bad = sorted(set(extra) - known)
     if bad:
         raise ConfigError(f"--set: unknown prior config field(s) {bad}; known: {sorted(known)}")
+    if steps is not None:
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise ConfigError(f"--steps must be a positive integer (the total number of training steps), got {steps!r}")
+        extra["steps"] = steps  # --steps wins over a --set steps=...
     if config:
-        cfg = load_train_config(config, **extra, **({"steps": steps} if steps else {}))
+        cfg = load_train_config(config, **extra)
         if dataset:
             cfg.dataset = dataset
         if out:
@@ -27,10 +32,29 @@ def train_cmd(config: str | None, dataset: str | None, out: str | None, steps: i
     else:
         if not (dataset and out):
             raise ConfigError("prior train needs --config, or both --dataset and --out")
-        cfg = TrainConfig(dataset=dataset, out=out, **({"steps": steps} if steps else {}), **extra)
+        cfg = TrainConfig(**{**extra, "dataset": dataset, "out": out})  # --dataset/--out win over --set
     res = train_prior(cfg)
     print(f"prior at {res.checkpoint} (step {res.step})")
     return 0
+
+
+MAX_SAMPLES = 10_000  # one .npz per sample: more is a typo (or a full disk), not a request
+
+
+def check_sample_options(n, cfg_weight, seed) -> None:
+    """``prior sample``'s options, checked before the prior loads; ConfigError names the option."""
+    from core.errors import ConfigError
+    from core.prior.recipe import CFG_RANGE
+    from core.values import is_finite_number
+
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_SAMPLES:
+        raise ConfigError(f"--n must be an integer in 1..{MAX_SAMPLES} (the number of samples to write), got {n!r}")
+    lo, hi = CFG_RANGE  # the range a recipe's cfg_weight may take
+    if not is_finite_number(cfg_weight) or not lo <= cfg_weight <= hi:
+        raise ConfigError(f"--cfg must be a number in [{lo:g}, {hi:g}] (the classifier-free guidance weight; "
+                          f"1 is plain conditioning), got {cfg_weight!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
+        raise ConfigError(f"--seed must be an integer in 0..{2 ** 63 - 1}, got {seed!r}")
 
 
 def sample_cmd(prior_path: str, out: str, n: int, style: str | None, cfg_weight: float, sampler: str,
@@ -43,12 +67,14 @@ def sample_cmd(prior_path: str, out: str, n: int, style: str | None, cfg_weight:
     from core.motion.feature_inverse import window_to_motion
     from core.motion.storage import save_motion
 
+    check_sample_options(n, cfg_weight, seed)
     spec = humanoid()
     prior = load_prior(prior_path)
     g = torch.Generator().manual_seed(seed)
     w = sample_windows(prior, n, sampler=sampler, steps=steps, style=style, cfg_weight=cfg_weight, generator=g)
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    from core.files import make_folder
+
+    out_dir = make_folder(out)
     tag = style or "uncond"
     for i, win in enumerate(w.numpy().astype(np.float64)):
         save_motion(window_to_motion(spec, prior.layout, win, name=f"{tag}_{i:03d}"), out_dir / f"{tag}_{i:03d}.npz")
@@ -86,7 +112,11 @@ def export_cmd(prior_path: str, out: str) -> int:
 def parse_overrides(pairs: list[str] | None) -> dict:
     out = {}
     for p in pairs or []:
-        k, _, v = p.partition("=")
+        k, eq, v = p.partition("=")
+        if not eq or not k.strip():
+            from core.errors import ConfigError
+
+            raise ConfigError(f"--set expects KEY=VALUE (e.g. --set lr=1e-4), got {p!r}")
         try:
             out[k] = json.loads(v)
         except json.JSONDecodeError:

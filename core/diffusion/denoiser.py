@@ -33,24 +33,28 @@ class DenoiserConfig:
     time_channels: int = 256  # sinusoidal timestep embedding size
 
     def __post_init__(self) -> None:
+        for k in ("width", "layers", "heads", "mlp_ratio", "window", "channels", "time_channels", "num_styles"):
+            v = getattr(self, k)
+            low = 0 if k == "num_styles" else 1
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ConfigError(f"denoiser {k} must be an integer >= {low}, got {v!r}")
+        # Checked after the types, so heads = 0 is the message above, not a ZeroDivisionError.
         if self.width % self.heads:
-            raise ConfigError(f"width {self.width} is not divisible by heads {self.heads}")
-        for k in ("width", "layers", "heads", "mlp_ratio", "window", "channels", "time_channels"):
-            if int(getattr(self, k)) < 1:
-                raise ConfigError(f"denoiser {k} must be positive, got {getattr(self, k)!r}")
-        if self.num_styles < 0:
-            raise ConfigError(f"num_styles must be >= 0, got {self.num_styles}")
+            raise ConfigError(f"denoiser width {self.width} is not divisible by heads {self.heads}: "
+                              "heads must divide width")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "DenoiserConfig":
+        if not isinstance(d, dict):
+            raise ConfigError(f"a denoiser config must be a table of integers, got {d!r}")
         known = set(cls.__dataclass_fields__)
         bad = set(d) - known
         if bad:
             raise ConfigError(f"unknown denoiser field(s) {sorted(bad)}; known: {sorted(known)}")
-        return cls(**{k: int(v) for k, v in d.items()})
+        return cls(**d)  # __post_init__ checks the types: a damaged "width": 1.5 is not rounded
 
 
 def sinusoidal(x: torch.Tensor, dim: int, flip_sin_to_cos: bool = True, max_period: float = 10000.0) -> torch.Tensor:

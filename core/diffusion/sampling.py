@@ -13,6 +13,7 @@ import torch
 
 from core.diffusion.schedule import NoiseSchedule
 from core.errors import ConfigError
+from core.values import is_finite_number
 
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -86,6 +87,13 @@ def ddim_sample(eps_fn: EpsFn, schedule: NoiseSchedule, shape: tuple[int, ...], 
 def sample_windows(prior, n: int, sampler: str = "ddpm", steps: int = 10, style=None, cfg_weight: float = 1.0,
                    generator: torch.Generator | None = None, batch: int = 256) -> torch.Tensor:
     """``n`` feature windows from a Prior, denormalized, in batches (GSI buffers, previews)."""
+    for k, v in (("n", n), ("batch", batch)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(f"{k} (windows to sample{' per batch' if k == 'batch' else ''}) must be a positive "
+                              f"integer, got {v!r}")
+    if not is_finite_number(cfg_weight):
+        raise ConfigError("cfg_weight (the classifier-free guidance weight) must be a finite number, "
+                          f"got {cfg_weight!r}")
     fn = prior.eps_fn(style, cfg_weight)
     out = []
     for i in range(0, n, batch):

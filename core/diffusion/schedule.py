@@ -12,6 +12,9 @@ import torch
 from core.errors import ConfigError
 
 KINDS = ("squaredcos_cap_v2",)
+# Far above any useful schedule (the reference uses 50): the betas are built in a Python loop and
+# every sampler walks all N steps, so a header saying 1e9 would otherwise hang and fill memory.
+MAX_STEPS = 10_000
 
 
 def cosine_betas(n: int, max_beta: float = 0.999) -> torch.Tensor:
@@ -31,10 +34,12 @@ class NoiseSchedule:
     kind: str = "squaredcos_cap_v2"
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
+        if not isinstance(self.kind, str) or self.kind not in KINDS:
             raise ConfigError(f"unknown beta schedule {self.kind!r}; known: {list(KINDS)}")
-        if self.num_steps < 2:
-            raise ConfigError(f"the schedule needs at least 2 steps, got {self.num_steps}")
+        n = self.num_steps
+        if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= MAX_STEPS:
+            raise ConfigError(f"the schedule's number of diffusion steps must be an integer in 2..{MAX_STEPS}, "
+                              f"got {n!r}")
         self.betas = cosine_betas(self.num_steps)
         self.alphas_cumprod = torch.cumprod(1.0 - self.betas, dim=0)
 
@@ -43,7 +48,11 @@ class NoiseSchedule:
 
     @classmethod
     def from_dict(cls, d: dict) -> "NoiseSchedule":
-        return cls(num_steps=int(d["num_steps"]), kind=str(d["kind"]))
+        """From a checkpoint header; ConfigError when it is not a valid schedule (no coercion:
+        a 1.5 or "50" there means a damaged file, not a value to round)."""
+        if not isinstance(d, dict) or "num_steps" not in d or "kind" not in d:
+            raise ConfigError(f"a schedule must be a table with 'num_steps' and 'kind', got {d!r}")
+        return cls(num_steps=d["num_steps"], kind=d["kind"])
 
     def _coef(self, t: torch.Tensor, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         a = self.alphas_cumprod.to(like.device)[t.long()].to(like.dtype)

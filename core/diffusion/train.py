@@ -21,15 +21,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from core.diffusion.checkpoint import (FILE_NAME, build_denoiser, load_prior, optimizer_state,
-                                       read_checkpoint, save_prior, _subdict)
+from core.diffusion.checkpoint import (FILE_NAME, build_denoiser, check_normalizer, load_prior, optimizer_state,
+                                       read_checkpoint, rng_state, save_prior, _subdict)
 from core.diffusion.denoiser import Denoiser, DenoiserConfig
 from core.diffusion.prior import Prior
-from core.diffusion.schedule import NoiseSchedule
+from core.diffusion.schedule import MAX_STEPS as MAX_DIFFUSION_STEPS, NoiseSchedule
 from core.errors import ConfigError, DataError
-from core.files import read_toml
+from core.files import make_folder, read_toml
 from core.motion.features import FeatureNormalizer, check_frame, feature_layout
 from core.torch_cpu import denormals_flushed
+from core.values import is_finite_number
 
 
 @dataclass
@@ -62,19 +63,73 @@ class TrainConfig:
     progress_bar: bool = True
 
     def __post_init__(self) -> None:
+        # Every field's type and range, so a typo in a config or a --set gives one line naming the key
+        # instead of a torch traceback at the first step (or a run that trains nonsense).
+        for k in ("dataset", "out", "loss", "frame"):
+            if not isinstance(getattr(self, k), str):
+                raise _field_error(k, f"{k} must be a string, got {getattr(self, k)!r}")
         if self.loss not in ("l1", "mse"):
-            raise ConfigError(f"loss must be 'l1' or 'mse', got {self.loss!r}")
-        for k in ("steps", "batch", "ema_every", "eval_every", "checkpoint_every", "log_every"):
-            if int(getattr(self, k)) < 1:
-                raise ConfigError(f"{k} must be a positive integer, got {getattr(self, k)!r}")
-        if not 0.0 <= self.cfg_dropout < 1.0 or not 0.0 <= self.holdout < 0.5:
-            raise ConfigError("cfg_dropout must be in [0, 1) and holdout in [0, 0.5)")
-        if not 0.0 < self.ema_decay < 1.0:
-            raise ConfigError(f"ema_decay must be in (0, 1), got {self.ema_decay}")
-        if not (isinstance(self.normalizer_std_min, (int, float)) and not isinstance(self.normalizer_std_min, bool)
-                and 1e-4 <= self.normalizer_std_min <= 10.0):
-            raise ConfigError(f"normalizer_std_min must be a number in [1e-4, 10], got {self.normalizer_std_min!r}")
+            raise _field_error("loss", f"loss must be 'l1' or 'mse', got {self.loss!r}")
+        if not isinstance(self.progress_bar, bool):
+            raise _field_error("progress_bar", f"progress_bar must be true or false, got {self.progress_bar!r}")
+        for k, low, high in (("steps", 1, None), ("batch", 1, MAX_BATCH), ("ema_every", 1, None),
+                             ("ema_start", 0, None), ("eval_every", 1, None), ("checkpoint_every", 1, None),
+                             ("log_every", 1, None), ("seed", 0, MAX_SEED), ("width", 1, MAX_WIDTH),
+                             ("layers", 1, MAX_LAYERS), ("heads", 1, MAX_WIDTH), ("mlp_ratio", 1, MAX_MLP_RATIO),
+                             ("diffusion_steps", 2, MAX_DIFFUSION_STEPS), ("threads", 0, MAX_THREADS)):
+            _check_int(k, getattr(self, k), low, high)
+        if self.width % self.heads:
+            raise _field_error("heads", f"heads must divide width: width {self.width} is not a multiple of "
+                                        f"heads {self.heads}")
+        #           key             low   high    low included, high included
+        for k, low, high, lo_in, hi_in in (("lr", 0.0, MAX_LR, False, True),
+                                           ("weight_decay", 0.0, MAX_WEIGHT_DECAY, True, True),
+                                           ("ema_decay", 0.0, 1.0, False, False),
+                                           ("cfg_dropout", 0.0, 1.0, True, False),
+                                           ("holdout", 0.0, 0.5, True, False),
+                                           ("grad_clip", 0.0, None, True, False)):
+            _check_number(k, getattr(self, k), low, high, lo_in, hi_in)
+        if not (is_finite_number(self.normalizer_std_min) and 1e-4 <= self.normalizer_std_min <= 10.0):
+            raise _field_error("normalizer_std_min", "normalizer_std_min must be a number in [1e-4, 10], "
+                                                     f"got {self.normalizer_std_min!r}")
         check_frame(self.frame)
+
+
+# Upper bounds far beyond any useful value: past them a typo would fill memory or hang the machine
+# (batch, width, diffusion steps) or train noise (lr).
+MAX_BATCH = 65_536
+MAX_WIDTH = 8192
+MAX_LAYERS = 64
+MAX_MLP_RATIO = 16
+MAX_THREADS = 1024
+MAX_SEED = 2 ** 63 - 1       # torch generators take 64-bit seeds
+MAX_TRAIN_STEP = 2 ** 63 - 1 # a checkpoint's step count: an int64 counter, no more
+MAX_LR = 1.0                 # AdamW moves each weight by about lr per step: above 1 a step is all noise
+MAX_WEIGHT_DECAY = 1.0       # AdamW shrinks weights by lr·weight_decay per step; beyond 1 it can flip them
+
+
+def _field_error(key: str, message: str) -> ConfigError:
+    err = ConfigError(message)
+    err.field = key  # lets load_train_config say whether the bad value came from the file or an override
+    return err
+
+
+def _check_int(key: str, v, low: int, high: int | None) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or v < low or (high is not None and v > high):
+        want = f"an integer in {low}..{high}" if high is not None else f"an integer >= {low}"
+        raise _field_error(key, f"{key} must be {want}, got {v!r}")
+
+
+def _check_number(key: str, v, low: float, high: float | None, low_in: bool, high_in: bool) -> None:
+    ok = is_finite_number(v) and (v >= low if low_in else v > low)
+    if ok and high is not None:
+        ok = v <= high if high_in else v < high
+    if not ok:
+        span = (f"{'[' if low_in else '('}{low:g}, {high:g}{']' if high_in else ')'}" if high is not None
+                else f"{'>=' if low_in else '>'} {low:g}")
+        want = f"a finite number in {span}" if high is not None else f"a finite number {span}"
+        note = " (0: no clipping)" if key == "grad_clip" else ""
+        raise _field_error(key, f"{key} must be {want}{note}, got {v!r}")
 
 
 def load_train_config(path: str | Path, **overrides) -> TrainConfig:
@@ -87,12 +142,13 @@ def load_train_config(path: str | Path, **overrides) -> TrainConfig:
     if bad:
         raise ConfigError(f"{path}: unknown field(s) {sorted(bad)}; known: {sorted(known)}")
     doc = {k: v for k, v in doc.items() if k in known}
-    if doc.get("dataset") and not Path(doc["dataset"]).is_absolute():
+    if doc.get("dataset") and isinstance(doc["dataset"], str) and not Path(doc["dataset"]).is_absolute():
         doc["dataset"] = str((path.parent / doc["dataset"]).resolve())
     try:
         return TrainConfig(**doc)
     except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+        where = f"{path} (with overrides)" if getattr(exc, "field", None) in overrides else str(path)
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 @dataclass
@@ -195,29 +251,49 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
         if header.get("exported"):
             raise DataError(ckpt, "an exported prior holds only its EMA weights and cannot be trained "
                                   "further; train into another output folder")
+        for k in ("denoiser", "schedule", "train_config", "layout", "data"):
+            if header.get(k) is not None and not isinstance(header[k], dict):
+                raise DataError(ckpt, f"the checkpoint header's '{k}' must be a table, got {header[k]!r:.60}")
         if header["denoiser"] != dcfg.to_dict():
             raise ConfigError(f"{ckpt} holds a denoiser {header['denoiser']}, but this config builds "
                               f"{dcfg.to_dict()}; use another output folder to start afresh")
+        try:
+            saved_schedule = NoiseSchedule.from_dict(header["schedule"])
+        except ConfigError as exc:
+            raise DataError(ckpt, f"bad schedule in the checkpoint ({exc})") from None
+        if saved_schedule.to_dict() != schedule.to_dict():
+            raise ConfigError(f"{ckpt} was trained with {saved_schedule.num_steps} diffusion steps, but this config "
+                              f"asks for diffusion_steps = {cfg.diffusion_steps}; use another output folder to "
+                              "start afresh")
         saved_floor = (header.get("train_config") or {}).get("normalizer_std_min", FeatureNormalizer.STD_MIN)
         if saved_floor != cfg.normalizer_std_min:
             raise ConfigError(f"{ckpt} was trained with normalizer_std_min = {saved_floor}, but this config asks "
                               f"for {cfg.normalizer_std_min}; use another output folder to start afresh")
-        saved_frame = header.get("layout", {}).get("frame", "heading")
+        saved_frame = (header.get("layout") or {}).get("frame", "heading")
         if saved_frame != cfg.frame:
             raise ConfigError(f"{ckpt} holds a prior of '{saved_frame}'-frame features, but this config asks for "
                               f"frame = '{cfg.frame}'; use another output folder to start afresh")
-        if header.get("data", {}).get("sources") != lib.summary()["sources"]:
+        if (header.get("data") or {}).get("sources") != lib.summary()["sources"]:
             warnings.warn(f"{ckpt} was trained on other clips; continuing on {cfg.dataset}")
-        model = build_denoiser(ckpt, header, _subdict(tensors, "model"))
+        step = header["step"]
+        if isinstance(step, bool) or not isinstance(step, int) or not 0 <= step <= MAX_TRAIN_STEP:
+            raise DataError(ckpt, f"the checkpoint header's 'step' must be an integer in 0..{MAX_TRAIN_STEP} "
+                                  f"(the steps trained so far), got {step!r:.60}")
+        # Everything is checked before anything is loaded: torch would take a damaged optimizer or
+        # RNG state and fail at the first step (or train on NaN); the file is only read, never rewritten.
+        model = build_denoiser(ckpt, header, _subdict(tensors, "model"), "training weights")
+        ema = build_denoiser(ckpt, header, _subdict(tensors, "ema"), "EMA weights")
+        normalizer = check_normalizer(ckpt, tensors, x.shape[2])
         opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        st = optimizer_state(header, tensors)
+        st = optimizer_state(ckpt, header, tensors, opt, [n for n, _ in model.named_parameters()])
+        rng = rng_state(ckpt, tensors, gen)
         if st is not None:
-            opt.load_state_dict(st)
-        if "rng.torch" in tensors:
-            gen.set_state(tensors["rng.torch"])
-        normalizer = FeatureNormalizer(tensors["normalizer.mean"].numpy(), tensors["normalizer.std"].numpy())
-        step = int(header["step"])
-        ema = build_denoiser(ckpt, header, _subdict(tensors, "ema"))
+            try:
+                opt.load_state_dict(st)
+            except (ValueError, KeyError, TypeError, RuntimeError) as exc:
+                raise DataError(ckpt, f"the optimizer state does not fit the model ({exc})") from None
+        if rng is not None:
+            gen.set_state(rng)
     else:
         ema = copy.deepcopy(model)
     for p in ema.parameters():
@@ -239,7 +315,7 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
 
     history: list[dict] = []
     metrics = out / "metrics.jsonl"
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out)
     stopped = False
     bar = None
     if cfg.progress_bar:
