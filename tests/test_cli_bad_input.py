@@ -152,3 +152,24 @@ def test_the_queue_commands_use_the_studios_queue_from_any_folder(capsys, tmp_pa
     assert main(["queue", "list"]) == 0
     assert f"{tmp_path / 'studio_runs' / 'queue.json'}: no jobs" in capsys.readouterr().out
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_run_folder_moved_elsewhere_resumes_where_it_is(tmp_path):
+    import shutil
+
+    from core.rl.config import TrainerConfig
+    from core.rl.trainer import train
+
+    base = dict(task="target_speed", reward="none", num_envs=2, rollout_steps=4, checkpoint_every=1, threads=1,
+                ppo={"actor_hidden": [16], "critic_hidden": [16]})
+    train(TrainerConfig(out=str(tmp_path / "here"), iterations=1, **base))
+    shutil.move(tmp_path / "here", tmp_path / "there")
+    res = train(TrainerConfig(out=str(tmp_path / "there"), iterations=2, **base))
+    assert res.iteration == 2 and not (tmp_path / "here").exists()
+
+
+def test_a_guidance_weight_past_the_recipes_range_is_refused(tmp_path):
+    from core.rl.config import TrainerConfig
+
+    with pytest.raises(SMPError, match=r"cfg_weight must be in \[0, 10\]"):
+        TrainerConfig(out=str(tmp_path / "r"), task="target_speed", cfg_weight=1e30)

@@ -303,3 +303,22 @@ def test_export_never_replaces_a_training_checkpoint_or_another_file(trained, tm
     copy = tmp_path / "frozen.safetensors"
     assert cli(capsys, "prior", "export", str(trained), "--out", str(copy))[0] == 0
     assert cli(capsys, "prior", "export", str(trained), "--out", str(copy))[0] == 0  # an export may replace an export
+
+
+@pytest.mark.parametrize("damage, words", [
+    (lambda h: h["layout"].update(fps=0), "layout fps"),
+    (lambda h: h["layout"].update(window=0), "layout window"),
+    (lambda h: h["layout"]["blocks"].__setitem__(0, ["root_pos", -3, 3]), "starts at -3"),
+    (lambda h: h["layout"].update(blocks=[b for b in h["layout"]["blocks"] if b[0] != "root_rot"]), "unnamed"),
+])
+def test_a_damaged_feature_layout_is_refused_by_name(random_prior, tmp_path, damage, words):
+    import shutil
+
+    from core.diffusion.checkpoint import load_prior
+    from core.errors import DataError
+
+    bad = tmp_path / "prior.safetensors"
+    shutil.copy(random_prior, bad)
+    rewrite(bad, header=damage)
+    with pytest.raises(DataError, match=words):
+        load_prior(bad)

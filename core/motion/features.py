@@ -70,10 +70,28 @@ class FeatureLayout:
 
     @classmethod
     def from_dict(cls, d: dict) -> "FeatureLayout":
-        return cls(character_id=str(d["character_id"]), window=int(d["window"]), fps=float(d["fps"]),
-                   blocks=tuple((str(n), int(s), int(k)) for n, s, k in d["blocks"]),
-                   version=int(d.get("version", LAYOUT_VERSION)),
-                   frame=check_frame(d.get("frame", "heading")))  # written before frames existed: heading
+        """The layout a checkpoint's header describes; ValueError says what is wrong with it (windows of
+        1..1000 frames at a finite positive rate, blocks that name every channel from 0 without gaps)."""
+        layout = cls(character_id=str(d["character_id"]), window=int(d["window"]), fps=float(d["fps"]),
+                     blocks=tuple((str(n), int(s), int(k)) for n, s, k in d["blocks"]),
+                     version=int(d.get("version", LAYOUT_VERSION)),
+                     frame=check_frame(d.get("frame", "heading")))  # written before frames existed: heading
+        if not 1 <= layout.window <= 1000:
+            raise ValueError(f"layout window must be 1..1000 frames, got {layout.window}")
+        if not (np.isfinite(layout.fps) and layout.fps > 0):
+            raise ValueError(f"layout fps must be a positive number, got {layout.fps}")
+        if not layout.blocks:
+            raise ValueError("layout has no feature blocks")
+        for name, start, size in layout.blocks:  # blocks may nest (joint_rot holds the joint:* blocks)
+            if start < 0 or size < 1:
+                raise ValueError(f"layout block {name!r} starts at {start} with {size} channels; expected a start "
+                                 ">= 0 and at least 1 channel")
+        covered = np.zeros(layout.per_frame, dtype=bool)
+        for _, start, size in layout.blocks:
+            covered[start:start + size] = True
+        if not covered.all():
+            raise ValueError(f"layout blocks leave channel {int(np.argmin(covered))} of {layout.per_frame} unnamed")
+        return layout
 
     def check_matches(self, other: "FeatureLayout", what: str = "prior") -> None:
         """Raise MismatchError saying which property differs."""

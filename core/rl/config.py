@@ -19,10 +19,11 @@ from core.prior.amp import AMPConfig
 from core.rl.ppo import PPOConfig
 from core.values import is_finite_number
 
-# Settings a resumed run may change: how long it goes and how it is kept, and update_threads (the order
-# of the update's float sums, nothing the run's rules depend on).
+# Settings a resumed run may change: how long it goes and how it is kept, update_threads (the order of the
+# update's float sums, nothing the run's rules depend on), and out (a run folder moved or copied resumes
+# where it is now: its checkpoints are read from there).
 RESUME_SAFE = ("iterations", "checkpoint_every", "keep_checkpoints", "max_rollbacks", "name", "description",
-               "update_threads")
+               "update_threads", "out")
 MAX_SUBSTEPS = 64  # 10 x 1/300 s is the finest anyone runs; a million would never finish an iteration
 
 
@@ -180,6 +181,10 @@ class TrainerConfig:
             v = getattr(self, k)
             if not is_finite_number(v) or v < 0:
                 raise ConfigError(f"{k} must be a finite number >= 0, got {v!r}")
+        from core.prior.recipe import CFG_RANGE
+
+        if self.cfg_weight > CFG_RANGE[1]:  # the range a recipe allows: a weight beyond it samples noise
+            raise ConfigError(f"cfg_weight must be in [{CFG_RANGE[0]:g}, {CFG_RANGE[1]:g}], got {self.cfg_weight}")
         self.diffusion_steps = [int(t) for t in self.diffusion_steps]
         if not isinstance(self.task_config, dict):
             raise ConfigError(f"task_config must be a table, got {self.task_config!r}")
