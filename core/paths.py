@@ -19,6 +19,20 @@ def resolve_project_path(raw: str | Path) -> Path:
     return q if q.exists() else p
 
 
+def path_as_meant(raw: str | Path) -> str:
+    """The absolute path a path given here means (``resolve_project_path``: the working folder first, then
+    the project); found nowhere, in the working folder, so an error names the file the user pointed at."""
+    p = resolve_project_path(raw)
+    return str((p if p.is_absolute() else Path.cwd() / p).resolve())
+
+
+def for_the_worker(path: str) -> str:
+    """An absolute path inside the project made relative to it, the folder a job's worker runs in (and
+    where a Ray node's checkout has it); any other path as it is."""
+    p = Path(path)
+    return str(p.relative_to(PROJECT_ROOT)) if p.is_absolute() and p.is_relative_to(PROJECT_ROOT) else path
+
+
 def data_dir() -> Path | None:
     """The shared motion corpus: ``$SMP_DATA_DIR``, else ``../shared/data`` beside the repo.
 

@@ -65,8 +65,12 @@ def test_trainer_settings_that_would_lose_work_or_never_finish(capsys, tmp_path)
         TrainerConfig(out="", **base)  # would train into whatever folder the command ran in
     with pytest.raises(SMPError, match="substeps must be at most"):
         TrainerConfig(out=str(tmp_path / "r"), substeps=1_000_000, **base)
-    with pytest.raises(SMPError, match="style .* conditions the SMP prior"):  # silently unused before
-        TrainerConfig(out=str(tmp_path / "r"), style="walk", **base)
+    unused = TrainerConfig(out=str(tmp_path / "r"), style="walk", **base)  # what older runs saved: still loads
+    with pytest.raises(SMPError, match="style .* conditions the SMP prior"):  # but no new run trains it
+        unused.check_new_run()
+    config = tmp_path / "styled.toml"
+    config.write_text('task = "target_speed"\nreward = "none"\nstyle = "walk"\n')
+    assert "conditions the SMP prior" in refused(capsys, "train", "--config", config)
     config = tmp_path / "tiny.toml"
     config.write_text('task = "target_speed"\nreward = "none"\nnum_envs = 2\nrollout_steps = 4\niterations = 1\n'
                       f'out = "{tmp_path / "run"}"\n')
@@ -166,6 +170,8 @@ def test_a_run_folder_moved_elsewhere_resumes_where_it_is(tmp_path):
     shutil.move(tmp_path / "here", tmp_path / "there")
     res = train(TrainerConfig(out=str(tmp_path / "there"), iterations=2, **base))
     assert res.iteration == 2 and not (tmp_path / "here").exists()
+    events = [json.loads(line) for line in (tmp_path / "there" / "events.jsonl").read_text().splitlines()]
+    assert [e for e in events if e.get("event") == "resumed"], events  # went on from iteration 1, not afresh
 
 
 def test_a_guidance_weight_past_the_recipes_range_is_refused(tmp_path):

@@ -270,3 +270,23 @@ def test_the_job_dialog_refuses_a_style_sweep_over_a_recipe_and_a_style_its_prio
     dlg.seeds.setText("1-3")
     dlg.accept()
     assert dlg.result() == dlg.DialogCode.Accepted
+
+
+def test_the_job_dialog_stores_a_typed_relative_path_as_its_worker_will_find_it(qtbot, tmp_path, monkeypatch):
+    from app.panels.job_dialog import JobDialog
+    from tests.studio_helpers import tiny_prior
+
+    prior = tiny_prior(tmp_path / "mine")  # outside the project, where the worker runs
+    monkeypatch.chdir(tmp_path)
+    dlg = JobDialog()
+    qtbot.addWidget(dlg)
+    dlg.task.setCurrentText("steering")
+    dlg.prior.setText(str(prior.relative_to(tmp_path)))  # typed relative to the studio's folder
+    dlg.styles.setText("happy")
+    dlg.accept()
+    assert dlg.result() == dlg.DialogCode.Accepted, dlg.experiment_note.toPlainText()
+    assert dlg.job_spec().prior == str(prior.resolve())
+    demo = "resources/demo/target_speed/prior.safetensors"  # inside the project: kept relative to it
+    if (ROOT / demo).exists():
+        dlg.prior.setText(str(ROOT / demo))
+        assert dlg.job_spec().prior == demo

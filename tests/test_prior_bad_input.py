@@ -309,6 +309,7 @@ def test_export_never_replaces_a_training_checkpoint_or_another_file(trained, tm
     (lambda h: h["layout"].update(fps=0), "layout fps"),
     (lambda h: h["layout"].update(window=0), "layout window"),
     (lambda h: h["layout"]["blocks"].__setitem__(0, ["root_pos", -3, 3]), "starts at -3"),
+    (lambda h: h["layout"]["blocks"].__setitem__(0, ["root_pos", 0, 10 ** 11]), "within 100000"),  # not a MemoryError
     (lambda h: h["layout"].update(blocks=[b for b in h["layout"]["blocks"] if b[0] != "root_rot"]), "unnamed"),
 ])
 def test_a_damaged_feature_layout_is_refused_by_name(random_prior, tmp_path, damage, words):

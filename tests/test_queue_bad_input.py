@@ -198,6 +198,17 @@ def test_queue_run_without_ray_says_how_to_run_the_ray_jobs(tmp_path):
     assert JobQueue(tmp_path / "runs" / "queue.json").jobs[0].status == "queued"
 
 
+def test_queue_run_without_ray_says_it_cannot_watch_a_running_ray_job(tmp_path):
+    runs = tmp_path / "runs"
+    r = main("queue", "--runs", str(runs), "add", "--task", "target_speed", "--w-prior", "0", "--on-ray")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((runs / "queue.json").read_text())
+    doc["jobs"][0].update(status="running", started=doc["jobs"][0]["created"])  # as a studio with Ray left it
+    (runs / "queue.json").write_text(json.dumps(doc))
+    r = main("queue", "--runs", str(runs), "run", "--poll-seconds", "0.05", timeout=30)
+    assert_clean_error(r, "1 job is running on a Ray cluster", "--ray ADDRESS")
+
+
 # --- D17: an experiment's path keys of the wrong type -----------------------------------------------
 
 @pytest.mark.parametrize("key", ["recipe", "motion_dataset"])

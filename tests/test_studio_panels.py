@@ -278,3 +278,15 @@ def test_prior_editor_keeps_a_masked_recipes_rest_weight(qtbot, tmp_path):
     assert panel.load(tmp_path / "mix.json")
     assert panel.checked_recipe() == r and panel.cfg_label.text() == "CFG 2.0 (rest)"
     assert panel.save(tmp_path / "again.json") and Recipe.load(tmp_path / "again.json") == r
+
+
+def test_prior_editor_finds_a_project_prior_from_any_folder(qtbot, tmp_path, monkeypatch):
+    """A recipe naming a prior relative to the project (as the shipped ones do) checks and saves from a
+    studio started elsewhere, as the trainer finds it."""
+    from app.panels.prior_editor import PriorEditorPanel
+
+    monkeypatch.chdir(tmp_path)
+    panel = PriorEditorPanel(None)
+    qtbot.addWidget(panel)
+    assert panel.set_prior("resources/demo/priors/walk_jog_run/prior.safetensors")
+    assert panel.status.text().startswith("Recipe ") and panel.save(tmp_path / "r.json")

@@ -175,7 +175,7 @@ class JobDialog(QDialog):
 
         try:
             axes = self.sweep_axes()
-            check_job(self.base_spec(), axes[0] if axes else None)
+            check_job(self.job_spec(resolved=True), axes[0] if axes else None)
         except SMPError as exc:
             self._note(f"Not queued: {exc}", error=True)
             return
@@ -193,6 +193,19 @@ class JobDialog(QDialog):
                        iterations=self.iterations.value(), seed=self.seed.value(),
                        torch_threads=self.threads.value(), runner=self.runner.currentText(),
                        cpus=self.cpus.value(), gpus=self.gpus.value(), extra=dict(self._extra), title=self._title)
+
+    def job_spec(self, resolved: bool = False) -> JobSpec:
+        """``base_spec`` with its prior and recipe paths as meant from the studio's folder: absolute
+        (``resolved``, for checking here), else as the worker, which runs in the project, finds them."""
+        from dataclasses import replace
+
+        from core.paths import for_the_worker, path_as_meant
+
+        spec = self.base_spec()
+        fix = {f: path_as_meant(getattr(spec, f)) for f in ("prior", "recipe") if getattr(spec, f)}
+        if not resolved:
+            fix = {f: for_the_worker(v) for f, v in fix.items()}
+        return replace(spec, **fix)
 
     def _runner_changed(self, runner: str) -> None:
         self.cpus.setEnabled(runner == "ray")

@@ -37,8 +37,9 @@ def prior_vocabulary(path: str | Path):
     """(styles, feature layout) of a prior checkpoint, from its header: what a recipe on it is checked against."""
     from core.diffusion.checkpoint import read_checkpoint
     from core.motion.features import FeatureLayout
+    from core.paths import resolve_project_path
 
-    header, _ = read_checkpoint(path)
+    header, _ = read_checkpoint(resolve_project_path(path))  # found as the trainer finds it, from any folder
     try:
         layout = FeatureLayout.from_dict(header["layout"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -198,11 +199,15 @@ class PriorEditorPanel(QWidget):
 
     def _start_folder(self) -> str:
         """Where the file dialogs open: the current prior's folder, else the project's runs/priors."""
+        from core.paths import resolve_project_path
+
         current = self.prior_edit.text().strip()
-        if current and Path(current).parent.is_dir():
-            return str(Path(current).parent)
-        priors = Path("runs") / "priors"
-        return str(priors.resolve()) if priors.is_dir() else ""
+        if current and resolve_project_path(current).parent.is_dir():
+            return str(resolve_project_path(current).parent)
+        from core.paths import PROJECT_ROOT
+
+        priors = PROJECT_ROOT / "runs" / "priors"
+        return str(priors) if priors.is_dir() else ""
 
     def _choose_prior(self) -> None:
         p, _ = QFileDialog.getOpenFileName(self, "Choose a prior checkpoint", self._start_folder(),

@@ -341,7 +341,7 @@ class QueuePanel(QWidget):
         if dlg.exec() != QDialog.DialogCode.Accepted:
             return
         try:
-            base = dlg.base_spec()
+            base = dlg.job_spec()
             axes = dlg.sweep_axes()
         except SMPError as exc:
             self.error.emit(str(exc))

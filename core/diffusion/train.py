@@ -279,8 +279,8 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
         if isinstance(step, bool) or not isinstance(step, int) or not 0 <= step <= MAX_TRAIN_STEP:
             raise DataError(ckpt, f"the checkpoint header's 'step' must be an integer in 0..{MAX_TRAIN_STEP} "
                                   f"(the steps trained so far), got {step!r:.60}")
-        # Everything is checked before anything is loaded: torch would take a damaged optimizer or
-        # RNG state and fail at the first step (or train on NaN); the file is only read, never rewritten.
+        # The optimizer and RNG states are checked before torch takes them: it would take a damaged one and
+        # fail at the first step (or train on NaN). The file is only read, never rewritten.
         model = build_denoiser(ckpt, header, _subdict(tensors, "model"), "training weights")
         ema = build_denoiser(ckpt, header, _subdict(tensors, "ema"), "EMA weights")
         normalizer = check_normalizer(ckpt, tensors, x.shape[2])

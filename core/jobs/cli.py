@@ -17,7 +17,7 @@ from pathlib import Path
 
 from core.errors import ConfigError
 from core.jobs.queue import ACTIVE, JobQueue, JobSpec
-from core.paths import PROJECT_ROOT, resolve_project_path
+from core.paths import PROJECT_ROOT, for_the_worker, path_as_meant
 
 FINAL = ("finished", "failed", "cancelled")
 POLL_SECONDS = (0.05, 3600.0)
@@ -44,20 +44,6 @@ _OPTION_FIELDS = {"task": "task", "recipe": "recipe", "prior": "prior", "style":
                   "w_task": "w_task", "envs": "num_envs", "iterations": "iterations", "seed": "seed"}
 
 
-def as_meant(raw: str) -> str:
-    """The absolute path a path given to this command means: in the working folder when it is there, else in
-    the project (``core.paths.resolve_project_path``, as ``train`` finds it); found nowhere, in the working
-    folder, so the error names the file the user pointed at."""
-    p = resolve_project_path(raw)
-    return str((p if p.is_absolute() else Path.cwd() / p).resolve())
-
-
-def for_the_worker(path: str) -> str:
-    """An absolute path inside the project made relative to it (the worker's folder); any other as is."""
-    p = Path(path)
-    return str(p.relative_to(PROJECT_ROOT)) if p.is_absolute() and p.is_relative_to(PROJECT_ROOT) else path
-
-
 def spec_from_args(a, styles: list[str] | None = None) -> JobSpec:
     """The job the options describe, checked as its worker will check it (ConfigError if not), under
     each of a sweep's ``styles``. Its file paths are stored as meant from the folder the command runs in."""
@@ -66,7 +52,7 @@ def spec_from_args(a, styles: list[str] | None = None) -> JobSpec:
     given = {f: getattr(a, opt) for opt, f in _OPTION_FIELDS.items() if getattr(a, opt) is not None}
     for f in PATH_FIELDS:
         if given.get(f):
-            given[f] = as_meant(given[f])
+            given[f] = path_as_meant(given[f])
     given.update(runner="ray" if a.on_ray else "local", cpus=a.cpus, gpus=a.gpus)
     if a.experiment:
         from core.jobs.experiments import spec_from_experiment
@@ -78,7 +64,7 @@ def spec_from_args(a, styles: list[str] | None = None) -> JobSpec:
         if spec.recipe and "recipe" not in given and not Path(spec.recipe).is_absolute():
             own["recipe"] = str(PROJECT_ROOT / spec.recipe)
         if spec.prior and "prior" not in given:
-            own["prior"] = as_meant(spec.prior)
+            own["prior"] = path_as_meant(spec.prior)
         spec = replace(spec, **own)
     elif "task" not in given:
         raise ConfigError("queue add/sweep: give --task, or --experiment with a config that names one")
@@ -142,11 +128,17 @@ def _plural_be(n: int, what: str) -> str:
 def stalled(q: JobQueue, kinds: tuple[str, ...]) -> str:
     """Why waiting for the jobs left would never end ('' when it would): no job runs, and every job left is
     one this command cannot start or resume. ``kinds``: the runners it has."""
-    if q.with_status("running"):
+    running = q.with_status("running")
+    if any(j.runner in kinds for j in running):
         return ""  # they end, and free slots for the queued ones
+    watched_elsewhere = [j for j in running if j.runner not in kinds]  # a Ray job this command never polls
     queued, paused = q.with_status("queued"), q.with_status("paused")
     elsewhere = [j for j in queued if j.runner not in kinds]
     why = []
+    if watched_elsewhere:
+        why.append(f"{_plural_be(len(watched_elsewhere), 'job')} running on a Ray cluster, which this command "
+                   f"does not watch without --ray; run `queue run --ray ADDRESS` to follow "
+                   f"{'it' if len(watched_elsewhere) == 1 else 'them'}")
     if queued and not q.running_allowed:
         n = len(queued)
         why.append(f"{_count(n, 'queued job')} wait{'s' if n == 1 else ''} while the queue is stopped "
@@ -158,7 +150,7 @@ def stalled(q: JobQueue, kinds: tuple[str, ...]) -> str:
     if paused:
         why.append(f"{_plural_be(len(paused), 'job')} paused ({', '.join(j.name for j in paused)}); resume "
                    f"{'it' if len(paused) == 1 else 'them'} in the studio (`queue run` does not resume jobs)")
-    explained = len(paused) + (len(queued) if not q.running_allowed else len(elsewhere))
+    explained = len(watched_elsewhere) + len(paused) + (len(queued) if not q.running_allowed else len(elsewhere))
     left = sum(j.status not in FINAL for j in q.jobs)
     return "; ".join(why) if why and explained == left else ""
 

@@ -69,6 +69,7 @@ def check_job(spec: JobSpec, styles: list[str] | None = None) -> None:
         return
     from dataclasses import replace
 
+    from core.errors import ConfigError
     from core.rl.config import TrainerConfig
     from core.rl.rewards import check_prior_inputs
 
@@ -76,6 +77,10 @@ def check_job(spec: JobSpec, styles: list[str] | None = None) -> None:
     for st in (styles or [spec.style]):
         one = replace(spec, style=st)
         cfg = TrainerConfig.from_dict(trainer_config(one, Path("runs/<the job's folder>")), f"job {one.label()}")
+        try:
+            cfg.check_new_run()
+        except ConfigError as exc:
+            raise ConfigError(f"job {one.label()}: {exc}") from None
     check_prior_inputs(cfg, styles or None)
 
 

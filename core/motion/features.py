@@ -36,6 +36,7 @@ from core.geom import quat
 WINDOW = 10
 FEATURE_FPS = 30.0
 LAYOUT_VERSION = 1
+MAX_CHANNELS = 100_000  # per frame; the humanoid has 114: a header beyond this is damaged, not a character
 FRAMES = ("heading", "world")
 
 
@@ -83,9 +84,9 @@ class FeatureLayout:
         if not layout.blocks:
             raise ValueError("layout has no feature blocks")
         for name, start, size in layout.blocks:  # blocks may nest (joint_rot holds the joint:* blocks)
-            if start < 0 or size < 1:
+            if start < 0 or size < 1 or start + size > MAX_CHANNELS:
                 raise ValueError(f"layout block {name!r} starts at {start} with {size} channels; expected a start "
-                                 ">= 0 and at least 1 channel")
+                                 f">= 0, at least 1 channel and an end within {MAX_CHANNELS} channels")
         covered = np.zeros(layout.per_frame, dtype=bool)
         for _, start, size in layout.blocks:
             covered[start:start + size] = True

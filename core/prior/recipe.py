@@ -151,10 +151,10 @@ def _check_tree(part: dict, styles: list[str], layout, spec) -> None:
     if part["kind"] == "style":
         style_index(styles, part["style"])
     elif part["kind"] == "masked":
-        _masks(part, layout, spec)
+        masks = _masks(part, layout, spec)
         for q in part["parts"]:
             _check_tree(q["recipe"], styles, layout, spec)
-        if "rest" in part:
+        if len(masks) > len(part["parts"]):  # a rest the parts leave channels for (else it is never used)
             _check_tree(part["rest"], styles, layout, spec)
 
 

@@ -162,13 +162,6 @@ class TrainerConfig:
             raise ConfigError(f"state_init must be 'default', 'reference' or 'gsi', got {self.state_init!r}")
         if self.state_init == "reference" and not self.motion_dataset:
             raise ConfigError("state_init = 'reference' needs motion_dataset (a dataset TOML)")
-        if self.recipe and self.style:
-            raise ConfigError(f"style ({self.style!r}) and recipe ({self.recipe!r}) are both set, but a recipe names "
-                              "its own styles and the trainer would ignore style: give one or the other (a sweep "
-                              "over styles takes a prior, not a recipe)")
-        if self.style and self.reward != "smp":
-            raise ConfigError(f"style ({self.style!r}) conditions the SMP prior, but reward is {self.reward!r}: set "
-                              "reward = 'smp' and a prior, or leave style out")
         if self.state_init == "gsi" and self.reward != "smp":
             raise ConfigError("state_init = 'gsi' samples from the SMP prior; it needs reward = 'smp'")
         has_prior = self.reward != "none"
@@ -191,6 +184,18 @@ class TrainerConfig:
         from core.tasks import make_task
 
         make_task(self.task, **self.task_config)  # the task's own checks, before any env is built
+
+    def check_new_run(self) -> None:
+        """Refuse (ConfigError) settings a run would silently ignore, for a run about to be started or
+        queued (``load_trainer_config``, ``core.jobs.worker.check_job``). Not in ``__post_init__``: runs made
+        before these checks saved such configs in their checkpoints, and must still play, evaluate and resume."""
+        if self.recipe and self.style:
+            raise ConfigError(f"style ({self.style!r}) and recipe ({self.recipe!r}) are both set, but a recipe names "
+                              "its own styles and the trainer would ignore style: give one or the other (a sweep "
+                              "over styles takes a prior, not a recipe)")
+        if self.style and self.reward != "smp":
+            raise ConfigError(f"style ({self.style!r}) conditions the SMP prior, but reward is {self.reward!r}: set "
+                              "reward = 'smp' and a prior, or leave style out")
 
     @property
     def samples_per_iteration(self) -> int:
@@ -288,4 +293,9 @@ def load_trainer_config(path: str | Path | None = None, overrides: dict | list[s
     items = overrides.items() if isinstance(overrides, dict) else (parse_override(o) for o in overrides or [])
     for k, v in items:
         _set_dotted(doc, k, v)
-    return TrainerConfig.from_dict(doc, source)
+    cfg = TrainerConfig.from_dict(doc, source)
+    try:
+        cfg.check_new_run()
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    return cfg

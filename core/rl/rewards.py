@@ -128,7 +128,8 @@ def check_prior_inputs(cfg, styles: list[str] | None = None) -> None:
     checks a job with it when it is added, not hours later when it starts): a prior or recipe file that
     is missing or of another kind, a prior for another character or feature frame, a style the prior
     lacks (``styles``: each style a sweep will give the job; default the config's own), a recipe whose
-    styles or masks do not fit it, diffusion_steps beyond its noise levels. Loads the prior, which is small; builds no network path."""
+    styles or masks do not fit it, diffusion_steps beyond its noise levels.
+    It loads the prior (a few MB, well under a second), but builds no env."""
     if cfg.reward != "smp":
         return
     from core.character.humanoid import humanoid
@@ -269,8 +270,8 @@ def _check_timesteps(cfg, prior) -> None:
     n = prior.schedule.num_steps
     bad = [t for t in cfg.diffusion_steps if not 0 <= t < n]
     if bad:
-        raise ConfigError(f"diffusion_steps {cfg.diffusion_steps}: the prior has {n} noise levels, so each must be in "
-                          f"0..{n - 1} (the paper's ensemble is 0.44N, 0.30N, 0.16N; empty = that)")
+        raise ConfigError(f"diffusion_steps {cfg.diffusion_steps}: the prior {prior_path(cfg)} has {n} noise levels, "
+                          f"so each must be in 0..{n - 1} (the paper's ensemble is 0.44N, 0.30N, 0.16N; empty = that)")
 
 
 @register_reward("smp")
