@@ -290,3 +290,28 @@ def test_prior_editor_finds_a_project_prior_from_any_folder(qtbot, tmp_path, mon
     qtbot.addWidget(panel)
     assert panel.set_prior("resources/demo/priors/walk_jog_run/prior.safetensors")
     assert panel.status.text().startswith("Recipe ") and panel.save(tmp_path / "r.json")
+
+
+def test_prior_editor_adds_and_removes_masked_parts(qtbot, tmp_path):
+    from app.panels.prior_editor import PriorEditorPanel
+    from tests.studio_helpers import tiny_prior
+
+    panel = PriorEditorPanel(None)
+    qtbot.addWidget(panel)
+    assert panel.set_prior(str(tiny_prior(tmp_path)))
+    panel.mode_masked.setChecked(True)
+    panel.preset_box.setCurrentText("arms / legs / spine")
+    panel.add_part_button.click()  # every group but upper/lower is used: the new part takes one of those
+    groups = [g for g, _, _ in panel.part_rows()]
+    assert len(groups) == 6 and groups[-1] == "upper"
+    assert "overlaps" in panel.status.text()  # upper overlaps the arms and the spine: refused, not saved
+    panel.parts.setCurrentCell(5, 0)
+    panel.remove_part_button.click()
+    assert [g for g, _, _ in panel.part_rows()] == groups[:-1] and panel.status.text().startswith("Recipe ")
+    panel.parts.setCurrentCell(0, 0)
+    panel.remove_part_button.click()  # the right arm's channels go to the rest
+    r = panel.checked_recipe()
+    assert [p["groups"] for p in r.root["parts"]] == [["left_arm"], ["right_leg"], ["left_leg"], ["spine"]]
+    while panel.parts.rowCount() > 1:
+        panel.remove_part_button.click()
+    assert not panel.remove_part_button.isEnabled()  # a masked recipe keeps at least one part

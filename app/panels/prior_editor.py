@@ -126,6 +126,14 @@ class PriorEditorPanel(QWidget):
         lay.setContentsMargins(4, 4, 4, 4)
         lay.addLayout(form)
         lay.addWidget(self.parts, 1)
+        self.add_part_button, self.remove_part_button = QPushButton("Add part"), QPushButton("Remove part")
+        self.add_part_button.setToolTip("Another body group with its own style and weight (groups must not overlap)")
+        self.remove_part_button.setToolTip("Remove the selected part (its channels go to the rest)")
+        part_row = QHBoxLayout()
+        part_row.addWidget(self.add_part_button)
+        part_row.addWidget(self.remove_part_button)
+        part_row.addStretch(1)
+        lay.addLayout(part_row)
         rest = QFormLayout()
         rest.addRow("Rest (root, unclaimed)", self.rest_box)
         lay.addLayout(rest)
@@ -144,6 +152,8 @@ class PriorEditorPanel(QWidget):
         save_b.clicked.connect(self._choose_save)
         self.cfg_slider.valueChanged.connect(self._on_cfg)
         self.preset_box.currentTextChanged.connect(self.apply_preset)
+        self.add_part_button.clicked.connect(self.add_part)
+        self.remove_part_button.clicked.connect(self.remove_part)
         for w in (self.style_box, self.rest_box):
             w.currentIndexChanged.connect(self._changed)
         self.name_edit.textChanged.connect(self._changed)
@@ -242,6 +252,22 @@ class PriorEditorPanel(QWidget):
             self.parts.setCellWidget(r, 2, wbox)
         self._changed()
 
+    def add_part(self) -> None:
+        """One more part: the first body group no part names yet (else the first group), unconditional."""
+        rows = self.part_rows()
+        used = {g for g, _, _ in rows}
+        group = next((g for g in BODY_GROUPS if g not in used), next(iter(BODY_GROUPS)))
+        self.set_parts(rows + [(group, UNCOND, 1.0)])
+
+    def remove_part(self) -> None:
+        """Remove the selected part (the last one when none is selected); its channels fall to the rest."""
+        rows = self.part_rows()
+        if not rows:
+            return
+        r = self.parts.currentRow()
+        del rows[r if 0 <= r < len(rows) else -1]
+        self.set_parts(rows)
+
     def part_rows(self) -> list[tuple[str, str, float]]:
         return [(self.parts.cellWidget(r, 0).currentText(), self.parts.cellWidget(r, 1).currentText(),
                  self.parts.cellWidget(r, 2).value()) for r in range(self.parts.rowCount())]
@@ -320,6 +346,8 @@ class PriorEditorPanel(QWidget):
         masked_mode = self.mode_masked.isChecked()
         self.parts.setEnabled(masked_mode)
         self.preset_box.setEnabled(masked_mode)
+        self.add_part_button.setEnabled(masked_mode)
+        self.remove_part_button.setEnabled(masked_mode and self.parts.rowCount() > 1)
         self.rest_box.setEnabled(masked_mode)
         self.style_box.setEnabled(self.mode_style.isChecked())
         self.cfg_slider.setEnabled(not self.mode_uncond.isChecked())
