@@ -315,3 +315,23 @@ def test_prior_editor_adds_and_removes_masked_parts(qtbot, tmp_path):
     while panel.parts.rowCount() > 1:
         panel.remove_part_button.click()
     assert not panel.remove_part_button.isEnabled()  # a masked recipe keeps at least one part
+
+
+def test_a_failed_run_says_why_and_a_missing_runs_folder_is_named(qtbot, settings, tmp_path):
+    from app.panels.checkpoints import CheckpointsPanel
+    from core.jobs.run_dir import RunDir
+
+    rd = RunDir(tmp_path / "runs" / "broke")
+    rd.create()
+    rd.event("started", iteration=0)
+    rd.event("failed", iteration=7, message="interrupted (Ctrl+C); the last checkpoint is kept")
+    panel = CheckpointsPanel(settings)
+    qtbot.addWidget(panel)
+    panel.set_root(tmp_path / "runs")
+    top = next(panel.tree.topLevelItem(i) for i in range(panel.tree.topLevelItemCount())
+               if panel.tree.topLevelItem(i).text(0) == "broke")
+    assert top.text(1) == "failed" and top.toolTip(1) == ("failed at iteration 7: interrupted (Ctrl+C); the last "
+                                                          "checkpoint is kept")
+    with qtbot.waitSignal(panel.error) as said:
+        panel.set_root(tmp_path / "nowhere")
+    assert "no such folder" in said.args[0]

@@ -199,6 +199,8 @@ class CheckpointsPanel(QWidget):
         self.root_edit.setText(str(path))
         self.settings.setValue(ROOT_KEY, str(path))
         self.refresh()
+        if not Path(path).is_dir():  # only the demo is listed: say why the user's runs are not
+            self.error.emit(f"{path}: no such folder; only the embedded demo runs are listed")
 
     def _choose_root(self) -> None:
         d = QFileDialog.getExistingDirectory(self, "Choose a runs folder", str(self.root()))
@@ -251,6 +253,10 @@ class CheckpointsPanel(QWidget):
         item.setData(0, KIND_ROLE, "run")
         origin = run_origin(rd.read_spec())
         item.setToolTip(0, f"{run}\n{origin}" if origin else str(run))
+        if item.text(1) == "failed":  # why, where the status says it
+            last = (rd.events() or [{}])[-1]
+            why = last.get("message") or "no reason recorded"
+            item.setToolTip(1, f"failed at iteration {last.get('iteration', '?')}: {why}")
         if latest:
             item.setToolTip(6, eval_details(latest))
         cks = [(it, p) for it, p in rd.list_checkpoints()]

@@ -433,7 +433,9 @@ class Trainer:
                 if stopped:
                     break
         except BaseException as exc:
-            self.run.event("failed", iteration=self.iteration, message=f"{type(exc).__name__}: {exc}")
+            why = ("interrupted (Ctrl+C); the last checkpoint is kept: the same command resumes it"
+                   if isinstance(exc, KeyboardInterrupt) else f"{type(exc).__name__}: {exc}")
+            self.run.event("failed", iteration=self.iteration, message=why)
             raise
         finally:
             self._close()
