@@ -179,3 +179,28 @@ def test_a_guidance_weight_past_the_recipes_range_is_refused(tmp_path):
 
     with pytest.raises(SMPError, match=r"cfg_weight must be in \[0, 10\]"):
         TrainerConfig(out=str(tmp_path / "r"), task="target_speed", cfg_weight=1e30)
+
+
+def test_a_policy_with_nan_in_its_normalizer_is_refused_by_file(tmp_path):
+    import json as _json
+
+    import torch
+    from safetensors.torch import load as st_load, save as st_save
+
+    from core.rl.checkpoint import load_policy
+    from tests.studio_helpers import tiny_prior, tiny_run
+
+    run = tiny_run(tmp_path, tiny_prior(tmp_path))
+    ck = run / "checkpoints" / "iter_000002.safetensors"
+    load_policy(ck)  # intact: loads
+    raw = ck.read_bytes()
+    n = int.from_bytes(raw[:8], "little")
+    meta = _json.loads(raw[8:8 + n])["__metadata__"]
+    t = st_load(raw)
+    key = next(k for k in t if k.endswith("obs_norm.mean"))
+    t[key] = torch.full_like(t[key], float("nan"))
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(st_save(t, metadata=meta))
+    with pytest.raises(SMPError, match="non-finite values.*obs_norm.mean") as err:
+        load_policy(bad)
+    assert str(bad) in str(err.value)

@@ -109,6 +109,10 @@ def load_policy(path: str | Path):
     if shapes != stored:
         raise DataError(path, "the stored weights do not fit the network the checkpoint describes "
                               f"(obs_size {obs_size}, act_size {act_size})")
+    bad = [k for k, v in st["net"].items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:  # else every action is NaN, and the error would name the env, not this file
+        raise DataError(path, f"the policy holds non-finite values (NaN or inf) in {', '.join(bad[:3])}"
+                              + (f" and {len(bad) - 3} more" if len(bad) > 3 else ""))
     with torch.random.fork_rng(devices=[]):  # first weights, overwritten next: not drawn from the caller's generator
         net = ActorCritic(obs_size, act_size, ppo_cfg)
     net.load_state_dict(st["net"])
