@@ -315,6 +315,8 @@ def test_prior_editor_adds_and_removes_masked_parts(qtbot, tmp_path):
     while panel.parts.rowCount() > 1:
         panel.remove_part_button.click()
     assert not panel.remove_part_button.isEnabled()  # a masked recipe keeps at least one part
+    panel.remove_part()
+    assert panel.parts.rowCount() == 1
 
 
 def test_a_failed_run_says_why_and_a_missing_runs_folder_is_named(qtbot, settings, tmp_path):

@@ -262,7 +262,7 @@ class PriorEditorPanel(QWidget):
     def remove_part(self) -> None:
         """Remove the selected part (the last one when none is selected); its channels fall to the rest."""
         rows = self.part_rows()
-        if not rows:
+        if len(rows) <= 1:  # a masked recipe needs a part: the last one stays
             return
         r = self.parts.currentRow()
         del rows[r if 0 <= r < len(rows) else -1]
