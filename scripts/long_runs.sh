@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # The long CPU runs behind docs/results.md. Two chains run side by side (one core each);
 # every step resumes from its last checkpoint, so rerunning after an interruption continues
-# where it stopped. Logs go to each run folder.
+# where it stopped. Logs go to each run folder. To stop a chain: kill -9 its bash first (else, once
+# its trainer ends, it goes on to the next step), then kill -TERM the trainer. Not -INT: a job started
+# in the background with nohup ignores SIGINT, so the trainer never sees it; TERM loses at most the
+# iterations since the last checkpoint (checkpoint_every).
 #   usage: nohup scripts/long_runs.sh speed &  nohup scripts/long_runs.sh walk &
 #          nohup scripts/long_runs.sh speed_kl &     # target speed with an adaptive-KL actor rate
 #          nohup scripts/long_runs.sh speed_task08_long &   # target speed at task 0.8 / prior 0.2 on from 6000
