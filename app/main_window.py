@@ -54,6 +54,9 @@ ABOUT = ("<b>SMP Studio</b><br>Score-matching motion priors for physics-based ch
          "Ctrl+O open motion, Ctrl+Shift+O open run folder, Ctrl+Q quit.")
 
 
+STATUS_CHARS = 140  # of an error shown in the status bar; the message box shows the whole text
+
+
 class StudioWindow(QMainWindow):
     def __init__(self, settings: QSettings, queue: JobQueue, runner: LocalRunner, parent=None):
         super().__init__(parent)
@@ -276,7 +279,9 @@ class StudioWindow(QMainWindow):
     def show_error(self, text: str) -> None:
         """Status bar plus a non-blocking message box; the studio keeps running."""
         self.last_error = text
-        self.statusBar().showMessage(text.splitlines()[0], 15000)
+        first = text.splitlines()[0] if text else ""
+        # the status bar shares its row with the time label: a long line would run beneath it (the box has it all)
+        self.statusBar().showMessage(first if len(first) <= STATUS_CHARS else first[:STATUS_CHARS - 1] + "…", 15000)
         box = QMessageBox(QMessageBox.Icon.Warning, "SMP Studio", text, QMessageBox.StandardButton.Ok, self)
         box.setAttribute(Qt.WidgetAttribute.WA_DeleteOnClose)
         box.open()

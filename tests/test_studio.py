@@ -120,6 +120,7 @@ def test_high_quality_rendering_is_a_remembered_view_choice(qtbot, make):
 
 
 def test_bad_bvh_shows_the_reason_and_the_studio_goes_on(qtbot, make, tmp_path):
+    from app.main_window import STATUS_CHARS
     from app.studio import load_default_clip
 
     w = make()
@@ -133,6 +134,9 @@ def test_bad_bvh_shows_the_reason_and_the_studio_goes_on(qtbot, make, tmp_path):
     assert w.motions.import_file(bad) is False
     assert "odd.bvh" in w.last_error and "retarget map" in w.last_error
     assert w.player.motion is walk
+    assert len(w.statusBar().currentMessage()) <= STATUS_CHARS  # cut short beside the time label...
+    w.show_error("x" * 500)
+    assert w.statusBar().currentMessage().endswith("…") and len(w.last_error) == 500  # ...whole in the box
     t0 = w.player.time
     qtbot.waitUntil(lambda: w.player.time > t0, timeout=5000)  # still playing
     for box in w.findChildren(QMessageBox):
