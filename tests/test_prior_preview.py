@@ -194,6 +194,8 @@ def test_preview_errors_are_messages_in_the_panel(qtbot, editor, prior, foreign_
     assert editor.recipe().root["style"] == "angry"
     _click(qtbot, pv.preview_button)
     assert not pv.busy and "'angry'" in pv.message.text() and "happy, sad" in pv.message.text()
+    editor.style_box.setCurrentText("happy")  # fixed: the refusal of the recipe before goes
+    assert pv.message.text() == ""
 
     # A prior for another character: only loading it tells, so the background work fails and says so.
     assert editor.set_prior(str(foreign_prior))

@@ -353,6 +353,8 @@ class PriorEditorPanel(QWidget):
         self.cfg_slider.setEnabled(not self.mode_uncond.isChecked())
         # In masked mode each part has its own weight in the table; the slider weights the rest's style.
         self.cfg_label.setText(f"CFG {self.cfg_weight():.1f}" + (" (rest)" if masked_mode else ""))
+        if hasattr(self, "previewer"):  # not yet while the widgets are built
+            self.previewer.recipe_changed()
         try:
             r = self.checked_recipe()
         except SMPError as exc:

@@ -190,6 +190,11 @@ class RecipePreview(QGroupBox):
     def _on_failed(self, label: str, reason: str) -> None:
         self._say(f"{label} failed: {reason}", error=True)
 
+    def recipe_changed(self) -> None:
+        """The recipe was edited: an error about the one before no longer applies (a running job's note stays)."""
+        if not self.busy and self.message.styleSheet() == ERROR_STYLE:
+            self._say("")
+
     def _say(self, text: str, error: bool = False) -> None:
         self.message.setStyleSheet(ERROR_STYLE if error else "")
         self.message.setText(text)
