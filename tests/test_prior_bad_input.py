@@ -323,3 +323,16 @@ def test_a_damaged_feature_layout_is_refused_by_name(random_prior, tmp_path, dam
     rewrite(bad, header=damage)
     with pytest.raises(DataError, match=words):
         load_prior(bad)
+
+
+def test_a_resumed_training_goes_on_at_the_configs_learning_rate(trained, dataset, tmp_path):
+    from core.diffusion.checkpoint import read_checkpoint
+
+    out = tmp_path / "out"
+    out.mkdir()
+    shutil.copy(trained, out / trained.name)
+    res = train_prior(TrainConfig(dataset=str(dataset), out=str(out), **{**TINY, "steps": 3, "lr": 1.25e-4,
+                                                                         "weight_decay": 0.02}))
+    header, _ = read_checkpoint(res.checkpoint)
+    groups = header["optimizer_param_groups"]
+    assert res.step == 3 and all((g["lr"], g["weight_decay"]) == (1.25e-4, 0.02) for g in groups), groups

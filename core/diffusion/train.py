@@ -292,6 +292,8 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
                 opt.load_state_dict(st)
             except (ValueError, KeyError, TypeError, RuntimeError) as exc:
                 raise DataError(ckpt, f"the optimizer state does not fit the model ({exc})") from None
+            for group in opt.param_groups:  # the saved groups carry the old rates: go on at the config's
+                group["lr"], group["weight_decay"] = cfg.lr, cfg.weight_decay
         if rng is not None:
             gen.set_state(rng)
     else:
