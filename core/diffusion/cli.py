@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from core.values import is_int
+
 
 def train_cmd(config: str | None, dataset: str | None, out: str | None, steps: int | None, overrides: dict) -> int:
     """``steps`` None means --steps was not given (the config's count stands); 0 or less is refused."""
@@ -20,7 +22,7 @@ def train_cmd(config: str | None, dataset: str | None, out: str | None, steps: i
     if bad:
         raise ConfigError(f"--set: unknown prior config field(s) {bad}; known: {sorted(known)}")
     if steps is not None:
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        if not is_int(steps) or steps < 1:
             raise ConfigError(f"--steps must be a positive integer (the total number of training steps), got {steps!r}")
         extra["steps"] = steps  # --steps wins over a --set steps=...
     if config:
@@ -47,13 +49,13 @@ def check_sample_options(n, cfg_weight, seed) -> None:
     from core.prior.recipe import CFG_RANGE
     from core.values import is_finite_number
 
-    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_SAMPLES:
+    if not is_int(n) or not 1 <= n <= MAX_SAMPLES:
         raise ConfigError(f"--n must be an integer in 1..{MAX_SAMPLES} (the number of samples to write), got {n!r}")
     lo, hi = CFG_RANGE  # the range a recipe's cfg_weight may take
     if not is_finite_number(cfg_weight) or not lo <= cfg_weight <= hi:
         raise ConfigError(f"--cfg must be a number in [{lo:g}, {hi:g}] (the classifier-free guidance weight; "
                           f"1 is plain conditioning), got {cfg_weight!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
+    if not is_int(seed) or not 0 <= seed < 2 ** 63:
         raise ConfigError(f"--seed must be an integer in 0..{2 ** 63 - 1}, got {seed!r}")
 
 

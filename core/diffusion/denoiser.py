@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from core.errors import ConfigError
+from core.values import is_int
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ class DenoiserConfig:
         for k in ("width", "layers", "heads", "mlp_ratio", "window", "channels", "time_channels", "num_styles"):
             v = getattr(self, k)
             low = 0 if k == "num_styles" else 1
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            if not is_int(v) or v < low:
                 raise ConfigError(f"denoiser {k} must be an integer >= {low}, got {v!r}")
         # Checked after the types, so heads = 0 is the message above, not a ZeroDivisionError.
         if self.width % self.heads:

@@ -13,7 +13,7 @@ import torch
 
 from core.diffusion.schedule import NoiseSchedule
 from core.errors import ConfigError
-from core.values import is_finite_number
+from core.values import is_finite_number, is_int
 
 EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -88,7 +88,7 @@ def sample_windows(prior, n: int, sampler: str = "ddpm", steps: int = 10, style=
                    generator: torch.Generator | None = None, batch: int = 256) -> torch.Tensor:
     """``n`` feature windows from a Prior, denormalized, in batches (GSI buffers, previews)."""
     for k, v in (("n", n), ("batch", batch)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        if not is_int(v) or v < 1:
             raise ConfigError(f"{k} (windows to sample{' per batch' if k == 'batch' else ''}) must be a positive "
                               f"integer, got {v!r}")
     if not is_finite_number(cfg_weight):

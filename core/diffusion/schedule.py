@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import torch
 
 from core.errors import ConfigError
+from core.values import is_int
 
 KINDS = ("squaredcos_cap_v2",)
 # Far above any useful schedule (the reference uses 50): the betas are built in a Python loop and
@@ -37,7 +38,7 @@ class NoiseSchedule:
         if not isinstance(self.kind, str) or self.kind not in KINDS:
             raise ConfigError(f"unknown beta schedule {self.kind!r}; known: {list(KINDS)}")
         n = self.num_steps
-        if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= MAX_STEPS:
+        if not is_int(n) or not 2 <= n <= MAX_STEPS:
             raise ConfigError(f"the schedule's number of diffusion steps must be an integer in 2..{MAX_STEPS}, "
                               f"got {n!r}")
         self.betas = cosine_betas(self.num_steps)

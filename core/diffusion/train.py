@@ -30,7 +30,7 @@ from core.errors import ConfigError, DataError
 from core.files import make_folder, read_toml
 from core.motion.features import FeatureNormalizer, check_frame, feature_layout
 from core.torch_cpu import denormals_flushed
-from core.values import is_finite_number
+from core.values import is_finite_number, is_int
 
 
 @dataclass
@@ -115,7 +115,7 @@ def _field_error(key: str, message: str) -> ConfigError:
 
 
 def _check_int(key: str, v, low: int, high: int | None) -> None:
-    if isinstance(v, bool) or not isinstance(v, int) or v < low or (high is not None and v > high):
+    if not is_int(v) or v < low or (high is not None and v > high):
         want = f"an integer in {low}..{high}" if high is not None else f"an integer >= {low}"
         raise _field_error(key, f"{key} must be {want}, got {v!r}")
 
@@ -276,7 +276,7 @@ def _train_prior(cfg: TrainConfig, progress, library) -> TrainResult:
         if (header.get("data") or {}).get("sources") != lib.summary()["sources"]:
             warnings.warn(f"{ckpt} was trained on other clips; continuing on {cfg.dataset}")
         step = header["step"]
-        if isinstance(step, bool) or not isinstance(step, int) or not 0 <= step <= MAX_TRAIN_STEP:
+        if not is_int(step) or not 0 <= step <= MAX_TRAIN_STEP:
             raise DataError(ckpt, f"the checkpoint header's 'step' must be an integer in 0..{MAX_TRAIN_STEP} "
                                   f"(the steps trained so far), got {step!r:.60}")
         # The optimizer and RNG states are checked before torch takes them: it would take a damaged one and

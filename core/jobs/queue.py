@@ -32,6 +32,7 @@ from typing import Callable, Iterable
 
 from core.errors import ConfigError, DataError
 from core.files import SaveError, atomic_write_text, sweep_stale_temps
+from core.values import is_int
 
 FORMAT = "smp-queue"
 VERSION = 1
@@ -45,10 +46,6 @@ OWN_TRAINER_KEYS = {"out": "the run folder", "name": "title", "task": "task", "p
                     "recipe": "recipe", "style": "style", "prior_weight": "w_prior", "task_weight": "w_task",
                     "num_envs": "num_envs", "iterations": "iterations", "seed": "seed",
                     "torch_threads": "torch_threads"}
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)  # JSON true is not a count
 
 
 def _is_number(v) -> bool:
@@ -71,9 +68,9 @@ Rule = tuple[Callable[[object], bool], str]
 SPEC_RULES: dict[str, Rule] = {
     **{k: (lambda v: isinstance(v, str), "a string") for k in ("task", "recipe", "prior", "style", "title")},
     **{k: (lambda v: _is_number(v) and v >= 0, "a number >= 0") for k in ("w_prior", "w_task", "cpus", "gpus")},
-    **{k: (lambda v: _is_int(v) and v >= 1, "a positive integer") for k in ("num_envs", "iterations",
+    **{k: (lambda v: is_int(v) and v >= 1, "a positive integer") for k in ("num_envs", "iterations",
                                                                               "torch_threads")},
-    "seed": (_is_int, "an integer"),
+    "seed": (is_int, "an integer"),
     "extra": (lambda v: isinstance(v, dict), "a table of trainer config keys"),
     "entry": (lambda v: isinstance(v, str) and ":" in v, "'module:function'"),
     "runner": (lambda v: isinstance(v, str) and v in RUNNERS, f"one of {RUNNERS}"),
@@ -84,9 +81,9 @@ JOB_RULES: dict[str, Rule] = {
     "status": (lambda v: isinstance(v, str) and v in STATUSES, f"one of {STATUSES}"),
     "run_dir": (lambda v: isinstance(v, str), "a string (the job's run folder, or empty)"),
     # never 0 or negative: os.kill(0, ...) and os.kill(-n, ...) signal whole process groups
-    "pid": (lambda v: v is None or (_is_int(v) and 0 < v < 2**31), "a process id (an integer from 1 to 2**31 - 1) "
+    "pid": (lambda v: v is None or (is_int(v) and 0 < v < 2**31), "a process id (an integer from 1 to 2**31 - 1) "
             "or null"),
-    "attempts": (lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+    "attempts": (lambda v: is_int(v) and v >= 0, "an integer >= 0"),
     "message": (lambda v: isinstance(v, str), "a string"),
     "created": (_is_time, "a time in seconds (a number)"),
     "started": (lambda v: v is None or _is_time(v), "a time in seconds (a number) or null"),
@@ -382,11 +379,11 @@ class JobQueue:
         if unknown:
             raise self._damaged(None, f"unknown key(s) {unknown}; a queue file holds {list(QUEUE_KEYS)}")
         version = doc.get("version", VERSION)
-        if not (_is_int(version) and 1 <= version <= VERSION):
+        if not (is_int(version) and 1 <= version <= VERSION):
             raise self._damaged("version", f"must be an integer from 1 to {VERSION} (the queue formats this SMP "
                                 f"Studio reads), got {_shown(version)}")
         max_concurrent = doc.get("max_concurrent", 1)
-        if not (_is_int(max_concurrent) and max_concurrent >= 1):
+        if not (is_int(max_concurrent) and max_concurrent >= 1):
             raise self._damaged("max_concurrent", f"must be how many jobs run at once (an integer >= 1), "
                                 f"got {_shown(max_concurrent)}")
         running_allowed = doc.get("running_allowed", True)

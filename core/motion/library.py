@@ -42,6 +42,7 @@ from core.files import read_text, read_toml
 from core.geom import quat
 from core.motion.features import FEATURE_FPS, WINDOW, motion_windows
 from core.motion.motion import Motion
+from core.values import is_int
 
 _CLIP_KEYS = {"file", "weight", "style", "content", "mirror", "map", "name", "start", "end"}
 _TOP_KEYS = {"name", "description", "clips", "fps", "augment"}
@@ -162,7 +163,7 @@ def load_dataset_file(path: str | Path) -> dict:
             raise DataError(path, f"'mirror' must be true or false, got {c['mirror']!r}", where=where)
         for k in ("start", "end"):
             v = c.get(k)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            if v is not None and (not is_int(v) or v < 0):
                 raise DataError(path, f"'{k}' must be a frame number >= 0, got {v!r}", where=where)
         if not isinstance(c.get("file"), str):
             raise DataError(path, "'file' must be a path string", where=where)
@@ -198,7 +199,7 @@ def _check_augment(path: Path, aug) -> None:
                         f"none of them 1, got {speeds!r}", where="table 'augment'")
     for k, lo, hi in (("copies", 1, 16), ("seed", 0, 2**32 - 1)):
         v = aug.get(k, lo)
-        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        if not is_int(v) or not lo <= v <= hi:
             raise DataError(path, f"'{k}' must be an integer in [{lo}, {hi}], got {v!r}", where="table 'augment'")
 
 

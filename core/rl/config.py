@@ -17,7 +17,7 @@ from core.errors import ConfigError
 from core.files import read_toml
 from core.prior.amp import AMPConfig
 from core.rl.ppo import PPOConfig
-from core.values import is_finite_number
+from core.values import is_finite_number, is_int
 
 # Settings a resumed run may change: how long it goes and how it is kept, update_threads (the order of the
 # update's float sums, nothing the run's rules depend on), and out (a run folder moved or copied resumes
@@ -138,7 +138,7 @@ class TrainerConfig:
                 raise ConfigError(f"{k} must be true or false, got {getattr(self, k)!r}")
         for k in ("seed", "max_rollbacks", "update_threads"):
             v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            if not is_int(v) or v < 0:
                 raise ConfigError(f"{k} must be an integer >= 0, got {v!r}")
         for k, v in (("episode_seconds", self.episode_seconds),
                      ("reward_normalizer_samples", self.reward_normalizer_samples)):
@@ -151,7 +151,7 @@ class TrainerConfig:
         for k in ("num_envs", "rollout_steps", "iterations", "checkpoint_every", "keep_checkpoints",
                   "threads", "torch_threads", "substeps", "reward_chunk", "gsi_size", "gsi_every"):
             v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            if not is_int(v) or v < 1:
                 raise ConfigError(f"{k} must be a positive integer, got {v!r}")
         if not self.out.strip():
             raise ConfigError("out must name the run's folder (e.g. runs/train/my_run), got an empty string")

@@ -38,6 +38,7 @@ from core.rl.checkpoint import load_policy
 from core.rl.config import TrainerConfig
 from core.rl.dtw import tracking_error
 from core.torch_cpu import denormals_flushed
+from core.values import is_int
 
 
 def resolve_checkpoint(run: RunDir, which: str = "best") -> Path:
@@ -160,7 +161,7 @@ def evaluate(run_dir: str | Path, checkpoint: str = "best", episodes: int = 32, 
     ``StyleClassifier``) adds the style accuracy for ``style`` (default: the run's own style)."""
     from core.rl.trainer import build_env, reference_init
 
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+    if not is_int(episodes) or episodes < 1:
         raise ConfigError(f"--episodes must be a whole number of episodes >= 1, got {episodes!r}")
     if not Path(run_dir).is_dir():
         raise DataError(run_dir, "no such run folder" if not Path(run_dir).exists() else

@@ -12,6 +12,7 @@ from core.errors import ConfigError
 from core.tasks.base import Task, check_positive, check_range
 from core.tasks.markers import Marker
 from core.tasks.registry import register
+from core.values import is_int
 
 
 @register
@@ -33,10 +34,10 @@ class Getup(Task):
         super().__init__()
         self.target_height = check_range("getup.target_height", (target_height, target_height), 0.2, 1.5)[0]
         self.fallen_prob = check_range("getup.fallen_prob", (fallen_prob, fallen_prob), 0.0, 1.0)[0]
-        if isinstance(fallen_count, bool) or not isinstance(fallen_count, int) or fallen_count < 1:
+        if not is_int(fallen_count) or fallen_count < 1:
             raise ConfigError(f"getup.fallen_count must be an integer >= 1, got {fallen_count!r}")
         self.fallen_count = fallen_count
-        if isinstance(fallen_seed, bool) or not isinstance(fallen_seed, int) or fallen_seed < 0:
+        if not is_int(fallen_seed) or fallen_seed < 0:
             raise ConfigError(f"getup.fallen_seed must be an integer >= 0, got {fallen_seed!r}")
         self.fallen_seed = fallen_seed
         self.episode_seconds = check_positive("getup.episode_seconds", episode_seconds)
