@@ -15,6 +15,8 @@
 #          nohup scripts/long_runs.sh speed_seeds_lr3e5 &   # the 3e-5 run under seed 1 (3660 iterations)
 #          nohup scripts/long_runs.sh speed_lr3e5_long &   # the 3e-5 run on past 3660, evaluated every 3000
 #                                       # iterations from 6000 (where seed 0 at 1e-4 was) to its config's 36000
+#          nohup scripts/long_runs.sh speed_anneal &   # a branch of that run at its 21000 checkpoint on at actor
+#                                       # rate 1e-5 (init_from), evaluated every 1500 iterations to 27000
 #          nohup scripts/long_runs.sh speed_seeds_task08 &   # target speed at task 0.8 / prior 0.2 under seeds
 #          nohup scripts/long_runs.sh speed_seeds_no_prior &  # 1 and 2, and its no-prior control (3660 iterations)
 #          nohup scripts/long_runs.sh speed_baselines &   # (f): target speed without a prior, with AMP, then
@@ -127,6 +129,8 @@ case "${1:-}" in
     speed_seeds_lr3e5) prior walk_jog_run_cpu && seeded target_speed_task08_lr3e5_cpu 1 iterations=3660 ;;   # beside its seed 0
     speed_lr3e5_long) prior walk_jog_run_cpu && for it in $(seq 6000 3000 36000); do   # to its config's 36000
         policy target_speed_task08_lr3e5_cpu iterations=$it || break; done ;;
+    speed_anneal) prior walk_jog_run_cpu && for it in 22500 24000 25500 27000; do   # from the parent's 21000
+        policy target_speed_task08_lr3e5_anneal_cpu iterations=$it || break; done ;;
     speed_seeds_task08) prior walk_jog_run_cpu && seeded target_speed_task08_cpu 1 iterations=3660 &&
         seeded target_speed_task08_cpu 2 iterations=3660 ;;   # seeds 1 and 2 beside seed 0's 3660 evaluation
     speed_seeds_no_prior) seeded target_speed_no_prior_cpu 1 iterations=3660 &&

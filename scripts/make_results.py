@@ -39,6 +39,8 @@ EXPERIMENTS = [
     ("target_speed_task08_cpu", "Target speed, SMP, task weight 0.8 and prior weight 0.2", "normalized_task_return", 0.918, ""),
     ("target_speed_task08_lr3e5_cpu", "Target speed, SMP, task 0.8 / prior 0.2, actor rate 3e-5 (1e-4 clipped half the ratios)",
      "normalized_task_return", 0.918, ""),
+    ("target_speed_task08_lr3e5_anneal_cpu", "Target speed, SMP, task 0.8 / prior 0.2: the 3e-5 run branched at 21000 "
+     "iterations, on at actor rate 1e-5", "normalized_task_return", 0.918, ""),
     ("target_speed_task08_lr1e5_cpu", "Target speed, SMP, task 0.8 / prior 0.2, actor rate 1e-5",
      "normalized_task_return", 0.918, ""),
     ("target_speed_task08_std005_cpu", "Target speed, SMP, task 0.8 / prior 0.2, the reference action std 0.05",
@@ -174,7 +176,8 @@ def noise_check_section(recs: dict) -> str:
 # PPO's clip range in every CPU experiment; these runs measure what smaller steps do.
 LR_SWEEPS = [
     ["target_speed_task08_cpu", "target_speed_task08_cpu_seed1", "target_speed_task08_cpu_seed2",
-     "target_speed_task08_lr3e5_cpu", "target_speed_task08_lr3e5_cpu_seed1", "target_speed_task08_lr1e5_cpu"],
+     "target_speed_task08_lr3e5_cpu", "target_speed_task08_lr3e5_cpu_seed1", "target_speed_task08_lr3e5_anneal_cpu",
+     "target_speed_task08_lr1e5_cpu"],
     ["imitation_spinkick_cpu", "imitation_spinkick_lr3e5_cpu"],
 ]
 

@@ -30,7 +30,7 @@ from core.files import atomic_write_text, make_folder
 CHECKPOINT_RE = re.compile(r"^iter_(\d{6,})\.safetensors$")
 BEST = "best.safetensors"
 EVENT_KINDS = ("started", "resumed", "checkpoint_written", "nonfinite_update", "rollout_not_restored",
-               "prior_changed", "finished", "failed")
+               "prior_changed", "warm_started", "finished", "failed")
 
 
 def _json_default(o):

@@ -64,7 +64,7 @@ def check_job(spec: JobSpec, styles: list[str] | None = None) -> None:
     """Refuse at queueing what the worker would refuse at start, for a job with the default entry: its
     trainer config, checked as the trainer checks it (ConfigError naming the key and the job), and what
     the config's prior reward reads (``core.rl.rewards.check_prior_inputs``: the prior or recipe file,
-    its character, its styles). ``styles``: the styles a sweep gives the job, each checked in its place."""
+    its character, its styles), and the checkpoint a branch starts from (``init_from``). ``styles``: the styles a sweep gives the job, each checked in its place."""
     if spec.entry != DEFAULT_ENTRY:
         return
     from dataclasses import replace
@@ -82,6 +82,10 @@ def check_job(spec: JobSpec, styles: list[str] | None = None) -> None:
         except ConfigError as exc:
             raise ConfigError(f"job {one.label()}: {exc}") from None
     check_prior_inputs(cfg, styles or None)
+    if cfg.init_from:  # a branch: the checkpoint it starts from must be a policy checkpoint (DataError names it)
+        from core.rl.checkpoint import load_checkpoint
+
+        load_checkpoint(cfg.init_from)
 
 
 def resolve_entry(entry: str):

@@ -48,6 +48,15 @@ class TrainerConfig:
     discriminator: str = ""
     """For reward "amp_frozen": the discriminator to reuse without updates: an AMP run folder (its newest
     checkpoint), one of its checkpoints, or a discriminator .safetensors file."""
+    init_from: str = ""
+    """A policy checkpoint of another run (its ``checkpoints/iter_*.safetensors`` or ``best.safetensors``) that
+    this run starts from, when its own folder holds no checkpoint yet: a branch or a fine-tuning (the same run
+    at a lower learning rate, under other reward weights or task settings). Its networks, optimizer states and
+    observation normalizer are taken, the reward's running normalizer too when the reward and its prior are the
+    same, and its iteration and sample counts carry on; this config's learning rates and action std apply. The
+    network and observation sizes must match. The parent's metrics rows up to that iteration are copied into
+    this run's metrics.jsonl, so its curves, samples and CPU hours count the training it inherits. Read only at
+    the first start: a resume goes on from this run's own checkpoints."""
     recipe: str = ""
     """Recipe JSON (composition of styles/masks); its prior is used when ``prior`` is empty."""
     style: str = ""
@@ -130,7 +139,7 @@ class TrainerConfig:
             raise ConfigError(f"ppo must be a table of PPO settings, got {self.ppo!r}")
         self.amp = amp_from_dict(self.amp)
         for k in ("out", "name", "description", "task", "reward", "prior", "recipe", "style", "state_init",
-                  "motion_dataset", "discriminator"):
+                  "motion_dataset", "discriminator", "init_from"):
             if not isinstance(getattr(self, k), str):
                 raise ConfigError(f"{k} must be a string, got {getattr(self, k)!r}")
         for k in ("global_obs", "random_single_timestep", "reward_bf16", "overlap_reward", "gsi_prefetch"):

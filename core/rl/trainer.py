@@ -8,17 +8,20 @@ r = w_prior r_prior + w_task r_task, computes GAE/TD(lambda) with the env's term
 calls ``callback(row)``; a False return stops the run (checkpoint written). Checkpoints go to
 the run folder every ``checkpoint_every`` iterations; rerunning with the same ``out``
 resumes from the newest one and continues the iteration count, the envs stepping on from where
-the checkpoint left them (older checkpoints: fresh episodes).
+the checkpoint left them (older checkpoints: fresh episodes). A fresh run with ``init_from`` starts
+from another run's checkpoint instead (``Trainer.warm_start``).
 A non-finite update is undone from an in-memory copy of the last good state and logged; the
 run fails after ``max_rollbacks`` in a row. Broken weights are never saved.
 """
 from __future__ import annotations
 
 import copy
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -26,7 +29,8 @@ import torch
 
 from core.code_version import code_version
 from core.errors import DataError, MismatchError, SMPError
-from core.jobs.run_dir import RunDir
+from core.files import atomic_write_text
+from core.jobs.run_dir import RunDir, dumps
 from core.rl import checkpoint as ckpt
 from core.rl.config import RESUME_SAFE, TrainerConfig
 from core.rl.ppo import PPO, Batch, compute_gae
@@ -249,6 +253,75 @@ class Trainer:
         self.run.event("resumed", iteration=self.iteration, checkpoint=str(path))
 
     # --- one iteration -----------------------------------------------------------------
+    def warm_start(self, path: Path) -> None:
+        """Start this fresh run from another run's checkpoint (``cfg.init_from``): its networks,
+        optimizer states (at this config's rates), observation normalizer and counts, and the reward's
+        running normalizer when the reward and its prior are the same. The envs start fresh episodes
+        and the GSI buffer is this run's own, from its seed."""
+        cfg = self.cfg
+        if not path.is_file():
+            raise DataError(path, "init_from names no file: give a policy checkpoint of another run (its "
+                            "checkpoints/iter_*.safetensors or best.safetensors)")
+        header, st, _, tensors = ckpt.load_checkpoint(path)
+        missing = [k for k in ("config", "iteration", "samples", "obs_size", "act_size") if k not in header]
+        if missing:
+            raise DataError(path, f"init_from: the checkpoint's header lacks {missing}; give a policy training "
+                            "checkpoint (a run's checkpoints/iter_*.safetensors or best.safetensors)")
+        if (header["obs_size"], header["act_size"]) != (self.env.obs_size, self.env.num_actions):
+            raise MismatchError(f"{path}: init_from: its policy takes {header['obs_size']} observations and gives "
+                                f"{header['act_size']} actions, but this run's env ({cfg.task}) has "
+                                f"{self.env.obs_size} and {self.env.num_actions}")
+        parent = _with_defaults(header["config"], path)
+        parent_ppo = parent.get("ppo") if isinstance(parent.get("ppo"), dict) else {}
+        mine, theirs = self.ppo.net.state_dict(), st["net"]
+        if any(k not in theirs or tuple(theirs[k].shape) != tuple(v.shape) for k, v in mine.items()):
+            sizes = {k: (parent_ppo.get(k), list(getattr(cfg.ppo, k))) for k in ("actor_hidden", "critic_hidden")}
+            raise MismatchError(f"{path}: init_from: its networks have other sizes than this run's "
+                                f"(parent, this run: {sizes}); set this run's ppo.actor_hidden and "
+                                "ppo.critic_hidden to the parent's")
+        kept = []
+        if parent_ppo.get("optimizer") == cfg.ppo.optimizer:
+            self.ppo.load_state(st)
+            kept.append("optimizer states")
+        else:  # SGD's momentum is not Adam's moments: the networks come over, the optimizers start fresh
+            self.ppo.net.load_state_dict(theirs)
+        with torch.no_grad():  # this config's action std and rates, not the parent's
+            self.ppo.net.log_std.fill_(math.log(cfg.ppo.action_std))
+        for opt, lr in ((self.ppo.actor_opt, cfg.ppo.actor_lr), (self.ppo.critic_opt, cfg.ppo.critic_lr)):
+            for g in opt.param_groups:
+                g["lr"] = lr
+        same_reward = parent.get("reward") == cfg.reward and header.get("prior_fingerprint") == self.prior_fingerprint
+        if same_reward:
+            try:
+                self.reward_model.load_state(header["reward_state"], tensors)
+                kept.append("the reward's normalizer")
+            except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+                raise DataError(path, f"init_from: the checkpoint's reward state does not load "
+                                f"({type(exc).__name__}: {exc})") from None
+        self.iteration, self.samples = int(header["iteration"]), int(header["samples"])
+        inherited = self._inherit_metrics(path)
+        ours = self.cfg.to_dict()
+        changed = sorted(k for k in set(parent) | set(ours)
+                         if k not in RESUME_SAFE and k != "init_from" and parent.get(k) != ours.get(k))
+        self.run.log(f"started from {path} at iteration {self.iteration} (networks, observation normalizer"
+                     f"{''.join(', ' + k for k in kept)}); {inherited} metrics rows inherited; settings changed: "
+                     f"{', '.join(changed) or 'none'}")
+        self.run.event("warm_started", iteration=self.iteration, checkpoint=str(path), inherited_rows=inherited,
+                       changed=changed, kept=kept)
+
+    def _inherit_metrics(self, path: Path) -> int:
+        """Copy the parent run's metrics rows up to the start iteration into this run's metrics.jsonl
+        (the checkpoint's run folder is the one above its ``checkpoints/``); how many were copied."""
+        folder = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+        rows = [r for r in RunDir(folder).metrics() if isinstance(r.get("iteration"), int)
+                and r["iteration"] <= self.iteration]
+        if not rows or rows[-1]["iteration"] != self.iteration:
+            self.run.log(f"{folder}: no metrics rows up to iteration {self.iteration} beside the checkpoint; this "
+                         f"run's curves, samples and CPU hours count only its own iterations")
+            return 0
+        atomic_write_text(self.run.metrics_file, "".join(dumps(r) + "\n" for r in rows))
+        return len(rows)
+
     def rollout(self, obs: np.ndarray):
         T, N = self.cfg.rollout_steps, self.env.num_envs
         net = self.ppo.net
@@ -406,6 +479,8 @@ class Trainer:
         else:
             for f in (self.run.metrics_file,):
                 f.unlink(missing_ok=True)
+            if cfg.init_from:
+                self.warm_start(Path(cfg.init_from))
         code = code_version()  # a seed decides a run together with the code: each start records which
         self.run.write_spec({"config": cfg.to_dict(), "obs_size": self.env.obs_size,
                              "act_size": self.env.num_actions, "recipe_hash": self.recipe_hash,
