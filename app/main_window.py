@@ -36,6 +36,7 @@ from app.panels.plots import PlotsPanel
 from app.panels.queue import QueuePanel
 from app.recording_control import RecordingControl
 from core.character.humanoid import humanoid
+from core.errors import SMPError
 from core.jobs.local_runner import LocalRunner
 from core.jobs.queue import JobQueue
 from core.motion.motion import Motion
@@ -113,6 +114,7 @@ class StudioWindow(QMainWindow):
         self.checkpoints.play_requested.connect(self.load_checkpoint)
         self.checkpoints.run_opened.connect(self.open_run)
         self.checkpoints.compare_requested.connect(self.load_comparison)
+        self.checkpoints.branch_requested.connect(self.branch_from)
         self.checkpoints.error.connect(lambda text: self.statusBar().showMessage(text, 6000))  # a hint, not a box
 
         self.resize(1400, 900)
@@ -382,6 +384,18 @@ class StudioWindow(QMainWindow):
     def open_run(self, path: str) -> None:
         self.plots.add_run(path)
         self.docks["Plots"].raise_()
+
+    def branch_from(self, checkpoint: str) -> None:
+        """The queue's job dialog, filled with the checkpoint's run settings and starting from it."""
+        from core.jobs.experiments import spec_from_checkpoint
+
+        try:
+            base = spec_from_checkpoint(checkpoint)
+        except SMPError as exc:
+            self.show_error(str(exc))
+            return
+        self.docks["Training queue"].raise_()
+        self.queue_panel.open_dialog(base)
 
     def _choose_motion(self) -> None:
         self.motions._choose_file()

@@ -135,3 +135,69 @@ def test_a_queued_branch_is_checked_when_queued(tmp_path, parent):
     check_job(JobSpec(task="target_speed", prior=str(prior), extra={"init_from": str(run_a.best_path)}))
     with pytest.raises(DataError, match="gone.safetensors"):
         check_job(JobSpec(task="target_speed", prior=str(prior), extra={"init_from": str(tmp_path / "gone.safetensors")}))
+
+
+def test_a_job_branches_from_a_checkpoint_with_its_runs_settings(tmp_path, parent):
+    from core.jobs.experiments import BRANCH_ITERATIONS, spec_from_checkpoint
+    from core.jobs.worker import check_job, trainer_config
+
+    run_a, cfg_a, prior = parent
+    spec = spec_from_checkpoint(run_a.checkpoint_path(2))
+    assert spec.title == "parent_from_2" and spec.iterations == 2 + BRANCH_ITERATIONS
+    assert (spec.task, spec.prior, spec.num_envs, spec.seed) == ("target_speed", str(prior), 8, 0)
+    # Only what the run chose beside the trainer's defaults comes along, the branch point with it.
+    assert spec.extra["init_from"] == str(run_a.checkpoint_path(2).resolve())
+    assert spec.extra["ppo"] == {"actor_hidden": [32, 32], "critic_hidden": [32, 32]}
+    assert spec.extra["reward"] == "smp" and "threads" in spec.extra and "update_threads" not in spec.extra
+    check_job(spec)
+    # The worker's config of that job trains the branch.
+    out = tmp_path / "job"
+    cfg = TrainerConfig.from_dict({**trainer_config(spec, out), "iterations": 3})
+    assert train(cfg).iteration == 3
+    run = RunDir(out)
+    assert [r["iteration"] for r in run.metrics()] == [1, 2, 3]
+    ev = next(e for e in run.events() if e["event"] == "warm_started")
+    assert ev["changed"] == [] and ev["inherited_rows"] == 2  # the same settings: a plain continuation
+    with pytest.raises(DataError, match="prior.safetensors"):
+        spec_from_checkpoint(prior)
+
+
+@pytest.mark.gl
+def test_the_checkpoint_browser_branches_a_checkpoint_into_the_queue(qtbot, tmp_path, parent, monkeypatch):
+    from PySide6.QtCore import QItemSelectionModel
+    from PySide6.QtWidgets import QDialog
+
+    from app.panels import job_dialog
+    from app.studio import make_window, studio_settings
+
+    run_a, _, _ = parent
+    w = make_window(studio_settings(tmp_path / "studio.ini"), tmp_path / "runs")
+    qtbot.addWidget(w)
+    panel = w.checkpoints
+    panel.set_root(run_a.path.parent)
+    panel.tree.expandAll()
+    panel.tree.clearSelection()
+    assert not panel.branch_button.isEnabled()  # nothing to branch from
+    shown = {}
+
+    def run_dialog(dlg):  # the real dialog, as a user would see it, accepted as it was filled
+        shown.update(title=dlg.windowTitle(), iterations=dlg.iterations.value(), task=dlg.task.currentText(),
+                     note=dlg.experiment_note.toPlainText())
+        dlg.accept()  # closes only on a job its worker will take (check_job)
+        shown["result"] = dlg.result()
+        return dlg.result()
+
+    monkeypatch.setattr(job_dialog.JobDialog, "exec", run_dialog)
+    tree = panel.tree
+    for it in panel.checkpoint_items():
+        if it.text(0) == "iter 2" and it.parent().text(0) == "parent":
+            tree.selectionModel().select(tree.indexFromItem(it), QItemSelectionModel.SelectionFlag.ClearAndSelect
+                                         | QItemSelectionModel.SelectionFlag.Rows)
+    assert panel.branch_button.isEnabled()
+    panel.branch_button.click()
+    assert shown["result"] == QDialog.DialogCode.Accepted
+    assert shown["task"] == "target_speed" and shown["iterations"] == 1002
+    assert "init_from" in shown["note"] and "A branch of parent at its iteration 2" in shown["note"]
+    jobs = w.queue_panel.queue.jobs
+    assert len(jobs) == 1 and jobs[0].spec.extra["init_from"].endswith("iter_000002.safetensors")
+    w.close()

@@ -146,6 +146,7 @@ class CheckpointsPanel(QWidget):
     play_requested = Signal(str)
     run_opened = Signal(str)
     compare_requested = Signal(str, str)
+    branch_requested = Signal(str)  # a checkpoint to queue a training from (init_from)
     error = Signal(str)  # a request the panel cannot carry out, for the status bar
 
     def __init__(self, settings: QSettings, parent=None):
@@ -161,6 +162,11 @@ class CheckpointsPanel(QWidget):
         self.compare_button.setToolTip("Select two checkpoints (Ctrl+click) to play them side by side "
                                        "from the same initial state")
         self.compare_button.setEnabled(False)
+        self.branch_button = QPushButton("Branch…")
+        self.branch_button.setToolTip("Queue a training that starts from the selected checkpoint (its weights, "
+                                      "optimizers and normalizers) at settings you choose: a fine-tuning, or "
+                                      "the same run at a lower learning rate")
+        self.branch_button.setEnabled(False)
         top = QHBoxLayout()
         top.addWidget(self.root_edit, 1)
         top.addWidget(browse)
@@ -173,7 +179,7 @@ class CheckpointsPanel(QWidget):
             self.tree.header().setSectionResizeMode(col, QHeaderView.ResizeMode.ResizeToContents)
         self.tree.setSelectionMode(QAbstractItemView.SelectionMode.ExtendedSelection)
         buttons = QHBoxLayout()
-        for b in (refresh, self.curves_button, self.compare_button, self.play_button):
+        for b in (refresh, self.curves_button, self.branch_button, self.compare_button, self.play_button):
             buttons.addWidget(b)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(2, 2, 2, 2)
@@ -187,6 +193,7 @@ class CheckpointsPanel(QWidget):
         self.play_button.clicked.connect(self._play_selected)
         self.curves_button.clicked.connect(self._curves_selected)
         self.compare_button.clicked.connect(self._compare_selected)
+        self.branch_button.clicked.connect(self._branch_selected)
         self.tree.itemSelectionChanged.connect(self._on_selection)
         self.tree.itemActivated.connect(self._on_activated)
         self.tree.itemDoubleClicked.connect(self._on_activated)
@@ -304,7 +311,14 @@ class CheckpointsPanel(QWidget):
         return [it.data(0, PATH_ROLE) for it in self.checkpoint_items() if id(it) in chosen]
 
     def _on_selection(self) -> None:
-        self.compare_button.setEnabled(len(self.selected_checkpoints()) == 2)
+        chosen = self.selected_checkpoints()
+        self.compare_button.setEnabled(len(chosen) == 2)
+        self.branch_button.setEnabled(len(chosen) == 1)
+
+    def _branch_selected(self) -> None:
+        paths = self.selected_checkpoints()
+        if len(paths) == 1:
+            self.branch_requested.emit(paths[0])
 
     def _compare_selected(self) -> None:
         paths = self.selected_checkpoints()

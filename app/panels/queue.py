@@ -180,7 +180,7 @@ class QueuePanel(QWidget):
         lay.addWidget(self.ray_bar)
         lay.addWidget(split, 1)
 
-        self.add_button.clicked.connect(self.open_dialog)
+        self.add_button.clicked.connect(lambda: self.open_dialog())  # not clicked(checked) as the base
         self.run_box.toggled.connect(self.queue.set_running_allowed)
         self.concurrency.valueChanged.connect(self.queue.set_max_concurrent)
         self.worker_nice.valueChanged.connect(self.set_worker_nice)
@@ -334,10 +334,11 @@ class QueuePanel(QWidget):
         self.select(job.id)
         return job
 
-    def open_dialog(self) -> None:
+    def open_dialog(self, base: JobSpec | None = None) -> None:
+        """The job dialog (filled from ``base``, e.g. a branch of a checkpoint); queues what it accepts."""
         from app.panels.job_dialog import JobDialog
 
-        dlg = JobDialog(self, runners=getattr(self.runner, "runners", ("local",)))
+        dlg = JobDialog(self, base=base, runners=getattr(self.runner, "runners", ("local",)))
         if dlg.exec() != QDialog.DialogCode.Accepted:
             return
         try:

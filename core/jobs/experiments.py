@@ -74,3 +74,47 @@ def describe_settings(extra: dict, description_chars: int = 240) -> str:
         text = text[:description_chars].rsplit(" ", 1)[0] + " ..."
     settings = "Also sets:\n" + "\n".join(f"  {line}" for line in flat) if flat else ""
     return "\n\n".join(t for t in (text, settings) if t)
+
+
+BRANCH_ITERATIONS = 1000  # how far a branch trains past its checkpoint unless told
+
+
+def _changed(value, default):
+    """``value`` where it differs from ``default``; a table, only its keys that differ (None: nothing)."""
+    if isinstance(value, dict) and isinstance(default, dict):
+        d = {k: v for k, v in value.items() if k not in default or v != default[k]}
+        return d or None
+    return None if value == default else value
+
+
+def spec_from_checkpoint(path: str | Path, iterations: int | None = None, **fields) -> JobSpec:
+    """A job that branches from a policy checkpoint (``init_from``): the checkpoint's run's settings, as
+    its header saved them, and ``iterations`` past its iteration (BRANCH_ITERATIONS unless given). The
+    job's extra holds only the settings that differ from the trainer's defaults, so the dialog lists
+    what the run chose; the queue picks the run folder. DataError names a file that is no policy
+    checkpoint; ``fields`` set JobSpec fields on top."""
+    from core.errors import DataError
+    from core.paths import for_the_worker
+    from core.rl.checkpoint import load_checkpoint
+
+    path = Path(path)
+    header = load_checkpoint(path)[0]
+    if not isinstance(header.get("config"), dict) or not isinstance(header.get("iteration"), int):
+        raise DataError(path, "the checkpoint's header has no training config and iteration to branch from")
+    run = path.parent.parent.name if path.parent.name == "checkpoints" else path.stem
+    cfg = TrainerConfig.from_dict(header["config"], str(path)).to_dict()
+    defaults = TrainerConfig().to_dict()
+    extra = {}
+    for k, v in cfg.items():
+        if k in OWN_TRAINER_KEYS or k in ("description", "init_from"):
+            continue
+        kept = _changed(v, defaults.get(k))
+        if kept is not None:
+            extra[k] = kept
+    extra["reward"] = cfg["reward"]  # decided by the run, not by whether the job names a prior
+    extra["init_from"] = for_the_worker(str(path.resolve()))
+    extra["description"] = f"A branch of {run} at its iteration {header['iteration']} ({path.name})"
+    own = {field_name: cfg[key] for key, field_name in FIELD_OF.items()}
+    own["title"] = f"{run}_from_{header['iteration']}"
+    own["iterations"] = header["iteration"] + (BRANCH_ITERATIONS if iterations is None else int(iterations))
+    return replace(JobSpec(**own, extra=extra), **fields)

@@ -29,8 +29,9 @@ def train_main(config_path: str | Path | None, overrides: list[str] | dict | Non
     interrupted = False
 
     def progress(row: dict) -> bool:
-        if bar.n == 0:
-            bar.update(row["iteration"] - 1)  # a resumed run starts part way
+        if bar.n == 0 and row["iteration"] > 1:  # a resumed (or branched) run starts part way: the bar
+            bar.reset(total=cfg.iterations)       # starts there too, its rate and ETA from its own iterations
+            bar.initial = bar.n = bar.last_print_n = row["iteration"] - 1
         bar.update(1)
         bar.set_postfix(sps=f"{row['sps']:.0f}", r=f"{row['reward_total_mean']:.3f}",
                         task=f"{row['reward_task_mean']:.3f}", refresh=False)
