@@ -117,7 +117,8 @@ def test_a_damaged_queue_file_is_refused_by_field_and_kept(tmp_path, case):
         assert_clean_error(main("queue", "--runs", runs, *cmd), f"{path}, {where}: ", expected, "the file is left")
         # the user's jobs are in that file: it is never "repaired" by saving over it
         assert path.read_bytes() == before, cmd
-    assert sorted(p.name for p in path.parent.iterdir()) == ["queue.json"]  # no run folder, no temp file
+    # no run folder, no temp file (the lock file beside it is the queue's own, from the edits that made it)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["queue.json", "queue.json.lock"]
 
 
 def test_a_queue_file_saved_by_the_queue_loads_as_it_was(tmp_path):

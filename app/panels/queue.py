@@ -232,7 +232,11 @@ class QueuePanel(QWidget):
             self.model.dataChanged.emit(self.model.index(0, 2), self.model.index(len(self.queue.jobs) - 1, 3))
         self._update_log()
         counts = {s: len(self.queue.with_status(s)) for s in ("running", "queued", "failed")}
-        self.summary.setText(f"{counts['running']} running, {counts['queued']} queued, {counts['failed']} failed")
+        text = f"{counts['running']} running, {counts['queued']} queued, {counts['failed']} failed"
+        elsewhere = self.queue.runs_elsewhere()  # `queue run` in a shell: it starts the jobs, this window shows them
+        self.summary.setText(text + (" · started by another process" if elsewhere else ""))
+        self.summary.setToolTip(f"{elsewhere} starts and watches these jobs; jobs added here start there, and "
+                                f"this window takes over when it ends" if elsewhere else "")
         self._update_ray_state()
 
     # --- workers' priority and the Ray cluster -------------------------------------------

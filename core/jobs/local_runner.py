@@ -181,8 +181,15 @@ class LocalRunner:
     RUNNER = "local"
 
     def poll(self) -> None:
+        """Pick up what other processes changed in the queue file; then, if this process runs the queue
+        (``JobQueue.runs_here``), reap ended workers, carry out cancels asked for elsewhere and start jobs."""
+        self.queue.refresh()
+        if not self.queue.runs_here():
+            return
         for job in self.queue.with_status(*ACTIVE):
             if job.runner == self.RUNNER:
+                if job.cancel_requested and job.id not in self._cancel_at:
+                    self.cancel(job.id)
                 self._check(job)
         for job in self.queue.next_to_start(self.RUNNER):
             self.start(job)
@@ -207,7 +214,7 @@ class LocalRunner:
     def _finish(self, job: Job, rc: int | None) -> None:
         rd = RunDir(job.run_dir)
         status = rd.status()
-        if job.id in self._cancel_at:
+        if job.id in self._cancel_at or job.cancel_requested:
             self.queue.mark_done(job.id, "cancelled", "cancelled by the user")
         elif status == "finished" and rc in (0, None):
             self.queue.mark_done(job.id, "finished")
@@ -280,10 +287,13 @@ class LocalRunner:
             self.queue.mark_paused(job_id, False)
 
     def cancel(self, job_id: str) -> None:
-        """Queued: cancelled at once. Running or paused: asked to stop (SIGTERM), killed after a grace period."""
+        """Queued: cancelled at once. Running or paused: asked to stop (SIGTERM), killed after a grace period;
+        from a process that does not run the queue, the one that does is asked to (``request_cancel``)."""
         job = self.queue.get(job_id)
         if job.status == "queued":
             self.queue.mark_done(job_id, "cancelled", "cancelled before it started")
+        elif job.status in ACTIVE and not self.queue.runs_here():
+            self.queue.request_cancel(job_id)
         elif job.status in ACTIVE:
             self._signal(job, signal.SIGCONT)
             self._signal(job, signal.SIGTERM)
@@ -311,6 +321,7 @@ class LocalRunner:
                 self._reap(job_id)
         for job_id in list(self._procs):
             self._reap(job_id)
+        self.queue.release_runs()
 
     # --- watching -----------------------------------------------------------------------
     def progress(self, job: Job) -> Progress:

@@ -14,6 +14,13 @@ Each job names its runner (``JobSpec.runner``: "local" worker processes, or "ray
 cluster, ``core.jobs.ray_runner``); every runner starts and watches only its own jobs, and a
 job's ``runner_id`` (the Ray actor's name) is saved so a later session finds the job again.
 
+Several processes share one queue file (the studio, ``queue run``, ``queue add`` from a shell).
+Every edit is made under a lock file beside it (``queue.json.lock``), against the file as it is
+then: what another process saved meanwhile is read back first, so no process saves over another's
+change, and ``refresh()`` picks such changes up for a view. Only one process at a time starts and
+finishes the jobs (``runs_here``: it holds ``queue.json.runner``, released when it exits); the
+others show and edit the queue, and a cancel they ask for is carried out by that process.
+
 Status lifecycle::
 
     queued -> running <-> paused -> finished | failed | cancelled
@@ -21,8 +28,12 @@ Status lifecycle::
 """
 from __future__ import annotations
 
+import fcntl
+import functools
 import json
 import math
+import os
+import sys
 import time
 import uuid
 from contextlib import contextmanager
@@ -35,7 +46,8 @@ from core.files import SaveError, atomic_write_text, sweep_stale_temps
 from core.values import is_int
 
 FORMAT = "smp-queue"
-VERSION = 1
+VERSION = 2  # 2: a job's cancel_requested
+LOCK_WAIT_S = 10.0  # how long an edit waits for another process's turn at the file before it gives up
 STATUSES = ("queued", "running", "paused", "finished", "failed", "cancelled")
 ACTIVE = ("running", "paused")
 DONE = ("finished", "failed", "cancelled")
@@ -90,6 +102,7 @@ JOB_RULES: dict[str, Rule] = {
     "ended": (lambda v: v is None or _is_time(v), "a time in seconds (a number) or null"),
     "sweep": (lambda v: isinstance(v, str), "a string"),
     "runner_id": (lambda v: isinstance(v, str), "a string"),
+    "cancel_requested": (lambda v: isinstance(v, bool), "true or false"),
 }
 JOB_REQUIRED = ("id", "spec", "status")
 QUEUE_KEYS = ("format", "version", "max_concurrent", "running_allowed", "jobs")
@@ -187,6 +200,8 @@ class Job:
     sweep: str = ""
     runner_id: str = ""
     """The runner's handle on the job, kept across sessions (Ray: the detached actor's name)."""
+    cancel_requested: bool = False
+    """Cancelled from a process that does not run the queue: the one that does stops it at its next poll."""
 
     @property
     def name(self) -> str:
@@ -205,6 +220,21 @@ class Job:
 Listener = Callable[[str | None], None]
 
 
+def _synced(method):
+    """An edit made against the queue file as it is now: under its lock, after reading back what another
+    process saved meanwhile (the listeners hear of that too)."""
+    @functools.wraps(method)
+    def edit(self, *args, **kwargs):
+        with self._held():
+            merged = self._sync()
+            try:
+                return method(self, *args, **kwargs)
+            finally:
+                if merged:
+                    self._notify(None)
+    return edit
+
+
 class JobQueue:
     """Ordered jobs with a concurrency limit; saved to ``path`` after every change (if a path is given)."""
 
@@ -214,6 +244,10 @@ class JobQueue:
         self.max_concurrent = max(1, int(max_concurrent))
         self.running_allowed = True  # the queue's global start/stop switch
         self._listeners: list[Listener] = []
+        self._seen = None  # the file's (inode, mtime, size) when this process last read or wrote it
+        self._depth = 0  # nesting of _held
+        self._lock = None  # the open lock file during an edit
+        self._claim = None  # the open runner file while this process runs the queue's jobs
         if self.path is not None:
             sweep_stale_temps(self.path.parent)  # a save killed mid-write (kill -9) left its temp here
             if self.path.exists():
@@ -226,6 +260,134 @@ class JobQueue:
     def unsubscribe(self, fn: Listener) -> None:
         if fn in self._listeners:
             self._listeners.remove(fn)
+
+    def _notify(self, job_id: str | None) -> None:
+        for fn in list(self._listeners):
+            fn(job_id)
+
+    # --- sharing the file with other processes ---------------------------------------------
+    @property
+    def lock_path(self) -> Path:
+        return self.path.with_name(self.path.name + ".lock")
+
+    @property
+    def claim_path(self) -> Path:
+        return self.path.with_name(self.path.name + ".runner")
+
+    @contextmanager
+    def _held(self):
+        """This process's turn at the queue file (reentrant). Waits at most LOCK_WAIT_S for another
+        process's edit (they take milliseconds): a process stopped mid-edit is a ``SaveError``, not a hang."""
+        if self.path is None or self._depth:
+            self._depth += 1
+            try:
+                yield
+            finally:
+                self._depth -= 1
+            return
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            f = open(self.lock_path, "a+b")
+        except OSError as exc:
+            raise SaveError(f"{self.lock_path}: cannot open the queue's lock file ({exc})") from None
+        try:
+            end = time.monotonic() + LOCK_WAIT_S
+            while True:
+                try:
+                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() > end:
+                        raise SaveError(f"{self.path}: another process has held the queue's lock for "
+                                        f"{LOCK_WAIT_S:.0f} s ({self.lock_path}); is one stopped (Ctrl+Z)? "
+                                        f"Nothing was changed") from None
+                    time.sleep(0.01)
+            self._lock, self._depth = f, 1
+            try:
+                yield
+            finally:
+                self._depth, self._lock = 0, None
+                fcntl.flock(f, fcntl.LOCK_UN)
+        finally:
+            f.close()
+
+    def _signature(self):
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            return None
+        return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+    def _sync(self) -> bool:
+        """Read back the file if another process saved it since this one last did; True if it had."""
+        if self.path is None:
+            return False
+        sig = self._signature()
+        if sig is None or sig == self._seen:
+            return False
+        jobs, self.max_concurrent, self.running_allowed = self._read()
+        mine = {j.id: j for j in self.jobs}
+        merged = []
+        for j in jobs:  # in place: runners and views hold these objects
+            kept = mine.get(j.id)
+            if kept is not None:
+                kept.__dict__.update(vars(j))
+                j = kept
+            merged.append(j)
+        self.jobs[:] = merged
+        self._seen = sig
+        return True
+
+    def refresh(self) -> bool:
+        """Pick up what another process saved (a job added from a shell, a status the running process
+        set); the listeners hear of it. True if there was anything."""
+        if self.path is None or self._signature() == self._seen:
+            return False
+        with self._held():
+            merged = self._sync()
+        if merged:
+            self._notify(None)
+        return merged
+
+    def runs_here(self) -> bool:
+        """Whether this process starts and finishes the queue's jobs. One process per queue file does:
+        the first runner to ask holds the claim until it shuts down (``release_runs``) or exits, and
+        the next to ask then takes over (adopting the running workers by their process ids)."""
+        if self.path is None or self._claim is not None:
+            return True
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            f = open(self.claim_path, "a+")
+        except OSError:
+            return False
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            return False
+        f.seek(0)
+        f.truncate()
+        f.write(json.dumps({"pid": os.getpid(), "command": " ".join(sys.argv)[:300]}) + "\n")
+        f.flush()
+        self._claim = f
+        return True
+
+    def runs_elsewhere(self) -> str:
+        """Which process runs the queue's jobs when this one does not (for a message), else ""."""
+        if self.path is None or self._claim is not None or self.runs_here():
+            return ""
+        try:
+            who = json.loads(self.claim_path.read_text(encoding="utf-8"))
+            return f"process {int(who['pid'])} ({who.get('command') or 'unknown command'})"
+        except (OSError, ValueError, KeyError, TypeError):
+            return "another process"
+
+    def release_runs(self) -> None:
+        """Stop running the queue's jobs here (a runner shutting down): another process may take over."""
+        if self._claim is not None:
+            fcntl.flock(self._claim, fcntl.LOCK_UN)
+            self._claim.close()
+            self._claim = None
 
     @contextmanager
     def _change(self, job_id: str | None, what: str):
@@ -245,8 +407,7 @@ class JobQueue:
                 raise SaveError(f"the queue could not {what}: {exc}. The change was undone, so the queue "
                                 f"is as its file says; free some space and do it again") from exc
             raise
-        for fn in list(self._listeners):
-            fn(job_id)
+        self._notify(job_id)
 
     # --- queries ------------------------------------------------------------------------
     def get(self, job_id: str) -> Job:
@@ -264,7 +425,7 @@ class JobQueue:
         With ``runner``, only that runner's jobs, counted against ``limit`` (default: the
         queue's ``max_concurrent``) running jobs of that runner; ``limit`` 0 means no limit.
         """
-        if not self.running_allowed:
+        if not self.running_allowed or not self.runs_here():
             return []
         running = self.with_status("running")
         queued = self.with_status("queued")
@@ -277,6 +438,7 @@ class JobQueue:
         return queued[:max(0, cap - len(running))]
 
     # --- edits --------------------------------------------------------------------------
+    @_synced
     def add(self, spec: JobSpec, sweep: str = "") -> Job:
         spec.check_submittable()
         job = Job(id=uuid.uuid4().hex[:10], spec=spec, sweep=sweep)
@@ -284,6 +446,7 @@ class JobQueue:
             self.jobs.append(job)
         return job
 
+    @_synced
     def add_sweep(self, base: JobSpec, styles: Iterable[str], seeds: Iterable[int]) -> list[Job]:
         """One job per (style, seed), repeats dropped, in the order given; an empty style list sweeps seeds only."""
         styles = list(dict.fromkeys(s for s in styles if s)) or [base.style]  # a repeat would queue a job twice
@@ -297,6 +460,7 @@ class JobQueue:
             self.jobs.extend(jobs)
         return jobs
 
+    @_synced
     def remove(self, job_id: str) -> None:
         job = self.get(job_id)
         if job.status in ACTIVE:
@@ -304,6 +468,7 @@ class JobQueue:
         with self._change(None, f"remove job {job.name}"):
             self.jobs.remove(job)
 
+    @_synced
     def move(self, job_id: str, delta: int) -> None:
         job = self.get(job_id)
         with self._change(None, f"move job {job.name}"):
@@ -311,22 +476,33 @@ class JobQueue:
             k = min(max(0, i + delta), len(self.jobs) - 1)
             self.jobs.insert(k, self.jobs.pop(i))
 
+    @_synced
     def set_max_concurrent(self, n: int) -> None:
         with self._change(None, "change how many jobs run at once"):
             self.max_concurrent = max(1, int(n))
 
+    @_synced
     def set_running_allowed(self, on: bool) -> None:
         with self._change(None, "start" if on else "stop"):
             self.running_allowed = bool(on)
 
+    @_synced
     def retry(self, job_id: str) -> None:
         job = self.get(job_id)
         if job.status not in DONE:
             raise ConfigError(f"job {job.name} is {job.status}; only finished, failed or cancelled jobs are retried")
         self._update(job, "queue it again", status="queued", pid=None, message="", started=None, ended=None,
-                     run_dir="", runner_id="")
+                     run_dir="", runner_id="", cancel_requested=False)
+
+    @_synced
+    def request_cancel(self, job_id: str) -> None:
+        """Ask the process that runs the queue to cancel an active job (from one that does not)."""
+        job = self.get(job_id)
+        if job.status in ACTIVE and not job.cancel_requested:
+            self._update(job, "ask for it to be cancelled", cancel_requested=True, message="cancelling…")
 
     # --- runner reports -----------------------------------------------------------------
+    @_synced
     def mark_running(self, job_id: str, run_dir: str, pid: int | None, runner_id: str = "",
                      message: str = "") -> None:
         """``pid``: the local worker's process id (None for a job on another machine)."""
@@ -335,16 +511,19 @@ class JobQueue:
                      pid=None if pid is None else int(pid), attempts=job.attempts + 1, started=time.time(),
                      ended=None, message=message, runner_id=str(runner_id))
 
+    @_synced
     def set_message(self, job_id: str, message: str) -> None:
         """A runner's note on an active job (e.g. "waiting for cluster resources"); saved only when it changes."""
         job = self.get(job_id)
         if job.message != message:
             self._update(job, "note its message", message=message)
 
+    @_synced
     def mark_paused(self, job_id: str, paused: bool) -> None:
         self._update(self.get(job_id), "mark it paused" if paused else "mark it resumed",
                      status="paused" if paused else "running")
 
+    @_synced
     def mark_done(self, job_id: str, status: str, message: str = "") -> None:
         if status not in DONE:
             raise ValueError(f"done status must be one of {DONE}, got {status!r}")
@@ -352,6 +531,8 @@ class JobQueue:
                      ended=time.time())
 
     def _update(self, job: Job, what: str, **fields) -> None:
+        if job not in self.jobs:  # removed by another process since the caller looked it up
+            raise KeyError(f"no job {job.id!r} in the queue (another process removed it)")
         with self._change(job.id, f"{what} (job {job.name})"):
             for k, v in fields.items():
                 setattr(job, k, v)
@@ -362,12 +543,20 @@ class JobQueue:
             return
         doc = {"format": FORMAT, "version": VERSION, "max_concurrent": self.max_concurrent,
                "running_allowed": self.running_allowed, "jobs": [j.to_dict() for j in self.jobs]}
-        atomic_write_text(self.path, json.dumps(doc, indent=1))
+        with self._held():
+            atomic_write_text(self.path, json.dumps(doc, indent=1))
+            self._seen = self._signature()
 
     def _load(self) -> None:
         """Read the queue file, every field checked. A damaged file is refused with a ``DataError`` naming
         the field (``jobs[2].pid``) and what it must be, and is never saved over: its jobs stay for the
         user to fix, where quietly dropping or "repairing" one would lose them at the next save."""
+        sig = self._signature()  # before the read: a save after it shows as a change at the next sync
+        self.jobs, self.max_concurrent, self.running_allowed = self._read()
+        self._seen = sig
+
+    def _read(self) -> tuple[list[Job], int, bool]:
+        """The file's (jobs, max_concurrent, running_allowed), every field checked (``_load``)."""
         try:
             doc = json.loads(self.path.read_text(encoding="utf-8"))
         except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad JSON or bad UTF-8
@@ -402,7 +591,7 @@ class JobQueue:
                                     f"every job needs its own id")
             first_of[job.id] = i
             jobs.append(job)
-        self.jobs, self.max_concurrent, self.running_allowed = jobs, max_concurrent, running_allowed
+        return jobs, max_concurrent, running_allowed
 
     def _job_from(self, i: int, d) -> Job:
         """Entry ``i`` of the file's jobs, checked field by field."""

@@ -204,10 +204,16 @@ class RayRunner:
     def poll(self) -> None:
         """Watch running Ray jobs and start queued ones; never waits for the cluster. Raises
         ``RayUnavailableError`` when the cluster cannot be reached (said once, retried every
-        ``retry_connect`` s)."""
+        ``retry_connect`` s). Only in the process that runs the queue (``JobQueue.runs_here``)."""
+        self.queue.refresh()
+        if not self.queue.runs_here():
+            return
         work = bool(self._mine() or self.queue.next_to_start(self.RUNNER, self.max_concurrent))
         if not self._ready(work):
             return
+        for job in self._mine():  # cancels asked for by a process that does not run the queue
+            if job.cancel_requested and job.id not in self._cancelling:
+                self.cancel(job.id)
         try:
             self._driver.pump()
         except RayUnavailableError as exc:
@@ -310,7 +316,7 @@ class RayRunner:
         remove its actor and sweep the temp files a killed copy-back may have left."""
         rd = RunDir(job.run_dir)
         status = rd.status()
-        cancelled = cancelled or job.id in self._cancelling
+        cancelled = cancelled or job.id in self._cancelling or job.cancel_requested
         last = (rd.events() or [{}])[-1]
         if cancelled:
             self.queue.mark_done(job.id, "cancelled", "cancelled by the user")
@@ -389,6 +395,9 @@ class RayRunner:
             self.queue.mark_done(job_id, "cancelled", "cancelled before it started")
             return
         if job.status not in ACTIVE:
+            return
+        if not self.queue.runs_here():  # the process that runs the queue stops it
+            self.queue.request_cancel(job_id)
             return
         self._require("cancel a job")
         self._cancelling.add(job.id)
