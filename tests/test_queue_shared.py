@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from core.jobs.local_runner import LocalRunner
-from core.jobs.queue import JobQueue, JobSpec
+from core.errors import SMPError
+from core.jobs.queue import JobGone, JobQueue, JobSpec, JobStateError
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = "core.jobs.smoke:train"
@@ -46,7 +47,7 @@ def test_two_processes_edit_one_queue_without_losing_a_change(tmp_path):
     # A job removed by one process cannot be changed by the other: it says so, nothing is saved.
     b.refresh()
     b.remove(ja.id)
-    with pytest.raises(KeyError, match="no job"):
+    with pytest.raises(JobGone, match="no job .*removed"):  # an SMPError: the panel says it in one line
         a.set_message(ja.id, "still there?")
     assert [j.id for j in JobQueue(path).jobs] == [jb.id]
 
@@ -90,6 +91,48 @@ def test_a_cancel_from_the_process_that_does_not_run_the_jobs_is_carried_out_by_
         other.shutdown(stop_workers=True)
 
 
+def test_a_cancel_from_a_view_a_poll_behind_still_reaches_the_started_job(tmp_path):
+    """The other process still shows the job queued when the owner has started it: its cancel asks the
+    owner (no "cancelled before it started" over a running worker, which nothing would then stop)."""
+    path, runs = tmp_path / "queue.json", tmp_path / "runs"
+    owner_q, other_q = JobQueue(path), JobQueue(path)
+    owner, other = LocalRunner(owner_q, runs), LocalRunner(other_q, runs)
+    try:
+        job = owner_q.add(smoke(iterations=400, dt=0.05))
+        other_q.refresh()
+        owner.poll()  # started
+        assert owner_q.get(job.id).status == "running" and other_q.get(job.id).status == "queued"  # a poll behind
+        other.cancel(job.id)
+        assert JobQueue(path).get(job.id).status == "running" and JobQueue(path).get(job.id).cancel_requested
+        end = time.time() + 30
+        while owner_q.get(job.id).status == "running" and time.time() < end:
+            owner.poll()
+            time.sleep(0.05)
+        assert owner_q.get(job.id).status == "cancelled" and owner._procs == {}  # its worker stopped and reaped
+    finally:
+        owner.shutdown(stop_workers=True)
+        other.shutdown(stop_workers=True)
+
+
+def test_a_job_cancelled_elsewhere_after_the_owner_looked_is_not_started(tmp_path):
+    path, runs = tmp_path / "queue.json", tmp_path / "runs"
+    owner_q, other_q = JobQueue(path), JobQueue(path)
+    owner = LocalRunner(owner_q, runs)
+    try:
+        job = owner_q.add(smoke(iterations=400, dt=0.05))
+        assert owner_q.runs_here() and owner_q.next_to_start() == [job]  # the owner is about to start it
+        other_q.refresh()
+        assert other_q.cancel_if_queued(job.id)  # ... when the other process cancels it
+        with pytest.raises(JobStateError, match="not started"):
+            owner.start(job)
+        assert owner._procs == {} and owner_q.get(job.id).status == "cancelled"
+        assert not list(runs.iterdir())  # the attempt's run folder went with it
+        owner.poll()  # and a poll starts nothing
+        assert owner_q.get(job.id).status == "cancelled" and owner._procs == {}
+    finally:
+        owner.shutdown(stop_workers=True)
+
+
 def _holder(path: Path) -> subprocess.Popen:
     """Another process that runs the queue (it claims it and waits), as `queue run` or the studio would."""
     code = ("import sys, time; from core.jobs.queue import JobQueue; q = JobQueue(sys.argv[1]); "
@@ -113,9 +156,11 @@ def test_queue_run_refuses_a_queue_another_process_runs_and_queue_add_still_adds
     try:
         mine = JobQueue(path)
         assert not mine.runs_here() and f"process {holder.pid}" in mine.runs_elsewhere()
-        r = _main("queue", "--runs", str(runs), "run", "--poll-seconds", "0.05")
+        before = path.read_bytes()
+        r = _main("queue", "--runs", str(runs), "run", "--poll-seconds", "0.05", "--max-concurrent", "7")
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         assert f"process {holder.pid}" in r.stderr and str(path) in r.stderr and "queue add" in r.stderr
+        assert path.read_bytes() == before  # refused: nothing changed, not even the limit
         # a shell's `queue add` beside it, and one from here: both saved
         add = _main("queue", "--runs", str(runs), "add", "--task", "target_speed", "--w-prior", "0", "--seed", "7")
         assert add.returncode == 0, add.stderr
@@ -161,7 +206,7 @@ def test_a_queue_file_of_the_first_format_still_loads(tmp_path):
         del j["cancel_requested"]
     path.write_text(json.dumps(doc))
     assert not JobQueue(path).jobs[0].cancel_requested
-    with pytest.raises(Exception, match="cancel_requested"):
+    with pytest.raises(SMPError, match=r"jobs\[0\]\.cancel_requested.*true or false"):
         doc["jobs"][0]["cancel_requested"] = "yes"
         path.write_text(json.dumps(doc))
         JobQueue(path)

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from core.errors import DataError, MismatchError
+from core.errors import ConfigError, DataError, MismatchError
 from core.jobs.run_dir import RunDir
 from core.jobs.run_record import record_from_run
 from core.rl.checkpoint import load_checkpoint
@@ -48,7 +48,7 @@ def test_a_branch_starts_from_its_parent_and_goes_on_at_its_own_settings(tmp_pat
     try:
         tr.run.create()
         tr.warm_start(start)
-        header, st, _, _ = load_checkpoint(start)
+        header, st, _, parent_tensors = load_checkpoint(start)
         got = tr.ppo.net.state_dict()
         for k, v in st["net"].items():
             if k != "log_std":
@@ -59,6 +59,15 @@ def test_a_branch_starts_from_its_parent_and_goes_on_at_its_own_settings(tmp_pat
         assert len(tr.ppo.actor_opt.state) > 0  # Adam's moments came over too
         assert tr.reward_model.state()[0]["inner"]["count"] == header["reward_state"]["inner"]["count"] == 2 * 128
         assert (tr.iteration, tr.samples) == (2, 2 * 128)
+        # its random streams are its own (its seed's), not the parent's at the branch point
+        fresh = Trainer(dataclasses.replace(branch, out=str(tmp_path / "fresh")))
+        try:
+            mine, new = tr.reward_model.state(), fresh.reward_model.state()
+            assert mine[0]["rng"] == new[0]["rng"]
+            assert torch.equal(mine[1]["smp.noise_rng"], new[1]["smp.noise_rng"])  # the SDS noise: as a fresh run's,
+            assert not torch.equal(mine[1]["smp.noise_rng"], parent_tensors["smp.noise_rng"])  # not the parent's
+        finally:
+            fresh._close()
     finally:
         tr._close()
 
@@ -108,9 +117,13 @@ def test_init_from_refusals_name_the_file_and_what_differs(tmp_path, parent):
     cases = [
         (_cfg(tmp_path / "b1", prior, init_from=str(tmp_path / "nope.safetensors")), DataError, "nope.safetensors"),
         (_cfg(tmp_path / "b2", prior, init_from=str(prior)), DataError, "prior"),  # a prior, not a policy
-        (_cfg(tmp_path / "b3", prior, init_from=str(start), ppo=dict(PPO, actor_hidden=[64])), MismatchError,
+        (_cfg(tmp_path / "b3", prior, init_from=str(start), iterations=3, ppo=dict(PPO, actor_hidden=[64])),
+         MismatchError,
          "actor_hidden"),
-        (_cfg(tmp_path / "b4", prior, task="dodgeball", init_from=str(start)), MismatchError, "observations"),
+        (_cfg(tmp_path / "b4", prior, task="dodgeball", init_from=str(start), iterations=3), MismatchError,
+         "observations"),
+        # iterations count the parent's: a branch ending where its parent stopped would train nothing
+        (_cfg(tmp_path / "b5", prior, init_from=str(start), iterations=2), ConfigError, "iteration 2.*past 2"),
     ]
     for cfg, error, words in cases:
         with pytest.raises(error, match=words) as info:
@@ -135,6 +148,9 @@ def test_a_queued_branch_is_checked_when_queued(tmp_path, parent):
     check_job(JobSpec(task="target_speed", prior=str(prior), extra={"init_from": str(run_a.best_path)}))
     with pytest.raises(DataError, match="gone.safetensors"):
         check_job(JobSpec(task="target_speed", prior=str(prior), extra={"init_from": str(tmp_path / "gone.safetensors")}))
+    with pytest.raises(ConfigError, match="past 2"):  # it would end where the parent stopped
+        check_job(JobSpec(task="target_speed", prior=str(prior), iterations=2,
+                          extra={"init_from": str(run_a.checkpoint_path(2))}))
 
 
 def test_a_job_branches_from_a_checkpoint_with_its_runs_settings(tmp_path, parent):

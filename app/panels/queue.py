@@ -210,6 +210,12 @@ class QueuePanel(QWidget):
         sel = self.selected_job()
         keep = sel.id if sel is not None else self._selected_id
         self.model.refresh()
+        # the queue-wide settings as the file has them (another process may have changed them)
+        for box, value, setter in ((self.run_box, self.queue.running_allowed, self.run_box.setChecked),
+                                   (self.concurrency, self.queue.max_concurrent, self.concurrency.setValue)):
+            box.blockSignals(True)
+            setter(value)
+            box.blockSignals(False)
         if keep is not None:
             for row, j in enumerate(self.queue.jobs):
                 if j.id == keep:

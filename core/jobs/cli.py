@@ -159,10 +159,12 @@ def run_cmd(a) -> int:
     from core.jobs.runners import make_runner
 
     check_run_options(a)
-    q = open_queue(a.runs, a.max_concurrent)
-    if not q.runs_here():  # the studio (or another `queue run`) starts and watches these jobs
+    q = open_queue(a.runs)
+    if not q.runs_here():  # the studio (or another `queue run`) starts and watches these jobs; nothing is changed
         raise ConfigError(f"queue run: {q.runs_elsewhere()} runs the jobs of {q.path}; jobs added with `queue add` "
                           f"start there. Quit it to run them here")
+    if a.max_concurrent is not None:
+        q.set_max_concurrent(a.max_concurrent)
     # absolute: the workers run in the project folder, and a run folder given relative to this one would
     # be another folder there
     runner = make_runner(q, q.path.parent.absolute(), ray_address=a.ray)

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from core.files import SaveError, atomic_write_text
-from core.jobs.queue import ACTIVE, Job, JobQueue
+from core.jobs.queue import ACTIVE, Job, JobQueue, JobStateError
 from core.jobs.run_dir import RunDir
 from core.jobs.worker import JOB_FILE
 from core.paths import PROJECT_ROOT
@@ -137,6 +137,11 @@ def prepare_run_dir(runs_root: Path, job: Job) -> RunDir:
     return rd
 
 
+# (job id, attempt start) -> (time, iteration) when a job's progress was first read: a resumed or branched run
+# starts part way, and its rate is that of the iterations it trains, not of the ones it inherited.
+_FIRST_SEEN: dict[tuple[str, float], tuple[float, int]] = {}
+
+
 def job_progress(job: Job) -> Progress:
     """Progress of a job from the last metrics row of its run folder (any runner)."""
     total = job.spec.iterations
@@ -145,7 +150,9 @@ def job_progress(job: Job) -> Progress:
     frac = min(1.0, it / total) if total else 0.0
     eta = None
     if job.status == "running" and job.started and it > 0:
-        eta = (time.time() - job.started) / it * max(0, total - it)
+        t0, it0 = _FIRST_SEEN.setdefault((job.id, job.started), (time.time(), it))
+        if it > it0:
+            eta = (time.time() - t0) / (it - it0) * max(0, total - it)
     if job.status == "finished":
         frac = 1.0
     return Progress(it, total, frac, eta, last or {})
@@ -192,7 +199,10 @@ class LocalRunner:
                     self.cancel(job.id)
                 self._check(job)
         for job in self.queue.next_to_start(self.RUNNER):
-            self.start(job)
+            try:
+                self.start(job)
+            except JobStateError:  # cancelled in another process since the refresh: nothing to start
+                continue
 
     def _check(self, job: Job) -> None:
         proc = self._procs.get(job.id)
@@ -289,10 +299,10 @@ class LocalRunner:
     def cancel(self, job_id: str) -> None:
         """Queued: cancelled at once. Running or paused: asked to stop (SIGTERM), killed after a grace period;
         from a process that does not run the queue, the one that does is asked to (``request_cancel``)."""
+        if self.queue.cancel_if_queued(job_id):  # queued as the file has it now, not as this view last saw it
+            return
         job = self.queue.get(job_id)
-        if job.status == "queued":
-            self.queue.mark_done(job_id, "cancelled", "cancelled before it started")
-        elif job.status in ACTIVE and not self.queue.runs_here():
+        if job.status in ACTIVE and not self.queue.runs_here():
             self.queue.request_cancel(job_id)
         elif job.status in ACTIVE:
             self._signal(job, signal.SIGCONT)

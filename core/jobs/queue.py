@@ -41,7 +41,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterable
 
-from core.errors import ConfigError, DataError
+from core.errors import ConfigError, DataError, SMPError
 from core.files import SaveError, atomic_write_text, sweep_stale_temps
 from core.values import is_int
 
@@ -220,6 +220,17 @@ class Job:
 Listener = Callable[[str | None], None]
 
 
+class JobGone(SMPError, KeyError):
+    """A job that is not (or no longer) in the queue: removed here, or by another process meanwhile."""
+
+    def __str__(self) -> str:  # KeyError's would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class JobStateError(SMPError, RuntimeError):
+    """A job that another process moved on meanwhile (cancelled, started) when this one acted on it."""
+
+
 def _synced(method):
     """An edit made against the queue file as it is now: under its lock, after reading back what another
     process saved meanwhile (the listeners hear of that too)."""
@@ -248,6 +259,7 @@ class JobQueue:
         self._depth = 0  # nesting of _held
         self._lock = None  # the open lock file during an edit
         self._claim = None  # the open runner file while this process runs the queue's jobs
+        self._pending: list[str | None] = []  # listener calls waiting for the lock to be released
         if self.path is not None:
             sweep_stale_temps(self.path.parent)  # a save killed mid-write (kill -9) left its temp here
             if self.path.exists():
@@ -262,8 +274,19 @@ class JobQueue:
             self._listeners.remove(fn)
 
     def _notify(self, job_id: str | None) -> None:
+        """Tell the listeners, once this process's turn at the file is over (a slow view never holds
+        the lock other processes wait on)."""
+        if self._depth:
+            if job_id not in self._pending:
+                self._pending.append(job_id)
+            return
         for fn in list(self._listeners):
             fn(job_id)
+
+    def _flush_notes(self) -> None:
+        pending, self._pending = self._pending, []
+        for job_id in ([None] if None in pending else pending):
+            self._notify(job_id)
 
     # --- sharing the file with other processes ---------------------------------------------
     @property
@@ -284,6 +307,8 @@ class JobQueue:
                 yield
             finally:
                 self._depth -= 1
+            if not self._depth:
+                self._flush_notes()
             return
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -310,6 +335,7 @@ class JobQueue:
                 fcntl.flock(f, fcntl.LOCK_UN)
         finally:
             f.close()
+        self._flush_notes()
 
     def _signature(self):
         try:
@@ -366,8 +392,8 @@ class JobQueue:
             f.close()
             return False
         f.seek(0)
-        f.truncate()
         f.write(json.dumps({"pid": os.getpid(), "command": " ".join(sys.argv)[:300]}) + "\n")
+        f.truncate()  # after the write: a reader never finds it empty
         f.flush()
         self._claim = f
         return True
@@ -414,7 +440,7 @@ class JobQueue:
         for j in self.jobs:
             if j.id == job_id:
                 return j
-        raise KeyError(f"no job {job_id!r} in the queue")
+        raise JobGone(f"no job {job_id!r} in the queue (removed, here or in another process)")
 
     def with_status(self, *statuses: str) -> list[Job]:
         return [j for j in self.jobs if j.status in statuses]
@@ -495,6 +521,16 @@ class JobQueue:
                      run_dir="", runner_id="", cancel_requested=False)
 
     @_synced
+    def cancel_if_queued(self, job_id: str) -> bool:
+        """Cancel the job if it is (still) queued, as the file has it now; False if it has started (or
+        ended) meanwhile, for the caller to stop it as a running job."""
+        job = self.get(job_id)
+        if job.status != "queued":
+            return False
+        self.mark_done(job_id, "cancelled", "cancelled before it started")
+        return True
+
+    @_synced
     def request_cancel(self, job_id: str) -> None:
         """Ask the process that runs the queue to cancel an active job (from one that does not)."""
         job = self.get(job_id)
@@ -505,8 +541,12 @@ class JobQueue:
     @_synced
     def mark_running(self, job_id: str, run_dir: str, pid: int | None, runner_id: str = "",
                      message: str = "") -> None:
-        """``pid``: the local worker's process id (None for a job on another machine)."""
+        """``pid``: the local worker's process id (None for a job on another machine). ``JobStateError`` when
+        the job is no longer queued (another process cancelled it meanwhile): the caller stops its worker."""
         job = self.get(job_id)
+        if job.status != "queued" or job.cancel_requested:
+            raise JobStateError(f"job {job.name} is {job.status} now (changed in another process meanwhile); "
+                                f"not started")
         self._update(job, "mark it running", status="running", run_dir=str(run_dir),
                      pid=None if pid is None else int(pid), attempts=job.attempts + 1, started=time.time(),
                      ended=None, message=message, runner_id=str(runner_id))
@@ -532,7 +572,7 @@ class JobQueue:
 
     def _update(self, job: Job, what: str, **fields) -> None:
         if job not in self.jobs:  # removed by another process since the caller looked it up
-            raise KeyError(f"no job {job.id!r} in the queue (another process removed it)")
+            raise JobGone(f"job {job.name} is no longer in the queue (removed in another process meanwhile)")
         with self._change(job.id, f"{what} (job {job.name})"):
             for k, v in fields.items():
                 setattr(job, k, v)

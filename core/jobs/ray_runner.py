@@ -28,6 +28,7 @@ job that ends while no studio is connected waits, with its exit code, for the ne
 from __future__ import annotations
 
 import contextlib
+import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -36,7 +37,7 @@ from core.errors import SMPError
 from core.files import atomic_write_bytes, sweep_stale_temps
 from core.jobs.local_runner import (CANCEL_GRACE_SECONDS, Progress, failure_message, job_log_text, job_progress,
                                     prepare_run_dir)
-from core.jobs.queue import ACTIVE, Job, JobQueue
+from core.jobs.queue import ACTIVE, Job, JobQueue, JobStateError
 from core.jobs.ray_connect import RayUnavailableError, split_address
 from core.jobs.ray_driver import RayDriver
 from core.jobs.run_dir import RunDir
@@ -225,7 +226,10 @@ class RayRunner:
             if self._driver is None:
                 return
         for job in self.queue.next_to_start(self.RUNNER, self.max_concurrent):
-            self.start(job)
+            try:
+                self.start(job)
+            except JobStateError:  # cancelled in another process since the refresh: nothing to start
+                continue
 
     def _check(self, job: Job) -> None:
         sent = self._asking.get(job.id)
@@ -350,7 +354,11 @@ class RayRunner:
         remote = rd.path if self.remote_runs_root is None else self.remote_runs_root / rd.path.name
         name = f"{ACTOR_PREFIX}{job.id}-{job.attempts + 1}"
         # Saved before the actor exists: a crash in between leaves a job whose actor is "gone", never a lost actor.
-        self.queue.mark_running(job.id, str(rd.path), None, runner_id=name, message=f"submitted to {self.address}")
+        try:
+            self.queue.mark_running(job.id, str(rd.path), None, runner_id=name, message=f"submitted to {self.address}")
+        except JobStateError:  # cancelled elsewhere meanwhile: nothing was submitted
+            shutil.rmtree(rd.path, ignore_errors=True)
+            raise
         opts = {"name": name, "namespace": self.namespace, "lifetime": "detached", "max_restarts": 0,
                 "num_cpus": job.spec.cpus_needed, "num_gpus": float(job.spec.gpus)}
         if self.runtime_env:
@@ -390,10 +398,9 @@ class RayRunner:
         """Queued: cancelled at once. Not yet placed on a node: its actor is removed. Running or
         paused: the worker is asked to stop (SIGTERM), killed after the grace period. Either way
         the job shows "cancelled" once the cluster has answered (a later ``poll``)."""
-        job = self.queue.get(job_id)
-        if job.status == "queued":
-            self.queue.mark_done(job_id, "cancelled", "cancelled before it started")
+        if self.queue.cancel_if_queued(job_id):  # queued as the file has it now
             return
+        job = self.queue.get(job_id)
         if job.status not in ACTIVE:
             return
         if not self.queue.runs_here():  # the process that runs the queue stops it

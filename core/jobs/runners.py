@@ -92,14 +92,13 @@ class Runners:
         self._of(job_id).resume(job_id)
 
     def cancel(self, job_id: str) -> None:
-        job = self.queue.get(job_id)
-        if job.status == "queued":
-            self.queue.mark_done(job_id, "cancelled", "cancelled before it started")
-        else:
+        if not self.queue.cancel_if_queued(job_id):  # queued as the file has it now, or the runner stops it
             self._of(job_id).cancel(job_id)
 
     def shutdown(self, stop_workers: bool = False, timeout: float = 15.0) -> None:
-        for r in self.by_kind.values():
+        # the local runner last: its shutdown gives up this process's claim on the queue, which a Ray
+        # runner still polling to stop its jobs would otherwise take again
+        for r in sorted(self.by_kind.values(), key=lambda r: isinstance(r, LocalRunner)):
             if isinstance(r, RayRunner):
                 r.shutdown(stop_workers=stop_workers, timeout=timeout)
             else:

@@ -83,9 +83,14 @@ def check_job(spec: JobSpec, styles: list[str] | None = None) -> None:
             raise ConfigError(f"job {one.label()}: {exc}") from None
     check_prior_inputs(cfg, styles or None)
     if cfg.init_from:  # a branch: the checkpoint it starts from must be a policy checkpoint (DataError names it)
+        from core.paths import resolve_project_path
         from core.rl.checkpoint import load_checkpoint
 
-        load_checkpoint(cfg.init_from)
+        path = resolve_project_path(cfg.init_from)
+        start = load_checkpoint(path)[0].get("iteration")
+        if isinstance(start, int) and cfg.iterations <= start:
+            raise ConfigError(f"job {spec.label()}: {path} is at iteration {start}, and the job's iterations "
+                              f"({cfg.iterations}) end there: they count the parent's too, so set them past {start}")
 
 
 def resolve_entry(entry: str):

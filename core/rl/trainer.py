@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from core.code_version import code_version
-from core.errors import DataError, MismatchError, SMPError
+from core.errors import ConfigError, DataError, MismatchError, SMPError
 from core.files import atomic_write_text
 from core.jobs.run_dir import RunDir, dumps
 from core.rl import checkpoint as ckpt
@@ -256,17 +256,22 @@ class Trainer:
     def warm_start(self, path: Path) -> None:
         """Start this fresh run from another run's checkpoint (``cfg.init_from``): its networks,
         optimizer states (at this config's rates), observation normalizer and counts, and the reward's
-        running normalizer when the reward and its prior are the same. The envs start fresh episodes
-        and the GSI buffer is this run's own, from its seed."""
+        running normalizer when the reward and its prior (and an AMP discriminator's settings) are the
+        same. The envs start fresh episodes; the GSI buffer and the random streams (action noise, the
+        reward's noise) are this run's own, from its seed."""
         cfg = self.cfg
         if not path.is_file():
             raise DataError(path, "init_from names no file: give a policy checkpoint of another run (its "
                             "checkpoints/iter_*.safetensors or best.safetensors)")
         header, st, _, tensors = ckpt.load_checkpoint(path)
         missing = [k for k in ("config", "iteration", "samples", "obs_size", "act_size") if k not in header]
-        if missing:
-            raise DataError(path, f"init_from: the checkpoint's header lacks {missing}; give a policy training "
-                            "checkpoint (a run's checkpoints/iter_*.safetensors or best.safetensors)")
+        if missing or not isinstance(header["config"], dict) or not isinstance(header["iteration"], int):
+            raise DataError(path, f"init_from: the checkpoint's header lacks {missing or 'a readable config'}; give "
+                            "a policy training checkpoint (a run's checkpoints/iter_*.safetensors or best.safetensors)")
+        if cfg.iterations <= header["iteration"]:
+            raise ConfigError(f"{path}: init_from: the checkpoint is at iteration {header['iteration']}, and this run's "
+                              f"iterations ({cfg.iterations}) end there: iterations counts the parent's too, so set "
+                              f"it past {header['iteration']} (e.g. {header['iteration'] + 1000})")
         if (header["obs_size"], header["act_size"]) != (self.env.obs_size, self.env.num_actions):
             raise MismatchError(f"{path}: init_from: its policy takes {header['obs_size']} observations and gives "
                                 f"{header['act_size']} actions, but this run's env ({cfg.task}) has "
@@ -290,17 +295,26 @@ class Trainer:
         for opt, lr in ((self.ppo.actor_opt, cfg.ppo.actor_lr), (self.ppo.critic_opt, cfg.ppo.critic_lr)):
             for g in opt.param_groups:
                 g["lr"] = lr
-        same_reward = parent.get("reward") == cfg.reward and header.get("prior_fingerprint") == self.prior_fingerprint
+                if "momentum" in g:  # SGD's, as this config sets it
+                    g["momentum"] = cfg.ppo.momentum
+        ours = self.cfg.to_dict()
+        same_reward = (header.get("prior_fingerprint") == self.prior_fingerprint
+                       and all(parent.get(k) == ours.get(k) for k in ("reward", "discriminator", "motion_dataset", "amp")))
         if same_reward:
+            # The parent's normalizer (and an AMP discriminator with its replay), this run's random streams.
+            fresh_meta, fresh_tensors = self.reward_model.state()
+            meta = dict(header["reward_state"]) if isinstance(header.get("reward_state"), dict) else {}
+            if "rng" in fresh_meta:
+                meta["rng"] = fresh_meta["rng"]
+            tensors = {**tensors, **{k: v for k, v in fresh_tensors.items() if k == "rng" or k.endswith("noise_rng")}}
             try:
-                self.reward_model.load_state(header["reward_state"], tensors)
+                self.reward_model.load_state(meta, tensors)
                 kept.append("the reward's normalizer")
-            except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            except (KeyError, TypeError, ValueError, RuntimeError, SMPError) as exc:
                 raise DataError(path, f"init_from: the checkpoint's reward state does not load "
                                 f"({type(exc).__name__}: {exc})") from None
         self.iteration, self.samples = int(header["iteration"]), int(header["samples"])
         inherited = self._inherit_metrics(path)
-        ours = self.cfg.to_dict()
         changed = sorted(k for k in set(parent) | set(ours)
                          if k not in RESUME_SAFE and k != "init_from" and parent.get(k) != ours.get(k))
         self.run.log(f"started from {path} at iteration {self.iteration} (networks, observation normalizer"
@@ -480,7 +494,9 @@ class Trainer:
             for f in (self.run.metrics_file,):
                 f.unlink(missing_ok=True)
             if cfg.init_from:
-                self.warm_start(Path(cfg.init_from))
+                from core.paths import resolve_project_path
+
+                self.warm_start(resolve_project_path(cfg.init_from))  # found from any folder, as the prior is
         code = code_version()  # a seed decides a run together with the code: each start records which
         self.run.write_spec({"config": cfg.to_dict(), "obs_size": self.env.obs_size,
                              "act_size": self.env.num_actions, "recipe_hash": self.recipe_hash,
