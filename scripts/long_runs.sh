@@ -17,6 +17,8 @@
 #                                       # iterations from 6000 (where seed 0 at 1e-4 was) to its config's 36000
 #          nohup scripts/long_runs.sh speed_anneal &   # a branch of that run at its 21000 checkpoint on at actor
 #                                       # rate 1e-5 (init_from), evaluated every 1500 iterations to 27000
+#          nohup scripts/long_runs.sh speed_envs256 &   # the same branch point on at 256 envs (4x the samples per
+#                                       # update), evaluated every 375 iterations (the samples of 1500 at 64) to 22500
 #          nohup scripts/long_runs.sh speed_seeds_task08 &   # target speed at task 0.8 / prior 0.2 under seeds
 #          nohup scripts/long_runs.sh speed_seeds_no_prior &  # 1 and 2, and its no-prior control (3660 iterations)
 #          nohup scripts/long_runs.sh speed_baselines &   # (f): target speed without a prior, with AMP, then
@@ -131,6 +133,8 @@ case "${1:-}" in
         policy target_speed_task08_lr3e5_cpu iterations=$it || break; done ;;
     speed_anneal) prior walk_jog_run_cpu && for it in 22500 24000 25500 27000; do   # from the parent's 21000
         policy target_speed_task08_lr3e5_anneal_cpu iterations=$it || break; done ;;
+    speed_envs256) prior walk_jog_run_cpu && for it in 21375 21750 22125 22500; do   # from the parent's 21000
+        policy target_speed_task08_lr3e5_envs256_cpu iterations=$it || break; done ;;
     speed_seeds_task08) prior walk_jog_run_cpu && seeded target_speed_task08_cpu 1 iterations=3660 &&
         seeded target_speed_task08_cpu 2 iterations=3660 ;;   # seeds 1 and 2 beside seed 0's 3660 evaluation
     speed_seeds_no_prior) seeded target_speed_no_prior_cpu 1 iterations=3660 &&

@@ -41,6 +41,8 @@ EXPERIMENTS = [
      "normalized_task_return", 0.918, ""),
     ("target_speed_task08_lr3e5_anneal_cpu", "Target speed, SMP, task 0.8 / prior 0.2: the 3e-5 run branched at 21000 "
      "iterations, on at actor rate 1e-5", "normalized_task_return", 0.918, ""),
+    ("target_speed_task08_lr3e5_envs256_cpu", "Target speed, SMP, task 0.8 / prior 0.2: the 3e-5 run branched at 21000 "
+     "iterations, on at 256 envs (8192 samples per update)", "normalized_task_return", 0.918, ""),
     ("target_speed_task08_lr1e5_cpu", "Target speed, SMP, task 0.8 / prior 0.2, actor rate 1e-5",
      "normalized_task_return", 0.918, ""),
     ("target_speed_task08_std005_cpu", "Target speed, SMP, task 0.8 / prior 0.2, the reference action std 0.05",
