@@ -423,7 +423,8 @@ def eval_history_section(recs: dict) -> str:
              "Each evaluation of an experiment's run (`python main.py eval RUN` appends one line to the run's "
              "`evals.jsonl`; a run evaluated before that file existed shows its one `eval.json`, and a run "
              "whose record was read back from a results page only the evaluation that page showed): the "
-             "experiment's metric at the evaluated iteration, with the fall rate.", "",
+             "experiment's metric at the evaluated iteration, with the fall rate; on 32 episodes unless it says "
+             "more (the standard error of a target-speed return is about 0.055 on 32, 0.029 on 128).", "",
              "| run | metric | evaluations (iteration: value, falls) |", "|---|---|---|"]
     seen = set()
     for name, _, key, _, _ in EXPERIMENTS:
@@ -436,7 +437,9 @@ def eval_history_section(recs: dict) -> str:
         cells, repeats = [], []  # an unchanged checkpoint evaluated again (same numbers) counts once, "(x2)"
         for e in hist:
             falls = e.get("fall_rate")
-            cell = f"{e['iteration']}: {fmt(e.get(key), key)}" + ("" if falls is None else f", {falls:.0%}")
+            n = e.get("episodes")
+            cell = (f"{e['iteration']}: {fmt(e.get(key), key)}" + (f" on {n} episodes" if n and n != 32 else "")
+                    + ("" if falls is None else f", {falls:.0%}"))
             if cells and cells[-1] == cell:
                 repeats[-1] += 1
             else:

@@ -49,7 +49,8 @@ def test_baseline_table_reads_runs_and_never_invents_numbers(tmp_path):
     assert "| 2 | 64 |" in row, row
     hist = mr.eval_history_section(mr.collect_records(runs, recs)[0])
     row = next(line for line in hist.splitlines() if "`target_speed_no_prior_cpu`" in line)
-    assert f"1: {ev['normalized_task_return']:.3f}, {ev['fall_rate']:.0%}; 2: {ev2['normalized_task_return']:.3f}" in row
+    assert (f"1: {ev['normalized_task_return']:.3f} on 4 episodes, {ev['fall_rate']:.0%}; "
+            f"2: {ev2['normalized_task_return']:.3f} on 4 episodes") in row  # not the usual 32: said
     assert "target_speed_amp_cpu" not in hist  # never evaluated: no row
 
 
