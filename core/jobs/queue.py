@@ -383,7 +383,7 @@ class JobQueue:
             return True
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            f = open(self.claim_path, "a+")
+            f = open(self.claim_path, "a+b", buffering=0)  # unbuffered: a failed write leaves nothing to flush later
         except OSError:
             return False
         try:
@@ -391,10 +391,12 @@ class JobQueue:
         except BlockingIOError:
             f.close()
             return False
-        f.seek(0)
-        f.write(json.dumps({"pid": os.getpid(), "command": " ".join(sys.argv)[:300]}) + "\n")
-        f.truncate()  # after the write: a reader never finds it empty
-        f.flush()
+        try:  # who holds it, for the others' messages; the lock is the claim, so a full disk does not stop it
+            f.seek(0)
+            f.write((json.dumps({"pid": os.getpid(), "command": " ".join(sys.argv)[:300]}) + "\n").encode())
+            f.truncate()  # after the write: a reader never finds it empty
+        except OSError:
+            pass
         self._claim = f
         return True
 
