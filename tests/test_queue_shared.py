@@ -237,3 +237,56 @@ def test_the_studio_queue_shows_a_queue_run_elsewhere_and_takes_over_when_it_end
         holder.wait()
         panel.shutdown()
         runner.shutdown(stop_workers=True)
+
+
+def test_the_claim_names_its_holder_each_time_it_is_taken(tmp_path):
+    path = tmp_path / "queue.json"
+    a, b = JobQueue(path), JobQueue(path)
+    for _ in range(3):  # claimed, given up, claimed again: one note, the current holder's
+        assert a.runs_here()
+        assert b.runs_elsewhere() == f"process {os.getpid()} ({' '.join(sys.argv)[:300]})"
+        assert len(a.claim_path.read_text().splitlines()) == 1
+        a.release_runs()
+
+
+def test_a_poll_that_meets_a_job_changed_elsewhere_starts_the_next_and_tells_its_views(tmp_path, monkeypatch):
+    """The owner's list of jobs to start is a refresh old: one of them was removed and one cancelled in
+    another process meanwhile. Its poll starts the job that is still queued, and its views hear of both."""
+    path, runs = tmp_path / "queue.json", tmp_path / "runs"
+    owner_q, other_q = JobQueue(path, max_concurrent=3), JobQueue(path)
+    owner = LocalRunner(owner_q, runs)
+    try:
+        gone, cancelled, kept = (owner_q.add(smoke(iterations=2)) for _ in range(3))
+        assert owner_q.runs_here()
+        other_q.refresh()
+        other_q.remove(gone.id)
+        assert other_q.cancel_if_queued(cancelled.id)
+        heard = []
+        owner_q.subscribe(heard.append)
+        monkeypatch.setattr(owner_q, "refresh", lambda: False)  # the changes land after the poll's refresh
+        owner.poll()
+        monkeypatch.undo()
+        assert [j.id for j in owner_q.jobs] == [cancelled.id, kept.id]
+        assert owner_q.get(cancelled.id).status == "cancelled" and owner_q.get(kept.id).status == "running"
+        assert None in heard  # the merged changes reached the views, the refused starts notwithstanding
+        assert len(list(runs.iterdir())) == 1  # only the started job has a run folder
+    finally:
+        owner.shutdown(stop_workers=True)
+
+
+def test_the_eta_of_a_job_is_its_own_iterations_time(tmp_path):
+    """A branched (or resumed) run's first row here is at iteration 21001: its ETA comes from what its
+    iterations take, not from the inherited ones' count."""
+    import json
+
+    from core.jobs.local_runner import job_progress
+    from core.jobs.queue import Job
+
+    run = tmp_path / "run"
+    run.mkdir()
+    rows = [{"iteration": i, "samples": i * 2048, "time_rollout": 0.4, "time_reward": 0.1, "time_update": 0.2}
+            for i in range(21001, 21011)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    job = Job(id="j", spec=JobSpec(iterations=22000), status="running", run_dir=str(run), started=time.time() - 7)
+    got = job_progress(job)
+    assert got.iteration == 21010 and got.eta_seconds == pytest.approx(0.7 * 990)

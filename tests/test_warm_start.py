@@ -80,7 +80,7 @@ def test_a_branch_starts_from_its_parent_and_goes_on_at_its_own_settings(tmp_pat
     assert [r["samples"] for r in rows[2:]] == [3 * 128, 4 * 128]
     ev = next(e for e in run_b.events() if e["event"] == "warm_started")
     assert ev["iteration"] == 2 and ev["inherited_rows"] == 2 and ev["changed"] == ["ppo"]
-    assert "the reward's normalizer" in ev["kept"] and "optimizer states" in ev["kept"]
+    assert any(k.startswith("the reward's state") for k in ev["kept"]) and "optimizer states" in ev["kept"]
     mu = load_checkpoint(run_b.latest_checkpoint())[0]["reward_state"]["inner"]
     assert mu["count"] == 4 * 128  # the reward's normalizer went on counting from the parent's
     # Its CPU hours count the inherited iterations; the parent is left as it was.
@@ -99,7 +99,8 @@ def test_a_branch_under_another_reward_starts_its_normalizer_fresh(tmp_path, par
     branch = _cfg(tmp_path / "branch", prior, reward="none", iterations=3, init_from=str(run_a.best_path))
     assert train(branch).iteration == 3
     ev = next(e for e in RunDir(branch.out).events() if e["event"] == "warm_started")
-    assert "the reward's normalizer" not in ev["kept"] and "reward" in ev["changed"]
+    assert not any(k.startswith("the reward's state") for k in ev["kept"]) and "reward" in ev["changed"]
+    assert "the reward's state starts fresh" in (tmp_path / "branch" / "log.txt").read_text()
 
 
 def test_a_branch_whose_parent_folder_has_no_metrics_counts_its_own(tmp_path, parent):

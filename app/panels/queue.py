@@ -211,11 +211,14 @@ class QueuePanel(QWidget):
         keep = sel.id if sel is not None else self._selected_id
         self.model.refresh()
         # the queue-wide settings as the file has them (another process may have changed them)
-        for box, value, setter in ((self.run_box, self.queue.running_allowed, self.run_box.setChecked),
-                                   (self.concurrency, self.queue.max_concurrent, self.concurrency.setValue)):
-            box.blockSignals(True)
-            setter(value)
-            box.blockSignals(False)
+        for box, value, now, setter in ((self.run_box, self.queue.running_allowed, self.run_box.isChecked(),
+                                         self.run_box.setChecked),
+                                        (self.concurrency, self.queue.max_concurrent, self.concurrency.value(),
+                                         self.concurrency.setValue)):
+            if value != now:  # only a change from elsewhere: never under a value being typed
+                box.blockSignals(True)
+                setter(value)
+                box.blockSignals(False)
         if keep is not None:
             for row, j in enumerate(self.queue.jobs):
                 if j.id == keep:

@@ -29,8 +29,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from core.files import SaveError, atomic_write_text
-from core.jobs.queue import ACTIVE, Job, JobQueue, JobStateError
+from core.jobs.queue import ACTIVE, Job, JobGone, JobQueue, JobStateError
 from core.jobs.run_dir import RunDir
+from core.jobs.run_record import wall_seconds
 from core.jobs.worker import JOB_FILE
 from core.paths import PROJECT_ROOT
 
@@ -137,11 +138,6 @@ def prepare_run_dir(runs_root: Path, job: Job) -> RunDir:
     return rd
 
 
-# (job id, attempt start) -> (time, iteration) when a job's progress was first read: a resumed or branched run
-# starts part way, and its rate is that of the iterations it trains, not of the ones it inherited.
-_FIRST_SEEN: dict[tuple[str, float], tuple[float, int]] = {}
-
-
 def job_progress(job: Job) -> Progress:
     """Progress of a job from the last metrics row of its run folder (any runner)."""
     total = job.spec.iterations
@@ -149,10 +145,12 @@ def job_progress(job: Job) -> Progress:
     it = int(last.get("iteration", 0)) if last else 0
     frac = min(1.0, it / total) if total else 0.0
     eta = None
-    if job.status == "running" and job.started and it > 0:
-        t0, it0 = _FIRST_SEEN.setdefault((job.id, job.started), (time.time(), it))
-        if it > it0:
-            eta = (time.time() - t0) / (it - it0) * max(0, total - it)
+    if job.status == "running" and last:
+        per_iteration = wall_seconds(last)  # a trainer's row says what its iteration took
+        if per_iteration > 0:  # (a resumed or branched run starts part way: its own rate, not the inherited rows')
+            eta = per_iteration * max(0, total - it)
+        elif job.started and it > 0:
+            eta = (time.time() - job.started) / it * max(0, total - it)
     if job.status == "finished":
         frac = 1.0
     return Progress(it, total, frac, eta, last or {})
@@ -201,7 +199,7 @@ class LocalRunner:
         for job in self.queue.next_to_start(self.RUNNER):
             try:
                 self.start(job)
-            except JobStateError:  # cancelled in another process since the refresh: nothing to start
+            except (JobStateError, JobGone):  # cancelled or removed in another process since the refresh
                 continue
 
     def _check(self, job: Job) -> None:

@@ -307,8 +307,8 @@ class JobQueue:
                 yield
             finally:
                 self._depth -= 1
-            if not self._depth:
-                self._flush_notes()
+                if not self._depth:  # a queue without a file: its turn ends here, an edit that raised too
+                    self._flush_notes()
             return
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -335,7 +335,7 @@ class JobQueue:
                 fcntl.flock(f, fcntl.LOCK_UN)
         finally:
             f.close()
-        self._flush_notes()
+            self._flush_notes()  # also when the edit raised: what a sync merged is still news to the views
 
     def _signature(self):
         try:
@@ -383,21 +383,21 @@ class JobQueue:
             return True
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            f = open(self.claim_path, "a+b", buffering=0)  # unbuffered: a failed write leaves nothing to flush later
+            fd = os.open(self.claim_path, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError:
             return False
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            f.close()
+            os.close(fd)
             return False
+        note = (json.dumps({"pid": os.getpid(), "command": " ".join(sys.argv)[:300]}) + "\n").encode()
         try:  # who holds it, for the others' messages; the lock is the claim, so a full disk does not stop it
-            f.seek(0)
-            f.write((json.dumps({"pid": os.getpid(), "command": " ".join(sys.argv)[:300]}) + "\n").encode())
-            f.truncate()  # after the write: a reader never finds it empty
+            os.pwrite(fd, note, 0)
+            os.ftruncate(fd, len(note))  # after the write: a reader never finds it empty
         except OSError:
             pass
-        self._claim = f
+        self._claim = fd
         return True
 
     def runs_elsewhere(self) -> str:
@@ -414,7 +414,7 @@ class JobQueue:
         """Stop running the queue's jobs here (a runner shutting down): another process may take over."""
         if self._claim is not None:
             fcntl.flock(self._claim, fcntl.LOCK_UN)
-            self._claim.close()
+            os.close(self._claim)
             self._claim = None
 
     @contextmanager

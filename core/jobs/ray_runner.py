@@ -37,7 +37,7 @@ from core.errors import SMPError
 from core.files import atomic_write_bytes, sweep_stale_temps
 from core.jobs.local_runner import (CANCEL_GRACE_SECONDS, Progress, failure_message, job_log_text, job_progress,
                                     prepare_run_dir)
-from core.jobs.queue import ACTIVE, Job, JobQueue, JobStateError
+from core.jobs.queue import ACTIVE, Job, JobGone, JobQueue, JobStateError
 from core.jobs.ray_connect import RayUnavailableError, split_address
 from core.jobs.ray_driver import RayDriver
 from core.jobs.run_dir import RunDir
@@ -228,7 +228,7 @@ class RayRunner:
         for job in self.queue.next_to_start(self.RUNNER, self.max_concurrent):
             try:
                 self.start(job)
-            except JobStateError:  # cancelled in another process since the refresh: nothing to start
+            except (JobStateError, JobGone):  # cancelled or removed in another process since the refresh
                 continue
 
     def _check(self, job: Job) -> None:
@@ -356,7 +356,7 @@ class RayRunner:
         # Saved before the actor exists: a crash in between leaves a job whose actor is "gone", never a lost actor.
         try:
             self.queue.mark_running(job.id, str(rd.path), None, runner_id=name, message=f"submitted to {self.address}")
-        except JobStateError:  # cancelled elsewhere meanwhile: nothing was submitted
+        except (JobStateError, JobGone):  # cancelled or removed elsewhere meanwhile: nothing was submitted
             shutil.rmtree(rd.path, ignore_errors=True)
             raise
         opts = {"name": name, "namespace": self.namespace, "lifetime": "detached", "max_restarts": 0,

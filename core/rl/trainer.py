@@ -309,11 +309,14 @@ class Trainer:
             tensors = {**tensors, **{k: v for k, v in fresh_tensors.items() if k == "rng" or k.endswith("noise_rng")}}
             try:
                 self.reward_model.load_state(meta, tensors)
-                kept.append("the reward's normalizer")
+                kept.append("the reward's state (the SMP normalizer, an AMP discriminator and its replay)")
             except (KeyError, TypeError, ValueError, RuntimeError, SMPError) as exc:
                 raise DataError(path, f"init_from: the checkpoint's reward state does not load "
                                 f"({type(exc).__name__}: {exc})") from None
         self.iteration, self.samples = int(header["iteration"]), int(header["samples"])
+        if not same_reward:  # a trained policy under a fresh reward: said, since its first iterations show it
+            self.run.log(f"{path}: the reward's state starts fresh (another reward, prior or AMP settings than the "
+                         f"parent's): the SMP normalizer re-learns its scale, an AMP discriminator trains from scratch")
         inherited = self._inherit_metrics(path)
         changed = sorted(k for k in set(parent) | set(ours)
                          if k not in RESUME_SAFE and k != "init_from" and parent.get(k) != ours.get(k))
