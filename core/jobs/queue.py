@@ -28,12 +28,10 @@ Status lifecycle::
 """
 from __future__ import annotations
 
-import fcntl
 import functools
 import json
 import math
 import os
-import sys
 import time
 import uuid
 from contextlib import contextmanager
@@ -43,6 +41,7 @@ from typing import Callable, Iterable
 
 from core.errors import ConfigError, DataError, SMPError
 from core.files import SaveError, atomic_write_text, sweep_stale_temps
+from core.jobs.queue_sharing import FileTurn, RunnerClaim
 from core.values import is_int
 
 FORMAT = "smp-queue"
@@ -256,10 +255,9 @@ class JobQueue:
         self.running_allowed = True  # the queue's global start/stop switch
         self._listeners: list[Listener] = []
         self._seen = None  # the file's (inode, mtime, size) when this process last read or wrote it
-        self._depth = 0  # nesting of _held
-        self._lock = None  # the open lock file during an edit
-        self._claim = None  # the open runner file while this process runs the queue's jobs
         self._pending: list[str | None] = []  # listener calls waiting for the lock to be released
+        self._turn = FileTurn(self.lock_path if self.path is not None else None, on_end=self._flush_notes)
+        self._claim = RunnerClaim(self.claim_path if self.path is not None else None)
         if self.path is not None:
             sweep_stale_temps(self.path.parent)  # a save killed mid-write (kill -9) left its temp here
             if self.path.exists():
@@ -276,7 +274,7 @@ class JobQueue:
     def _notify(self, job_id: str | None) -> None:
         """Tell the listeners, once this process's turn at the file is over (a slow view never holds
         the lock other processes wait on)."""
-        if self._depth:
+        if self._turn.depth:
             if job_id not in self._pending:
                 self._pending.append(job_id)
             return
@@ -297,45 +295,11 @@ class JobQueue:
     def claim_path(self) -> Path:
         return self.path.with_name(self.path.name + ".runner")
 
-    @contextmanager
     def _held(self):
-        """This process's turn at the queue file (reentrant). Waits at most LOCK_WAIT_S for another
-        process's edit (they take milliseconds): a process stopped mid-edit is a ``SaveError``, not a hang."""
-        if self.path is None or self._depth:
-            self._depth += 1
-            try:
-                yield
-            finally:
-                self._depth -= 1
-                if not self._depth:  # a queue without a file: its turn ends here, an edit that raised too
-                    self._flush_notes()
-            return
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            f = open(self.lock_path, "a+b")
-        except OSError as exc:
-            raise SaveError(f"{self.lock_path}: cannot open the queue's lock file ({exc})") from None
-        try:
-            end = time.monotonic() + LOCK_WAIT_S
-            while True:
-                try:
-                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    break
-                except BlockingIOError:
-                    if time.monotonic() > end:
-                        raise SaveError(f"{self.path}: another process has held the queue's lock for "
-                                        f"{LOCK_WAIT_S:.0f} s ({self.lock_path}); is one stopped (Ctrl+Z)? "
-                                        f"Nothing was changed") from None
-                    time.sleep(0.01)
-            self._lock, self._depth = f, 1
-            try:
-                yield
-            finally:
-                self._depth, self._lock = 0, None
-                fcntl.flock(f, fcntl.LOCK_UN)
-        finally:
-            f.close()
-            self._flush_notes()  # also when the edit raised: what a sync merged is still news to the views
+        """This process's turn at the queue file (reentrant; ``queue_sharing.FileTurn``). Waits at most
+        LOCK_WAIT_S for another process's edit (they take milliseconds): a process stopped mid-edit is a
+        ``SaveError``, not a hang."""
+        return self._turn.held(LOCK_WAIT_S, self.path)
 
     def _signature(self):
         try:
@@ -377,45 +341,18 @@ class JobQueue:
 
     def runs_here(self) -> bool:
         """Whether this process starts and finishes the queue's jobs. One process per queue file does:
-        the first runner to ask holds the claim until it shuts down (``release_runs``) or exits, and
-        the next to ask then takes over (adopting the running workers by their process ids)."""
-        if self.path is None or self._claim is not None:
-            return True
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.claim_path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError:
-            return False
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            return False
-        note = (json.dumps({"pid": os.getpid(), "command": " ".join(sys.argv)[:300]}) + "\n").encode()
-        try:  # who holds it, for the others' messages; the lock is the claim, so a full disk does not stop it
-            os.pwrite(fd, note, 0)
-            os.ftruncate(fd, len(note))  # after the write: a reader never finds it empty
-        except OSError:
-            pass
-        self._claim = fd
-        return True
+        the first runner to ask holds the claim (``queue_sharing.RunnerClaim``) until it shuts down
+        (``release_runs``) or exits, and the next to ask then takes over (adopting the running workers
+        by their process ids)."""
+        return self._claim.take()
 
     def runs_elsewhere(self) -> str:
         """Which process runs the queue's jobs when this one does not (for a message), else ""."""
-        if self.path is None or self._claim is not None or self.runs_here():
-            return ""
-        try:
-            who = json.loads(self.claim_path.read_text(encoding="utf-8"))
-            return f"process {int(who['pid'])} ({who.get('command') or 'unknown command'})"
-        except (OSError, ValueError, KeyError, TypeError):
-            return "another process"
+        return self._claim.holder()
 
     def release_runs(self) -> None:
         """Stop running the queue's jobs here (a runner shutting down): another process may take over."""
-        if self._claim is not None:
-            fcntl.flock(self._claim, fcntl.LOCK_UN)
-            os.close(self._claim)
-            self._claim = None
+        self._claim.release()
 
     @contextmanager
     def _change(self, job_id: str | None, what: str):
