@@ -510,7 +510,7 @@ class JobQueue:
                      ended=time.time())
 
     def _update(self, job: Job, what: str, **fields) -> None:
-        if job not in self.jobs:  # removed by another process since the caller looked it up
+        if not any(j is job for j in self.jobs):  # removed by another process since the caller looked it up
             raise JobGone(f"job {job.name} is no longer in the queue (removed in another process meanwhile)")
         with self._change(job.id, f"{what} (job {job.name})"):
             for k, v in fields.items():

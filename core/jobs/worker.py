@@ -64,7 +64,8 @@ def check_job(spec: JobSpec, styles: list[str] | None = None) -> None:
     """Refuse at queueing what the worker would refuse at start, for a job with the default entry: its
     trainer config, checked as the trainer checks it (ConfigError naming the key and the job), and what
     the config's prior reward reads (``core.rl.rewards.check_prior_inputs``: the prior or recipe file,
-    its character, its styles), and the checkpoint a branch starts from (``init_from``). ``styles``: the styles a sweep gives the job, each checked in its place."""
+    its character, its styles), and the checkpoint a branch starts from (``init_from``). ``styles``: the
+    styles a sweep gives the job, each checked in its place."""
     if spec.entry != DEFAULT_ENTRY:
         return
     from dataclasses import replace
@@ -82,15 +83,14 @@ def check_job(spec: JobSpec, styles: list[str] | None = None) -> None:
         except ConfigError as exc:
             raise ConfigError(f"job {one.label()}: {exc}") from None
     check_prior_inputs(cfg, styles or None)
-    if cfg.init_from:  # a branch: the checkpoint it starts from must be a policy checkpoint (DataError names it)
+    if cfg.init_from:  # a branch: the checkpoint it starts from, and iterations past it (the trainer's checks)
         from core.paths import resolve_project_path
-        from core.rl.checkpoint import load_checkpoint
+        from core.rl.checkpoint import load_branch_point
 
-        path = resolve_project_path(cfg.init_from)
-        start = load_checkpoint(path)[0].get("iteration")
-        if isinstance(start, int) and cfg.iterations <= start:
-            raise ConfigError(f"job {spec.label()}: {path} is at iteration {start}, and the job's iterations "
-                              f"({cfg.iterations}) end there: they count the parent's too, so set them past {start}")
+        try:
+            load_branch_point(resolve_project_path(cfg.init_from), cfg.iterations)
+        except ConfigError as exc:
+            raise ConfigError(f"job {spec.label()}: {exc}") from None
 
 
 def resolve_entry(entry: str):

@@ -91,6 +91,29 @@ def load_checkpoint(path: str | Path) -> tuple[dict, dict, torch.Tensor, dict[st
     return header, ppo_state, rng, reward
 
 
+def load_branch_point(path: str | Path, iterations: int):
+    """The checkpoint a branch starts from (``init_from``), as ``load_checkpoint`` gives it, for a run of
+    ``iterations`` in all. DataError names a missing file or one that is no policy training checkpoint;
+    ConfigError says when ``iterations`` (which count the parent's) end at or before its iteration."""
+    from core.errors import ConfigError
+
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "init_from names no file: give a policy checkpoint of another run (its "
+                        "checkpoints/iter_*.safetensors or best.safetensors)")
+    header, st, rng, tensors = load_checkpoint(path)
+    missing = [k for k in ("config", "iteration", "samples", "obs_size", "act_size") if k not in header]
+    if missing or not isinstance(header["config"], dict) or not isinstance(header["iteration"], int):
+        raise DataError(path, f"init_from: the checkpoint's header lacks {missing or 'a readable config'}; give "
+                        "a policy training checkpoint (a run's checkpoints/iter_*.safetensors or best.safetensors)")
+    start = header["iteration"]
+    if iterations <= start:
+        raise ConfigError(f"{path}: init_from: the checkpoint is at iteration {start}, and the run's iterations "
+                          f"({iterations}) end there: they count the parent's too, so set them past {start} "
+                          f"(e.g. {start + 1000})")
+    return header, st, rng, tensors
+
+
 def load_policy(path: str | Path):
     """A ready ``ActorCritic`` (eval mode) and the checkpoint header, for evaluation and playback."""
     from core.rl.ppo import ActorCritic, PPOConfig

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from core.code_version import code_version
-from core.errors import ConfigError, DataError, MismatchError, SMPError
+from core.errors import DataError, MismatchError, SMPError
 from core.files import atomic_write_text
 from core.jobs.run_dir import RunDir, dumps
 from core.rl import checkpoint as ckpt
@@ -260,18 +260,7 @@ class Trainer:
         same. The envs start fresh episodes; the GSI buffer and the random streams (action noise, the
         reward's noise) are this run's own, from its seed."""
         cfg = self.cfg
-        if not path.is_file():
-            raise DataError(path, "init_from names no file: give a policy checkpoint of another run (its "
-                            "checkpoints/iter_*.safetensors or best.safetensors)")
-        header, st, _, tensors = ckpt.load_checkpoint(path)
-        missing = [k for k in ("config", "iteration", "samples", "obs_size", "act_size") if k not in header]
-        if missing or not isinstance(header["config"], dict) or not isinstance(header["iteration"], int):
-            raise DataError(path, f"init_from: the checkpoint's header lacks {missing or 'a readable config'}; give "
-                            "a policy training checkpoint (a run's checkpoints/iter_*.safetensors or best.safetensors)")
-        if cfg.iterations <= header["iteration"]:
-            raise ConfigError(f"{path}: init_from: the checkpoint is at iteration {header['iteration']}, and this run's "
-                              f"iterations ({cfg.iterations}) end there: iterations counts the parent's too, so set "
-                              f"it past {header['iteration']} (e.g. {header['iteration'] + 1000})")
+        header, st, _, tensors = ckpt.load_branch_point(path, cfg.iterations)
         if (header["obs_size"], header["act_size"]) != (self.env.obs_size, self.env.num_actions):
             raise MismatchError(f"{path}: init_from: its policy takes {header['obs_size']} observations and gives "
                                 f"{header['act_size']} actions, but this run's env ({cfg.task}) has "
@@ -299,7 +288,8 @@ class Trainer:
                     g["momentum"] = cfg.ppo.momentum
         ours = self.cfg.to_dict()
         same_reward = (header.get("prior_fingerprint") == self.prior_fingerprint
-                       and all(parent.get(k) == ours.get(k) for k in ("reward", "discriminator", "motion_dataset", "amp")))
+                       and all(parent.get(k) == ours.get(k)
+                               for k in ("reward", "discriminator", "motion_dataset", "amp")))
         if same_reward:
             # The parent's normalizer (and an AMP discriminator with its replay), this run's random streams.
             fresh_meta, fresh_tensors = self.reward_model.state()
