@@ -19,6 +19,8 @@
 #                                       # rate 1e-5 (init_from), evaluated every 1500 iterations to 27000
 #          nohup scripts/long_runs.sh speed_envs256 &   # the same branch point on at 256 envs (4x the samples per
 #                                       # update), evaluated every 375 iterations (the samples of 1500 at 64) to 22500
+#          nohup scripts/long_runs.sh speed_envs256_scratch &   # target speed at 256 envs from the first
+#                                       # iteration (the demo's prior), evaluated on 128 episodes every 375
 #          nohup scripts/long_runs.sh speed_seeds_task08 &   # target speed at task 0.8 / prior 0.2 under seeds
 #          nohup scripts/long_runs.sh speed_seeds_no_prior &  # 1 and 2, and its no-prior control (3660 iterations)
 #          nohup scripts/long_runs.sh speed_baselines &   # (f): target speed without a prior, with AMP, then
@@ -83,9 +85,10 @@ evaluated() {  # true when the run's eval.json is of its newest checkpoint (a re
 run = RunDir(sys.argv[1]); ev, ckpt = run.latest_eval(), run.latest_checkpoint()
 sys.exit(0 if ev and ckpt and Path(str(ev.get('checkpoint'))).resolve() == ckpt.resolve() else 1)" "$1"
 }
+EPISODES=${EVAL_EPISODES:-32}   # evaluation episodes (EVAL_EPISODES=128: a target-speed return's standard error 0.029, not 0.055)
 policy() {  # train_run, then evaluate the newest checkpoint unless that is done
     train_run "$@" && { evaluated runs/train/$1 ||
-        $py main.py eval runs/train/$1 --checkpoint latest >>runs/train/$1/log.txt 2>&1; }
+        $py main.py eval runs/train/$1 --checkpoint latest --episodes $EPISODES >>runs/train/$1/log.txt 2>&1; }
 }
 seeded() {  # $1 = experiment, $2 = seed, then overrides: the experiment again under another seed, in
     # runs/train/$1_seed$2 (make_results.py sets its seeds side by side), evaluated like policy's runs
@@ -135,6 +138,8 @@ case "${1:-}" in
         policy target_speed_task08_lr3e5_anneal_cpu iterations=$it || break; done ;;
     speed_envs256) prior walk_jog_run_cpu && for it in 21375 21750 22125 22500; do   # from the parent's 21000
         policy target_speed_task08_lr3e5_envs256_cpu iterations=$it || break; done ;;
+    speed_envs256_scratch) for it in $(seq 375 375 12000); do   # 256 envs from the start, the demo's prior
+        EPISODES=128 policy target_speed_task08_envs256_cpu iterations=$it || break; done ;;
     speed_seeds_task08) prior walk_jog_run_cpu && seeded target_speed_task08_cpu 1 iterations=3660 &&
         seeded target_speed_task08_cpu 2 iterations=3660 ;;   # seeds 1 and 2 beside seed 0's 3660 evaluation
     speed_seeds_no_prior) seeded target_speed_no_prior_cpu 1 iterations=3660 &&
