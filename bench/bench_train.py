@@ -9,7 +9,8 @@ and bf16, with the reward overlapped with the simulation (the default: each slic
 rollout is scored on a worker thread while MuJoCo steps on) and, for the CPU size in bf16, also
 scored once after the rollout (overlap_reward = false), beside the fused Adam the trainer uses, with
 torch's per-tensor Adam, and starting episodes from GSI states, each refresh sampled in the loop
-or ahead on a helper thread (gsi_prefetch). Random-weight priors cost exactly what
+or ahead on a helper thread (gsi_prefetch), with the PPO update on the sim's threads, and with
+its matmuls in bf16 where the numbers allow (ppo.update_bf16). Random-weight priors cost exactly what
 trained ones do; ``--prior`` adds a real one.
 The first iteration of each run is a warm-up and is not counted. Goal: SMP training >= 0.5x
 env-only samples/s.
@@ -84,7 +85,7 @@ def unfused_adam():
         ppo.make_optimizer = fused
 
 
-def train_sps(out: Path, iters: int, fused_adam: bool = True, **kw) -> dict:
+def train_sps(out: Path, iters: int, fused_adam: bool = True, ppo_extra: dict | None = None, **kw) -> dict:
     from core.jobs.run_record import wall_seconds
     from core.rl.config import TrainerConfig
     from core.rl.trainer import train
@@ -92,6 +93,7 @@ def train_sps(out: Path, iters: int, fused_adam: bool = True, **kw) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     rows: list[dict] = []
     cpu: list[float] = []  # the process's CPU seconds (all its threads) at the end of each iteration
+    kw["ppo"] = {**kw.get("ppo", {}), **(ppo_extra or {})}
     cfg = TrainerConfig(out=str(out), task="target_speed", iterations=iters + 1, checkpoint_every=10_000, **kw)
     with contextlib.nullcontext() if fused_adam else unfused_adam():
         train(cfg, callback=lambda r: rows.append(r) or cpu.append(time.process_time()) or True)
@@ -147,6 +149,12 @@ def main(argv=None) -> int:
                               dict(reward="smp", prior=p, reward_bf16=True, update_threads=a.threads)))
                 cases.append((f"ppo+smp w128 l1 bf16, GSI sampled ahead, update on {a.threads} threads",
                               dict(gsi, gsi_prefetch=True, update_threads=a.threads)))
+                # bf16 matmuls in the PPO update (ppo.update_bf16: the actor's backward, the critic's hidden layers)
+                cases.append(("ppo+smp w128 l1 bf16, update in bf16",
+                              dict(reward="smp", prior=p, reward_bf16=True, ppo_extra=dict(update_bf16=True))))
+                cases.append((f"ppo+smp w128 l1 bf16, GSI sampled ahead, update on {a.threads} threads in bf16",
+                              dict(gsi, gsi_prefetch=True, update_threads=a.threads,
+                                   ppo_extra=dict(update_bf16=True))))
         if a.prior:
             cases.append(("ppo+smp --prior bf16", dict(reward="smp", prior=a.prior, reward_bf16=True)))
         rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", "", "", f"{base_cpu:.2f}", "1.00"]]
@@ -183,7 +191,8 @@ def main(argv=None) -> int:
             record("train", "End-to-end training: PPO+SMP samples/s against env-only stepping", body,
                    "python -m bench.bench_train --record" + (" --quick" if a.quick else "")
                    + (f" --hidden {a.hidden}" if a.hidden != "1024,512" else "")
-                   + (f" --iters {a.iters}" if a.iters != 3 else ""))
+                   + (f" --iters {a.iters}" if a.iters != 3 else "")
+                   + (f" --envs {a.envs}" if a.envs != 64 else ""))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0

@@ -269,11 +269,13 @@ def test_obs_normalizer_matches_numpy():
     np.testing.assert_allclose(n.var.numpy(), x.var(0, unbiased=False).numpy(), rtol=1e-4)
 
 
-def test_ppo_learns_a_point_mass_task():
+@pytest.mark.parametrize("update_bf16", [False, True])
+def test_ppo_learns_a_point_mass_task(update_bf16):
     """obs = position x, action = velocity; reward exp(-x^2). Can fail: asserts a clear margin."""
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    cfg = P.PPOConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), action_std=0.3, actor_lr=1e-3, critic_lr=1e-3)
+    cfg = P.PPOConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), action_std=0.3, actor_lr=1e-3, critic_lr=1e-3,
+                      update_bf16=update_bf16)
     agent = P.PPO(1, 1, cfg)
     g = torch.Generator().manual_seed(0)
     N, T = 64, 32
@@ -303,6 +305,42 @@ def test_ppo_learns_a_point_mass_task():
         assert not agent.update(b, N, g).nonfinite
     last = [rollout()[1] for _ in range(3)]
     assert np.mean(last) > np.mean(first) + 0.2, (first, last)
+
+
+def test_bf16_update_keeps_the_actor_forward_exact_and_its_gradients_close():
+    """ppo.update_bf16: the actor's means (so the ratios) are bit-for-bit the fp32 ones, its
+    gradients and the critic's values and gradients within bf16's rounding of fp32's."""
+    torch.manual_seed(0)
+    cfg = P.PPOConfig(actor_hidden=(256, 128), critic_hidden=(256, 128), action_std=0.02)
+    net = P.PPO(40, 8, cfg).net
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(torch.randn_like(p) * 0.05)  # biases off zero, so their gradients count too
+    obs = torch.randn(512, 40) * 3
+    assert torch.equal(net.mean_action(obs, bf16_grad=True), net.mean_action(obs))
+
+    def grads(loss_of) -> list[torch.Tensor]:
+        net.zero_grad(set_to_none=True)
+        loss_of().backward()
+        return [p.grad.clone() for p in net.parameters() if p.grad is not None]
+
+    target = torch.randn(512, 8)
+    exact = grads(lambda: (net.mean_action(obs) - target).pow(2).sum())
+    rough = grads(lambda: (net.mean_action(obs, bf16_grad=True) - target).pow(2).sum())
+    v_exact, v_rough = net.value(obs), net.value(obs, bf16=True)
+    assert v_rough.dtype == torch.float32
+    assert (v_rough - v_exact).abs().max() < 0.02 * v_exact.abs().max()
+    targets = torch.randn(512) * 10 + 40
+    exact += grads(lambda: (net.value(obs) - targets).pow(2).mean())
+    rough += grads(lambda: (net.value(obs, bf16=True) - targets).pow(2).mean())
+    assert len(exact) == len(rough) == 12  # the actor's and the critic's weights and biases
+    # the actor's forward is exact, only its backward rounded; the critic's hidden layers run in
+    # bf16 both ways (measured: actor <= 0.4 %, critic <= 2.3 %, its first layer's weights)
+    for i, (e, r) in enumerate(zip(exact, rough)):
+        rel = float((r - e).norm() / e.norm())
+        assert rel < (0.01 if i < 6 else 0.05), (i, rel)
+    with pytest.raises(ConfigError, match="update_bf16"):
+        P.PPOConfig(update_bf16="yes")
 
 
 def test_adaptive_kl_rate_tracks_the_kl_target():

@@ -91,6 +91,14 @@ class PPOConfig:
     """Normalized observations are clipped to +-this."""
     obs_norm_samples: float = 1e8
     """The observation normalizer stops updating after this many samples."""
+    update_bf16: bool = False
+    """bf16 matmuls in the update where the numbers allow (not a reference setting): the critic's
+    hidden layers forward and backward, and the actor's backward. Kept fp32: the actor's forward,
+    whose means set the probability ratios (at std 0.02 a bf16 mean, three significant digits,
+    moves a log-ratio by ~0.05 against the clip's 0.2, and the first epoch's ratios must be 1
+    against the rollout's fp32 log-probs), and the critic's output layer (values of ~50 in bf16
+    are off by ~0.2, the size of a reward). A win only where the CPU multiplies bf16 natively
+    (AVX512-BF16, AMX); elsewhere torch emulates it, slower than fp32."""
 
     def __post_init__(self) -> None:
         from core.errors import ConfigError
@@ -117,6 +125,8 @@ class PPOConfig:
             v = getattr(self, k)
             if not (is_finite_number(v) and v >= 0):
                 raise ConfigError(f"ppo.{k} must be a finite number >= 0, got {v!r}")
+        if not isinstance(self.update_bf16, bool):
+            raise ConfigError(f"ppo.update_bf16 must be true or false, got {self.update_bf16!r}")
         for k in ("critic_epochs", "actor_epochs", "critic_minibatch_envs", "actor_minibatch_envs"):
             v = getattr(self, k)
             if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= 1):
@@ -146,6 +156,47 @@ def mlp(sizes: list[int], out_init: float | None = None) -> nn.Sequential:
     if out_init is not None:
         nn.init.uniform_(layers[-1].weight, -out_init, out_init)
     return nn.Sequential(*layers)
+
+
+class Bf16GradLinear(torch.autograd.Function):
+    """``x W^T + b`` computed in fp32, its gradients by bf16 matmuls (fp32 results).
+
+    The backward holds two of a layer's three matmuls; rounding the incoming gradient, the
+    input and the weight to bf16 perturbs each gradient element by ~0.4 % at random, far below
+    a minibatch's sampling noise, while the forward's outputs stay exact to fp32."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, weight)
+        return torch.addmm(bias, x, weight.t())
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        x, weight = ctx.saved_tensors
+        g = grad_out.bfloat16()
+        grad_x = (g @ weight.bfloat16()).float() if ctx.needs_input_grad[0] else None
+        grad_w = (g.t() @ x.bfloat16()).float() if ctx.needs_input_grad[1] else None
+        grad_b = grad_out.sum(0) if ctx.needs_input_grad[2] else None
+        return grad_x, grad_w, grad_b
+
+
+def mlp_forward(net: nn.Sequential, x: torch.Tensor, bf16: str | None = None) -> torch.Tensor:
+    """``net(x)`` for a 2-D batch, or with bf16 matmuls: ``"grad"`` only in the backward
+    (Bf16GradLinear), ``"hidden"`` forward and backward in every layer but the last (its input
+    cast back to fp32, so the output keeps fp32's digits)."""
+    if bf16 is None:
+        return net(x)
+    last = len(net) - 1
+    for i, layer in enumerate(net):
+        if not isinstance(layer, nn.Linear):
+            x = layer(x)
+        elif bf16 == "grad":
+            x = Bf16GradLinear.apply(x, layer.weight, layer.bias)
+        elif i == last:
+            x = nn.functional.linear(x.float(), layer.weight, layer.bias)
+        else:
+            x = nn.functional.linear(x.bfloat16(), layer.weight.bfloat16(), layer.bias.bfloat16())
+    return x
 
 
 class ObsNormalizer(nn.Module):
@@ -187,11 +238,11 @@ class ActorCritic(nn.Module):
         self.critic = mlp([obs_size, *cfg.critic_hidden, 1])
         self.register_buffer("log_std", torch.full((act_size,), math.log(cfg.action_std)))
 
-    def mean_action(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor(self.obs_norm(obs))
+    def mean_action(self, obs: torch.Tensor, bf16_grad: bool = False) -> torch.Tensor:
+        return mlp_forward(self.actor, self.obs_norm(obs), "grad" if bf16_grad else None)
 
-    def value(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.critic(self.obs_norm(obs)).squeeze(-1)
+    def value(self, obs: torch.Tensor, bf16: bool = False) -> torch.Tensor:
+        return mlp_forward(self.critic, self.obs_norm(obs), "hidden" if bf16 else None).squeeze(-1)
 
     def log_prob(self, mean: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         z = (actions - mean) / self.log_std.exp()
@@ -241,8 +292,8 @@ def make_optimizer(params, lr: float, cfg: PPOConfig) -> torch.optim.Optimizer:
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
-def critic_loss(net: ActorCritic, mb_obs: torch.Tensor, mb_targets: torch.Tensor) -> torch.Tensor:
-    return (net.value(mb_obs) - mb_targets).pow(2).mean()
+def critic_loss(net: ActorCritic, mb_obs: torch.Tensor, mb_targets: torch.Tensor, bf16: bool = False) -> torch.Tensor:
+    return (net.value(mb_obs, bf16) - mb_targets).pow(2).mean()
 
 
 def actor_loss(net: ActorCritic, mb_obs, mb_actions, mb_logp_old, mb_adv, mb_mean_old, cfg: PPOConfig):
@@ -251,7 +302,7 @@ def actor_loss(net: ActorCritic, mb_obs, mb_actions, mb_logp_old, mb_adv, mb_mea
     ``kl`` is KL(old || current) of the two Gaussians, exact for a shared fixed std:
     sum over actions of (mean_old - mean)^2 / (2 std^2), averaged over the minibatch.
     """
-    mean = net.mean_action(mb_obs)
+    mean = net.mean_action(mb_obs, cfg.update_bf16)
     ratio = (net.log_prob(mean, mb_actions) - mb_logp_old).exp()
     surr = -torch.min(mb_adv * ratio, mb_adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
     violation = (mean - 1.0).clamp_min(0).pow(2) + (-1.0 - mean).clamp_min(0).pow(2)
@@ -323,7 +374,7 @@ class PPO:
             b_perm = torch.randperm(b_size, generator=generator)
             for start in range(0, b_size, mb_size):
                 mb = b_perm[start:start + mb_size]
-                loss = critic_loss(net, batch.obs[mb], batch.targets[mb])
+                loss = critic_loss(net, batch.obs[mb], batch.targets[mb], cfg.update_bf16)
                 if not torch.isfinite(loss):
                     stats.nonfinite = True
                     return stats
