@@ -95,7 +95,13 @@ def _prior_classifier(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from core.rl.cli import train_main
 
-    return train_main(args.config, args.overrides)
+    return train_main(args.config, args.overrides, tensorboard=args.tensorboard)
+
+
+def _export(args: argparse.Namespace) -> int:
+    from core.rl.cli import export_main
+
+    return export_main(args.run, onnx=args.onnx, tensorboard=args.tensorboard, checkpoint=args.checkpoint)
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -208,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train a policy with PPO (+ SMP, AMP or no prior); resumes a run folder")
     train.add_argument("--config", required=True, help="experiment TOML (resources/experiments/*.toml)")
     train.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="override config fields (dotted for [ppo])")
+    train.add_argument("--tensorboard", action="store_true",
+                       help="also write the metrics as TensorBoard event files into RUN/tensorboard")
     train.set_defaults(func=_train)
     ev = sub.add_parser("eval", help="evaluate a run: normalized task return, success, DTW tracking error")
     ev.add_argument("run", help="run folder")
@@ -217,6 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a style classifier (`prior classifier`): also report the policy's style accuracy")
     ev.add_argument("--style", help="the style to judge (default: the run's style, or its recipe's one style)")
     ev.set_defaults(func=_eval)
+    xp = sub.add_parser("export", help="a run's policy as ONNX, its metrics as TensorBoard event files")
+    xp.add_argument("run", help="run folder")
+    xp.add_argument("--onnx", metavar="OUT", help="write the policy (observation normalizer and actor; outputs: "
+                    "the mean action and its PD targets) to this .onnx file")
+    xp.add_argument("--checkpoint", default="best", help="'best', 'latest' or a checkpoint file (for --onnx)")
+    xp.add_argument("--tensorboard", metavar="DIR", help="write every metrics row as TensorBoard scalars into "
+                    "this new or empty folder")
+    xp.set_defaults(func=_export)
 
     studio = sub.add_parser("studio", help="open the studio window (the same as no command)")
     studio.add_argument("--ray", metavar="ADDRESS", help="Ray cluster for the queue's ray jobs in this session "

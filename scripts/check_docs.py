@@ -155,6 +155,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: no such file: {', '.join(missing)}", file=sys.stderr)
         return 2
     cmds = [c for p in paths for c in commands_in(p)]
+    # The scratch copy shares this folder's .venv. Brought up to date from here first, it is current
+    # for the copy too (same pyproject.toml, same packages), so the copy's ./scripts/run never
+    # reinstalls: that would point the editable install at the scratch folder, deleted below.
+    if (ROOT / ".venv").exists():
+        subprocess.run([str(ROOT / "scripts" / "setup")], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
     scratch = Path(tempfile.mkdtemp(prefix="smp-docs-"))
     try:
         work = scratch_copy(scratch / "smp-studio")

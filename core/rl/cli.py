@@ -1,8 +1,9 @@
-"""Headless entry points: ``train_main`` (with a tqdm bar) and ``eval_main``; both return an exit code.
+"""Headless entry points: ``train_main`` (with a tqdm bar), ``eval_main`` and ``export_main``; each
+returns an exit code.
 
-The lead wires ``python main.py train --config X [key=value ...]`` and
-``python main.py eval RUN_DIR`` to these. Errors the user can fix (``SMPError``) print one
-line and return 2; Ctrl-C stops after writing a checkpoint and returns 130.
+``python main.py train --config X [key=value ...]``, ``python main.py eval RUN_DIR`` and
+``python main.py export RUN_DIR --onnx OUT`` call these. Errors the user can fix (``SMPError``)
+print one line and return 2; Ctrl-C stops after writing a checkpoint and returns 130.
 """
 from __future__ import annotations
 
@@ -13,16 +14,25 @@ from pathlib import Path
 from core.errors import SMPError
 
 
-def train_main(config_path: str | Path | None, overrides: list[str] | dict | None = None) -> int:
+def train_main(config_path: str | Path | None, overrides: list[str] | dict | None = None,
+               tensorboard: bool = False) -> int:
+    """``tensorboard``: also write each iteration's metrics as TensorBoard scalars into the run's
+    ``tensorboard/`` folder (core.rl.tensorboard_log)."""
     from tqdm import tqdm
 
     from core.rl.config import load_trainer_config
     from core.rl.trainer import Trainer
 
+    board = None
     try:
         cfg = load_trainer_config(config_path, overrides)
+        if tensorboard:  # before the trainer: a missing package is told before any training starts
+            from core.rl.tensorboard_log import TensorBoardLog
+            board = TensorBoardLog(Path(cfg.out) / "tensorboard")
         trainer = Trainer(cfg)
     except SMPError as exc:
+        if board is not None:
+            board.close()
         print(f"error: {exc}", file=sys.stderr)
         return 2
     bar = tqdm(total=cfg.iterations, desc=cfg.name or Path(cfg.out).name, unit="it", dynamic_ncols=True)
@@ -35,6 +45,8 @@ def train_main(config_path: str | Path | None, overrides: list[str] | dict | Non
         bar.update(1)
         bar.set_postfix(sps=f"{row['sps']:.0f}", r=f"{row['reward_total_mean']:.3f}",
                         task=f"{row['reward_task_mean']:.3f}", refresh=False)
+        if board is not None:
+            board.write(row)
         return not interrupted
 
     try:
@@ -49,7 +61,30 @@ def train_main(config_path: str | Path | None, overrides: list[str] | dict | Non
         return 2
     finally:
         bar.close()
+        if board is not None:
+            board.close()
     print(f"{res.run_dir.path}: {res.iteration} iterations" + (" (stopped)" if res.stopped else ""))
+    return 0
+
+
+def export_main(run_dir: str | Path, onnx: str | None = None, tensorboard: str | None = None,
+                checkpoint: str = "best") -> int:
+    """The policy as ONNX (core.rl.onnx_export) and/or the run's metrics as TensorBoard files."""
+    if not onnx and not tensorboard:
+        print("error: export needs --onnx OUT.onnx, --tensorboard DIR or both", file=sys.stderr)
+        return 2
+    done = {}
+    try:
+        if onnx:
+            from core.rl.onnx_export import export_onnx
+            done.update(export_onnx(run_dir, onnx, checkpoint))
+        if tensorboard:
+            from core.rl.tensorboard_log import export_tensorboard
+            done.update(export_tensorboard(run_dir, tensorboard))
+    except SMPError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(done, indent=2))
     return 0
 
 
