@@ -158,8 +158,9 @@ def main(argv: list[str] | None = None) -> int:
     # The scratch copy shares this folder's .venv. Brought up to date from here first, it is current
     # for the copy too (same pyproject.toml, same packages), so the copy's ./scripts/run never
     # reinstalls: that would point the editable install at the scratch folder, deleted below.
-    if (ROOT / ".venv").exists():
-        subprocess.run([str(ROOT / "scripts" / "setup")], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+    if (ROOT / ".venv").exists() and subprocess.run([str(ROOT / "scripts" / "setup")], cwd=ROOT).returncode:
+        print("error: scripts/setup failed (above); the commands were not run", file=sys.stderr)
+        return 2
     scratch = Path(tempfile.mkdtemp(prefix="smp-docs-"))
     try:
         work = scratch_copy(scratch / "smp-studio")

@@ -97,6 +97,14 @@ def test_export_refuses_bad_requests_with_one_line(tmp_path, capsys):
     assert cli_main(["export", str(empty), "--tensorboard", str(tmp_path / "tb")]) == 2
     assert "metrics.jsonl" in capsys.readouterr().err
     assert not (tmp_path / "p.onnx").exists()
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder")
+    assert cli_main(["export", str(DEMO_RUN), "--onnx", str(a_file / "p.onnx"), "--checkpoint", "latest"]) == 2
+    err = capsys.readouterr().err
+    assert str(a_file) in err and "Traceback" not in err
+    # both asked, the board refused: nothing written, the ONNX model included
+    assert cli_main(["export", str(DEMO_RUN), "--onnx", str(tmp_path / "q.onnx"), "--tensorboard", str(a_file)]) == 2
+    assert "is a file" in capsys.readouterr().err and not (tmp_path / "q.onnx").exists()
 
     # a failed export leaves the model already there as it was
     good = tmp_path / "keep.onnx"
@@ -145,3 +153,26 @@ def test_train_writes_tensorboard_scalars_equal_to_its_metrics(tmp_path, capsys)
     assert again[scalar_tag("sps")] == board[scalar_tag("sps")]
     assert cli_main(["export", str(tmp_path / "run"), "--tensorboard", str(tmp_path / "tb")]) == 2
     assert "already holds TensorBoard event files" in capsys.readouterr().err
+
+
+def test_a_resumed_board_hides_the_rows_its_run_lost(tmp_path):
+    """A run killed past its last checkpoint resumes there: the rows after it are written again,
+    and TensorBoard shows the new ones only (the new event file purges from its first step)."""
+    from core.rl.tensorboard_log import TensorBoardLog, scalar_tag
+
+    with TensorBoardLog(tmp_path / "tb") as log:
+        for i in range(1, 6):
+            log.write({"iteration": i, "sps": float(i)})
+    with TensorBoardLog(tmp_path / "tb") as log:
+        for i in range(4, 7):
+            log.write({"iteration": i, "sps": 100.0 + i})
+    assert _scalars(tmp_path / "tb")[scalar_tag("sps")] == [(1, 1.0), (2, 2.0), (3, 3.0), (4, 104.0), (5, 105.0),
+                                                            (6, 106.0)]
+    # nothing is written for a run that never starts, and a folder that cannot be one is told
+    TensorBoardLog(tmp_path / "never").close()
+    assert not (tmp_path / "never").exists()
+    blocker = tmp_path / "blocker"
+    blocker.write_text("x")
+    from core.files import SaveError
+    with pytest.raises(SaveError, match="blocker"):
+        TensorBoardLog(blocker / "tb").write({"iteration": 1, "sps": 1.0})

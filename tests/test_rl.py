@@ -343,6 +343,24 @@ def test_bf16_update_keeps_the_actor_forward_exact_and_its_gradients_close():
         P.PPOConfig(update_bf16="yes")
 
 
+def test_update_bf16_reaches_the_update(monkeypatch):
+    """The setting is used by PPO.update (the actor through Bf16GradLinear), and only when set."""
+    calls = []
+    real = P.Bf16GradLinear.apply
+    monkeypatch.setattr(P.Bf16GradLinear, "apply", lambda *a: calls.append(1) or real(*a))
+    seen_critic = []
+    real_forward = P.mlp_forward
+    monkeypatch.setattr(P, "mlp_forward", lambda net, x, bf16=None: seen_critic.append(bf16) or real_forward(net, x, bf16))
+    for on in (False, True):
+        calls.clear(), seen_critic.clear()
+        torch.manual_seed(0)
+        agent = P.PPO(6, 2, P.PPOConfig(actor_hidden=(16,), critic_hidden=(16,), update_bf16=on))
+        obs = torch.randn(64, 6)
+        acts, logp, _ = agent.net.act(obs)
+        assert not agent.update(P.Batch(obs, acts, logp, torch.randn(64), torch.randn(64)), 8).nonfinite
+        assert bool(calls) == on and ("hidden" in seen_critic) == on, (on, len(calls), set(seen_critic))
+
+
 def test_adaptive_kl_rate_tracks_the_kl_target():
     """A rate far too large for the fixed std is cut, update by update, until one update moves the
     policy by about desired_kl; a fixed rate keeps moving it far more. Fresh rollouts of the current

@@ -26,13 +26,11 @@ def train_main(config_path: str | Path | None, overrides: list[str] | dict | Non
     board = None
     try:
         cfg = load_trainer_config(config_path, overrides)
-        if tensorboard:  # before the trainer: a missing package is told before any training starts
-            from core.rl.tensorboard_log import TensorBoardLog
+        if tensorboard:  # before the trainer: a missing package is told before any training starts (its
+            from core.rl.tensorboard_log import TensorBoardLog  # file opens with the first row)
             board = TensorBoardLog(Path(cfg.out) / "tensorboard")
         trainer = Trainer(cfg)
     except SMPError as exc:
-        if board is not None:
-            board.close()
         print(f"error: {exc}", file=sys.stderr)
         return 2
     bar = tqdm(total=cfg.iterations, desc=cfg.name or Path(cfg.out).name, unit="it", dynamic_ncols=True)
@@ -75,6 +73,9 @@ def export_main(run_dir: str | Path, onnx: str | None = None, tensorboard: str |
         return 2
     done = {}
     try:
+        if tensorboard:  # its refusals before the ONNX work, so a refused request writes nothing
+            from core.rl.tensorboard_log import check_export_tensorboard
+            check_export_tensorboard(run_dir, tensorboard)
         if onnx:
             from core.rl.onnx_export import export_onnx
             done.update(export_onnx(run_dir, onnx, checkpoint))

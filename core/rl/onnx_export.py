@@ -95,6 +95,9 @@ def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str = "best") 
     except ImportError as exc:  # torch's exporter needs onnx and onnxscript, which the studio does not
         raise ConfigError(f"export --onnx needs the packages onnx and onnxscript ({exc}); install them with "
                           "pip install -e '.[interop]'") from None
+    except Exception as exc:  # the exporter's own failures (a version of onnxscript it does not expect, ...)
+        raise DataError(path, f"torch's ONNX exporter failed on this policy ({type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
     meta = {
         "format": FORMAT,
         "checkpoint": str(path),
@@ -109,8 +112,7 @@ def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str = "best") 
     buf = io.BytesIO()
     with _quiet_exporter():
         program.save(buf)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out, buf.getvalue())
+    atomic_write_bytes(out, buf.getvalue())  # makes the folder, or a SaveError naming it
     return {"onnx": str(out), "checkpoint": str(path), "iteration": int(header.get("iteration", 0)),
             "obs_size": int(header["obs_size"]), "act_size": int(header["act_size"]), "outputs": ["action", "pd_target"]}
 

@@ -95,8 +95,8 @@ class PPOConfig:
     """bf16 matmuls in the update where the numbers allow (not a reference setting): the critic's
     hidden layers forward and backward, and the actor's backward. Kept fp32: the actor's forward,
     whose means set the probability ratios (at std 0.02 a bf16 mean, three significant digits,
-    moves a log-ratio by ~0.05 against the clip's 0.2, and the first epoch's ratios must be 1
-    against the rollout's fp32 log-probs), and the critic's output layer (values of ~50 in bf16
+    moves a log-ratio by ~0.05 against the clip's 0.2, and the first epoch's ratios must start at 1,
+    to fp32's rounding, against the rollout's log-probs), and the critic's output layer (values of ~50 in bf16
     are off by ~0.2, the size of a reward). A win only where the CPU multiplies bf16 natively
     (AVX512-BF16, AMX); elsewhere torch emulates it, slower than fp32."""
 
@@ -167,15 +167,16 @@ class Bf16GradLinear(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-        ctx.save_for_backward(x, weight)
+        ctx.save_for_backward(x.bfloat16(), weight)  # the backward reads x only in bf16: half the memory
         return torch.addmm(bias, x, weight.t())
 
     @staticmethod
+    @torch.autograd.function.once_differentiable
     def backward(ctx, grad_out: torch.Tensor):
         x, weight = ctx.saved_tensors
         g = grad_out.bfloat16()
         grad_x = (g @ weight.bfloat16()).float() if ctx.needs_input_grad[0] else None
-        grad_w = (g.t() @ x.bfloat16()).float() if ctx.needs_input_grad[1] else None
+        grad_w = (g.t() @ x).float() if ctx.needs_input_grad[1] else None
         grad_b = grad_out.sum(0) if ctx.needs_input_grad[2] else None
         return grad_x, grad_w, grad_b
 

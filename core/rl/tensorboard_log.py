@@ -45,7 +45,12 @@ def row_scalars(row: dict) -> dict[str, float]:
 
 
 class TensorBoardLog:
-    """Appends metrics rows to event files in ``folder`` (created if missing)."""
+    """Appends metrics rows to event files in ``folder``.
+
+    The event file opens with the first row, not before: a run that fails to start leaves no file,
+    and the file starts with a purge at that row's iteration, so a resumed run whose last
+    iterations were lost (metrics truncated to its checkpoint) hides the old file's rows from
+    there on rather than drawing both."""
 
     def __init__(self, folder: str | Path):
         try:
@@ -53,21 +58,32 @@ class TensorBoardLog:
         except ImportError as exc:  # torch's writer needs the tensorboard package, which the studio does not
             raise ConfigError(f"TensorBoard files need the package tensorboard ({exc}); install it with "
                               "pip install -e '.[interop]'") from None
+        self._make_writer = SummaryWriter
         self.folder = Path(folder)
         if self.folder.exists() and not self.folder.is_dir():
             raise SaveError(f"{self.folder}: is a file; TensorBoard writes a folder of event files")
-        self._writer = SummaryWriter(log_dir=str(self.folder))
+        self._writer = None
 
     def write(self, row: dict) -> None:
         step = int(row["iteration"])
+        if self._writer is None:
+            from core.files import make_folder
+
+            make_folder(self.folder)  # a SaveError naming the folder, not an OSError from deep in the writer
+            try:
+                self._writer = self._make_writer(log_dir=str(self.folder), purge_step=step)
+            except OSError as exc:
+                raise SaveError(f"{self.folder}: cannot write TensorBoard files there ({exc.strerror or exc})") from None
         for tag, value in row_scalars(row).items():
             self._writer.add_scalar(tag, value, global_step=step)
 
     def flush(self) -> None:
-        self._writer.flush()
+        if self._writer is not None:
+            self._writer.flush()
 
     def close(self) -> None:
-        self._writer.close()
+        if self._writer is not None:
+            self._writer.close()
 
     def __enter__(self) -> "TensorBoardLog":
         return self
@@ -76,8 +92,8 @@ class TensorBoardLog:
         self.close()
 
 
-def export_tensorboard(run_dir: str | Path, folder: str | Path) -> dict:
-    """Every metrics row of a run into a new (or empty) ``folder``; returns the rows and tags written."""
+def check_export_tensorboard(run_dir: str | Path, folder: str | Path) -> None:
+    """What export_tensorboard would refuse, told before any export work starts."""
     from core.errors import DataError
     from core.jobs.run_dir import RunDir
 
@@ -85,10 +101,20 @@ def export_tensorboard(run_dir: str | Path, folder: str | Path) -> dict:
     if not run.metrics_file.is_file():
         raise DataError(run.path, "has no metrics.jsonl: not a run folder, or a run that has not trained yet")
     folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise SaveError(f"{folder}: is a file; TensorBoard writes a folder of event files")
     if folder.is_dir() and any(folder.glob("events.out.tfevents.*")):
         raise SaveError(f"{folder}: already holds TensorBoard event files; choose an empty folder "
                         "(TensorBoard would show both sets of rows)")
-    rows = run.metrics()
+
+
+def export_tensorboard(run_dir: str | Path, folder: str | Path) -> dict:
+    """Every metrics row of a run into a new (or empty) ``folder``; returns the rows and tags written."""
+    from core.jobs.run_dir import RunDir
+
+    check_export_tensorboard(run_dir, folder)
+    folder = Path(folder)
+    rows = RunDir(run_dir).metrics()
     tags: set[str] = set()
     with TensorBoardLog(folder) as log:
         for row in rows:
