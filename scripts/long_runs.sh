@@ -53,6 +53,8 @@
 #                                       # then regenerate docs/results.md (safe while they train)
 # Run folders live under runs/ (not in git) and go with the machine; docs/runs/<run>.json, the
 # record make_results.py keeps of each, is what outlives them: commit it with docs/results.md.
+# A run meant to go on in later sessions is saved with `python scripts/save_run.py runs/train/NAME`
+# (resources/long_runs/NAME.tar.gz, committed) when it is stopped; train_run restores it.
 set -u
 cd "$(dirname "$0")/.."
 py=.venv/bin/python
@@ -67,6 +69,8 @@ prior() {  # $1 = prior config name
 # other's busy core.
 UPDATE=update_threads=${UPDATE_THREADS:-0}
 train_run() {  # $1 = experiment name, then optional KEY=VALUE overrides for the trainer
+    # a run saved in git (scripts/save_run.py) comes back first where this machine has none of it
+    $py scripts/save_run.py --restore "$1" || return 1
     mkdir -p runs/train/$1
     $py main.py train --config resources/experiments/$1.toml $UPDATE "${@:2}" >>runs/train/$1/log.txt 2>&1
 }
