@@ -116,6 +116,7 @@ class StudioWindow(QMainWindow):
         self.checkpoints.compare_requested.connect(self.load_comparison)
         self.checkpoints.branch_requested.connect(self.branch_from)
         self.checkpoints.error.connect(lambda text: self.statusBar().showMessage(text, 6000))  # a hint, not a box
+        self.checkpoints.status.connect(lambda text: self.statusBar().showMessage(text, 10000))
 
         self.resize(1400, 900)
         self._default_state = self.saveState(LAYOUT_VERSION)

@@ -483,6 +483,22 @@ def test_trainer_learns_a_directly_controllable_task(tmp_path, monkeypatch):
 
 
 # --- run folder ----------------------------------------------------------------------------
+def test_run_dir_tells_whether_a_trainer_holds_it(tmp_path):
+    """RunDir.locked reads the kernel's lock table: held while folder_lock is, free after, without taking it."""
+    from core.files import FolderBusyError, folder_lock
+
+    rd = RunDir(tmp_path / "run")
+    assert rd.locked() is False  # no folder, no lock file
+    with folder_lock(rd.path, "a training"):
+        assert rd.locked() is True
+        with pytest.raises(FolderBusyError):  # the lock is real: a second holder is refused
+            with folder_lock(rd.path, "a training"):
+                pass
+    assert rd.locked() is False
+    with folder_lock(rd.path, "a training"):
+        assert rd.locked() is True  # asking did not take it: the holder still has it
+
+
 def test_run_dir_ignores_torn_lines(tmp_path):
     run = RunDir(tmp_path)
     run.append_metrics({"iteration": 1, "x": float("nan")})

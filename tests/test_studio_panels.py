@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from PySide6.QtCore import QSettings
 
+from core.jobs.run_dir import RunDir
 from viewers.plots import RingBuffer, StreamPlot, ema
 
 
@@ -227,6 +228,81 @@ def test_prior_editor_refuses_what_a_training_job_would(qtbot, tmp_path):
 
 
 # --- checkpoints ------------------------------------------------------------------------------
+
+def test_checkpoint_browser_tells_a_stopped_run_from_a_running_one(qtbot, settings, tmp_path):
+    """A run whose trainer was killed (its events end at a start) reads "stopped", not "running";
+    while a process holds its folder it reads "running"."""
+    from app.panels.checkpoints import CheckpointsPanel
+    from core.files import folder_lock
+
+    run = RunDir(tmp_path / "runs" / "speed")
+    run.create()
+    run.append_metrics({"iteration": 1, "samples": 8})
+    run.event("started", iteration=0)
+    panel = CheckpointsPanel(settings)
+    qtbot.addWidget(panel)
+
+    def shown() -> str:
+        panel.set_root(tmp_path / "runs")
+        return next(it for it in panel._items() if it.text(0) == "speed").text(1)
+
+    assert shown() == "stopped"
+    with folder_lock(run.path, "a training"):
+        assert shown() == "running"
+    run.event("finished", iteration=1)
+    assert shown() == "finished"
+
+
+def test_checkpoint_browser_exports_the_selected_policy_as_onnx(qtbot, settings, tmp_path, monkeypatch):
+    """Export… on the demo's target-speed checkpoint: the file dialog's choice gets a real ONNX model,
+    written off the GUI thread and told in the status; an unwritable choice is told as an error."""
+    import onnxruntime as ort
+    import torch
+    from PySide6.QtCore import QItemSelectionModel
+
+    from app.panels import checkpoints
+    from core.rl.checkpoint import load_policy
+
+    panel = checkpoints.CheckpointsPanel(settings)
+    qtbot.addWidget(panel)
+    panel.set_root(tmp_path / "no_runs_here")
+    panel.tree.expandAll()
+    panel.tree.clearSelection()  # (a fresh panel selects the walk demo's checkpoint, to play)
+    assert not panel.export_button.isEnabled()
+    item = next(it for it in panel.checkpoint_items() if it.parent().text(0) == "demo/target_speed")
+    panel.tree.selectionModel().select(panel.tree.indexFromItem(item), QItemSelectionModel.SelectionFlag.ClearAndSelect
+                                       | QItemSelectionModel.SelectionFlag.Rows)
+    assert panel.export_button.isEnabled()
+    asked = {}
+
+    def choose(parent, title, default, filters):
+        asked.update(title=title, default=default)
+        return str(tmp_path / "out" / "speed"), filters  # no suffix typed: .onnx is added
+
+    monkeypatch.setattr(checkpoints.QFileDialog, "getSaveFileName", staticmethod(choose))
+    statuses, errors = [], []
+    panel.status.connect(statuses.append)
+    panel.error.connect(errors.append)
+    panel.export_button.click()
+    qtbot.waitUntil(lambda: any(s.startswith("Exported") for s in statuses), timeout=60000)
+    assert not errors and asked["default"].endswith("target_speed_" + Path(item.data(0, checkpoints.PATH_ROLE)).stem
+                                                   + ".onnx")
+    out = tmp_path / "out" / "speed.onnx"
+    net, header = load_policy(item.data(0, checkpoints.PATH_ROLE))
+    obs = np.random.default_rng(1).normal(size=(5, int(header["obs_size"]))).astype(np.float32)
+    action, _ = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(None, {"obs": obs})
+    with torch.no_grad():
+        np.testing.assert_allclose(action, net.mean_action(torch.as_tensor(obs)).numpy(), atol=2e-5)
+    assert str(out) in statuses[-1] and settings.value(checkpoints.EXPORT_KEY) == str(out.parent)
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    monkeypatch.setattr(checkpoints.QFileDialog, "getSaveFileName",
+                        staticmethod(lambda *a: (str(blocker / "p.onnx"), "")))
+    panel.export_button.click()
+    qtbot.waitUntil(lambda: bool(errors), timeout=60000)
+    assert errors[0].startswith("Export failed") and str(blocker) in errors[0]
+    qtbot.waitUntil(lambda: panel.export_button.isEnabled(), timeout=5000)  # free again once the work is over
 
 def test_checkpoint_browser_shows_each_checkpoints_evaluation(qtbot, settings, tmp_path):
     """A real tiny run, its iteration-1 checkpoint evaluated: that row and the run's row show the

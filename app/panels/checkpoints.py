@@ -9,7 +9,9 @@ Architecture: reads run folders only through ``core.jobs.run_dir.RunDir``. Activ
 checkpoint emits ``play_requested(path)``; the main window plays it (``app.policy_player``)
 and feeds the live plots. Activating a run emits ``run_opened(path)`` (its training curves).
 Selecting two checkpoints (Ctrl/Shift-click) and pressing Compare emits
-``compare_requested(path_a, path_b)``: the main window plays both side by side.
+``compare_requested(path_a, path_b)``: the main window plays both side by side. Export…
+writes one selected checkpoint's policy as ONNX (``core.rl.onnx_export``) on the panel's own
+background thread, telling the outcome through ``status`` or ``error``.
 The runs folder persists in the QSettings the panel is given. The embedded demo's runs
 (``resources/demo/runs``, made by ``scripts/make_demo.py``) are listed first as ``demo/...``,
 expanded, with the newest demo checkpoint selected, so a fresh install plays a policy on the
@@ -23,10 +25,12 @@ from PySide6.QtCore import QSettings, Qt, Signal
 from PySide6.QtWidgets import (QAbstractItemView, QFileDialog, QHBoxLayout, QHeaderView, QLineEdit, QPushButton,
                                QTreeWidget, QTreeWidgetItem, QVBoxLayout, QWidget)
 
+from app.background import BackgroundWork
 from core.jobs.run_dir import RunDir
 from core.paths import PROJECT_ROOT, RESOURCES
 
 ROOT_KEY = "checkpoints/runs_root"
+EXPORT_KEY = "checkpoints/export_folder"
 PATH_ROLE = Qt.ItemDataRole.UserRole
 KIND_ROLE = Qt.ItemDataRole.UserRole + 1
 SHOWN_METRICS = ("reward_total_mean", "reward_task_mean", "reward_prior_mean")
@@ -148,6 +152,7 @@ class CheckpointsPanel(QWidget):
     compare_requested = Signal(str, str)
     branch_requested = Signal(str)  # a checkpoint to queue a training from (init_from)
     error = Signal(str)  # a request the panel cannot carry out, for the status bar
+    status = Signal(str)  # what finished (an export), for the status bar
 
     def __init__(self, settings: QSettings, parent=None):
         super().__init__(parent)
@@ -167,6 +172,17 @@ class CheckpointsPanel(QWidget):
                                       "optimizers and normalizers) at settings you choose: a fine-tuning, or "
                                       "the same run at a lower learning rate")
         self.branch_button.setEnabled(False)
+        self.export_button = QPushButton("Export…")
+        self.export_button.setToolTip("Write the selected checkpoint's policy as an ONNX model (raw observations "
+                                      "in; the mean action and its PD targets out), for an engine or tool outside "
+                                      "the studio")
+        self.export_button.setEnabled(False)
+        self.work = BackgroundWork(self)
+        self.work.done.connect(lambda _label, out: self.status.emit(
+            f"Exported {Path(out['checkpoint']).parent.parent.name}/{Path(out['checkpoint']).name} "
+            f"(iteration {out['iteration']}) to {out['onnx']}"))
+        self.work.failed.connect(lambda _label, reason: self.error.emit(f"Export failed: {reason}"))
+        self.work.busy_changed.connect(lambda _busy: self._on_selection())
         top = QHBoxLayout()
         top.addWidget(self.root_edit, 1)
         top.addWidget(browse)
@@ -179,7 +195,8 @@ class CheckpointsPanel(QWidget):
             self.tree.header().setSectionResizeMode(col, QHeaderView.ResizeMode.ResizeToContents)
         self.tree.setSelectionMode(QAbstractItemView.SelectionMode.ExtendedSelection)
         buttons = QHBoxLayout()
-        for b in (refresh, self.curves_button, self.branch_button, self.compare_button, self.play_button):
+        for b in (refresh, self.curves_button, self.branch_button, self.export_button, self.compare_button,
+                  self.play_button):
             buttons.addWidget(b)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(2, 2, 2, 2)
@@ -194,6 +211,7 @@ class CheckpointsPanel(QWidget):
         self.curves_button.clicked.connect(self._curves_selected)
         self.compare_button.clicked.connect(self._compare_selected)
         self.branch_button.clicked.connect(self._branch_selected)
+        self.export_button.clicked.connect(self._export_selected)
         self.tree.itemSelectionChanged.connect(self._on_selection)
         self.tree.itemActivated.connect(self._on_activated)
         self.tree.itemDoubleClicked.connect(self._on_activated)
@@ -253,7 +271,10 @@ class CheckpointsPanel(QWidget):
         history = rd.evals()  # oldest first; the newest is the run's latest evaluation
         evals = evals_by_checkpoint(history)
         latest = history[-1] if history else None
-        item = QTreeWidgetItem([label, rd.status(), str(last.get("iteration", "")),
+        status = rd.status()
+        if status == "running" and rd.locked() is False:  # no trainer holds the folder: killed or stopped
+            status = "stopped"
+        item = QTreeWidgetItem([label, status, str(last.get("iteration", "")),
                                 *(_fmt(last.get(k)) for k in SHOWN_METRICS),
                                 f"{eval_headline(latest)} (iter {latest.get('iteration', '?')})" if latest else ""])
         item.setData(0, PATH_ROLE, str(run))
@@ -314,11 +335,34 @@ class CheckpointsPanel(QWidget):
         chosen = self.selected_checkpoints()
         self.compare_button.setEnabled(len(chosen) == 2)
         self.branch_button.setEnabled(len(chosen) == 1)
+        self.export_button.setEnabled(len(chosen) == 1 and not self.work.busy)
 
     def _branch_selected(self) -> None:
         paths = self.selected_checkpoints()
         if len(paths) == 1:
             self.branch_requested.emit(paths[0])
+
+    def _export_selected(self) -> None:
+        paths = self.selected_checkpoints()
+        if len(paths) != 1:
+            return
+        ckpt = Path(paths[0])
+        run = ckpt.parent.parent
+        folder = Path(str(self.settings.value(EXPORT_KEY, str(Path.home()))))
+        out, _ = QFileDialog.getSaveFileName(self, "Export the policy as ONNX",
+                                             str(folder / f"{run.name}_{ckpt.stem}.onnx"), "ONNX model (*.onnx)")
+        if not out:
+            return
+        if not out.lower().endswith(".onnx"):
+            out += ".onnx"
+        self.settings.setValue(EXPORT_KEY, str(Path(out).parent))
+
+        def export():
+            from core.rl.onnx_export import export_onnx
+            return export_onnx(run, out, checkpoint=str(ckpt))
+
+        if self.work.start(f"export {ckpt.name}", export):
+            self.status.emit(f"Exporting {run.name}/{ckpt.name} to {out}…")
 
     def _compare_selected(self) -> None:
         paths = self.selected_checkpoints()

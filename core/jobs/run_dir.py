@@ -207,6 +207,23 @@ class RunDir:
             hist.append(latest)
         return hist
 
+    def locked(self) -> bool | None:
+        """Whether a process holds the folder's lock (``core.files.folder_lock``) now: a trainer at
+        work. Read from ``/proc/locks``, which lists every flock with its file's device and inode, so
+        asking never takes the lock (a trainer starting at that moment would find the folder busy).
+        None where that cannot be told (no /proc, another host's filesystem view)."""
+        lock = self.path / ".lock"
+        try:
+            st = lock.stat()
+        except OSError:
+            return False  # never locked: nothing trains here
+        try:
+            table = Path("/proc/locks").read_text()
+        except OSError:
+            return None
+        dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+        return any(len(f) > 5 and f[1] == "FLOCK" and f[5] == dev for f in (line.split() for line in table.splitlines()))
+
     def status(self) -> str:
         """"new", "running" (or killed), "finished" or "failed", from the last event."""
         evs = self.events()
