@@ -43,6 +43,10 @@ EXPERIMENTS = [
      "iterations, on at actor rate 1e-5", "normalized_task_return", 0.918, ""),
     ("target_speed_task08_lr3e5_envs256_cpu", "Target speed, SMP, task 0.8 / prior 0.2: the 3e-5 run branched at 21000 "
      "iterations, on at 256 envs (8192 samples per update)", "normalized_task_return", 0.918, ""),
+    ("target_speed_task08_envs256_cpu", "Target speed, SMP, task 0.8 / prior 0.2, 256 envs from the start (8192 samples "
+     "per update), actor rate 3e-5, bf16 update", "normalized_task_return", 0.918, ""),
+    ("target_speed_task08_envs256_lr6e5_cpu", "Target speed, SMP, task 0.8 / prior 0.2, 256 envs: that run branched at 200 "
+     "iterations, on at actor rate 6e-5", "normalized_task_return", 0.918, ""),
     ("target_speed_task08_lr1e5_cpu", "Target speed, SMP, task 0.8 / prior 0.2, actor rate 1e-5",
      "normalized_task_return", 0.918, ""),
     ("target_speed_task08_std005_cpu", "Target speed, SMP, task 0.8 / prior 0.2, the reference action std 0.05",
