@@ -9,7 +9,9 @@ and bf16, with the reward overlapped with the simulation (the default: each slic
 rollout is scored on a worker thread while MuJoCo steps on) and, for the CPU size in bf16, also
 scored once after the rollout (overlap_reward = false), beside the fused Adam the trainer uses, with
 torch's per-tensor Adam, and starting episodes from GSI states, each refresh sampled in the loop
-or ahead on a helper thread (gsi_prefetch), with the PPO update on the sim's threads, and with
+or ahead on a helper thread (gsi_prefetch), with the slices of the reward left after the rollout
+scored by the reward thread alone (as before they were shared with the trainer's thread), with
+the PPO update on the sim's threads, and with
 its matmuls in bf16 where the numbers allow (ppo.update_bf16). Random-weight priors cost exactly what
 trained ones do; ``--prior`` adds a real one.
 The first iteration of each run is a warm-up and is not counted. Goal: SMP training >= 0.5x
@@ -85,7 +87,22 @@ def unfused_adam():
         ppo.make_optimizer = fused
 
 
-def train_sps(out: Path, iters: int, fused_adam: bool = True, ppo_extra: dict | None = None, **kw) -> dict:
+@contextlib.contextmanager
+def reward_wait_on_one_thread():
+    """The trainer as it was before the leftover reward slices were shared (``_gather_losses``): after
+    the rollout it waited for the reward thread to score them all, one core idle meanwhile."""
+    from core.rl.trainer import Trainer
+
+    shared = Trainer._gather_losses
+    Trainer._gather_losses = lambda self, pending: np.concatenate([f.result() for f, _, _ in pending], axis=0)
+    try:
+        yield
+    finally:
+        Trainer._gather_losses = shared
+
+
+def train_sps(out: Path, iters: int, fused_adam: bool = True, ppo_extra: dict | None = None,
+              shared_wait: bool = True, **kw) -> dict:
     from core.jobs.run_record import wall_seconds
     from core.rl.config import TrainerConfig
     from core.rl.trainer import train
@@ -95,7 +112,8 @@ def train_sps(out: Path, iters: int, fused_adam: bool = True, ppo_extra: dict | 
     cpu: list[float] = []  # the process's CPU seconds (all its threads) at the end of each iteration
     kw["ppo"] = {**kw.get("ppo", {}), **(ppo_extra or {})}
     cfg = TrainerConfig(out=str(out), task="target_speed", iterations=iters + 1, checkpoint_every=10_000, **kw)
-    with contextlib.nullcontext() if fused_adam else unfused_adam():
+    with contextlib.nullcontext() if fused_adam else unfused_adam(), \
+            contextlib.nullcontext() if shared_wait else reward_wait_on_one_thread():
         train(cfg, callback=lambda r: rows.append(r) or cpu.append(time.process_time()) or True)
     rows = rows[1:]
     samples = sum(cfg.samples_per_iteration for _ in rows)
@@ -137,6 +155,8 @@ def main(argv=None) -> int:
             if (w, l) == (128, 1):
                 cases.append(("ppo+smp w128 l1 bf16, reward after rollout",
                               dict(reward="smp", prior=p, reward_bf16=True, overlap_reward=False)))
+                cases.append(("ppo+smp w128 l1 bf16, leftover reward on the reward thread alone",
+                              dict(reward="smp", prior=p, reward_bf16=True, shared_wait=False)))
                 cases.append(("ppo+smp w128 l1 bf16, Adam not fused",
                               dict(reward="smp", prior=p, reward_bf16=True, fused_adam=False)))
                 # GSI at the reference's rate per iteration (a quarter of 4096 every 50: ~20 states),

@@ -103,7 +103,7 @@ def test_overlapped_reward_scores_every_window_in_rollout_order(tmp_path, tiny_p
     seen_slices, got = [], {}
     model = tr.reward_model
 
-    def fake_losses(w):
+    def fake_losses(w, seed=None):
         seen_slices.append(len(w))
         return np.repeat(w.reshape(len(w), -1).mean(axis=1, dtype=np.float64)[:, None], 3, axis=1)
 
@@ -120,9 +120,44 @@ def test_overlapped_reward_scores_every_window_in_rollout_order(tmp_path, tiny_p
     finally:
         tr.env.close()
         tr.scorer.shutdown()
-    assert seen_slices == [24, 24, 24, 8]  # ceil(24 / 8 envs) = 3 steps per slice; the rest at the end
+    # ceil(24 / 8 envs) = 3 steps per slice, the rest at the end; scored in any order (the reward
+    # thread from the front, the trainer's own thread from the back once the simulation is done)
+    assert sorted(seen_slices) == [8, 24, 24, 24]
     want = got["windows"].reshape(len(got["windows"]), -1).mean(axis=1, dtype=np.float64)
     np.testing.assert_allclose(got["losses"][:, 0], want, rtol=1e-12)
+
+
+def test_a_slice_scores_alike_on_the_reward_thread_and_the_trainers(tmp_path, tiny_prior):
+    """After the rollout the trainer's thread takes back the slices the reward thread has not
+    started. Each slice's noise comes from its own seed: the same losses whoever scores them."""
+    import threading
+
+    from core.rl.trainer import Trainer
+
+    def losses(reward_thread_busy: bool):
+        tr = Trainer(_cfg(tmp_path / f"run_{reward_thread_busy}", prior=tiny_prior, rollout_steps=6, reward_chunk=16))
+        gate = threading.Event()
+        try:
+            if reward_thread_busy:  # every slice waits behind this: the trainer's thread scores them all
+                tr.scorer.submit(gate.wait)
+            obs, _ = tr.env.reset()
+            _, roll = tr.rollout(obs)
+            pending = roll["pending_losses"]
+            if not reward_thread_busy:
+                [f.result() for f, _, _ in pending]  # all scored by the reward thread
+            out = tr._gather_losses(pending)
+            taken = [f.cancelled() for f, _, _ in pending]
+        finally:
+            gate.set()
+            tr.env.close()
+            tr.scorer.shutdown()
+        return out, taken
+
+    here, taken_here = losses(True)
+    there, taken_there = losses(False)
+    assert len(taken_here) == 3 and all(taken_here) and not any(taken_there)  # 6 steps in slices of 2
+    np.testing.assert_array_equal(here, there)
+    assert here.shape == (6 * 8, 3) and np.isfinite(here).all()
 
 
 def test_reward_overlap_off_scores_once_after_the_rollout(tmp_path, tiny_prior):

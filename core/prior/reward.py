@@ -67,9 +67,11 @@ class SMPReward:
                               f"{self.window_shape[1]}), got {tuple(x.shape)}")
         return x
 
-    def losses(self, windows) -> np.ndarray:
+    def losses(self, windows, generator: torch.Generator | None = None) -> np.ndarray:
+        """Raw SDS losses ``(B, K)``, the noise drawn from ``generator`` (default: the reward's own)."""
         x = self.prior.normalize(self._check(windows))
-        return sds_losses(self.prior, x, self.timesteps, eps_fn=self.eps_fn, generator=self.generator,
+        return sds_losses(self.prior, x, self.timesteps, eps_fn=self.eps_fn,
+                          generator=self.generator if generator is None else generator,
                           chunk=self.chunk, bf16=self.bf16).numpy().astype(np.float64)
 
     def __call__(self, windows, update: bool = True, losses: np.ndarray | None = None) -> RewardOutput:

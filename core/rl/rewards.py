@@ -27,8 +27,9 @@ class RewardModel(Protocol):
     def after_update(self, windows: np.ndarray) -> dict[str, float]:
         """Called once per iteration after the PPO update (e.g. train a discriminator)."""
 
-    # Optional: a model with ``overlappable`` True also has ``losses(windows)`` (the expensive,
-    # state-free part, run on slices of the rollout while the simulation steps on) and accepts
+    # Optional: a model with ``overlappable`` True also has ``losses(windows, seed)`` (the expensive,
+    # state-free part, run on slices of the rollout while the simulation steps on, its noise drawn
+    # from ``seed``), ``slice_seed()`` (each slice's seed, drawn in rollout order) and accepts
     # ``rewards(windows, losses=...)`` with their concatenation.
 
     def state(self) -> tuple[dict, dict[str, torch.Tensor]]:
@@ -187,9 +188,19 @@ class SMPRewardModel:
         whose per-window timestep draw happens in :meth:`rewards`)."""
         return not self.random_single
 
-    def losses(self, windows) -> np.ndarray:
-        """The denoiser work for a slice of the rollout's windows; pass the concatenation to ``rewards``."""
-        return self.inner.losses(windows)
+    def slice_seed(self) -> int:
+        """The noise seed of the rollout's next slice, drawn from the reward's own stream (saved
+        in checkpoints) in rollout order, so a slice's losses are the same whichever thread
+        computes them, and whenever."""
+        g = self.inner.generator
+        return int(torch.randint(0, 2 ** 62, (1,), generator=g)) if g is not None else int(torch.seed() % 2 ** 62)
+
+    def losses(self, windows, seed: int | None = None) -> np.ndarray:
+        """The denoiser work for a slice of the rollout's windows, its noise from ``seed`` (from
+        :meth:`slice_seed`; None: the reward's own stream); pass the concatenation to ``rewards``."""
+        if seed is None:
+            return self.inner.losses(windows)
+        return self.inner.losses(windows, generator=torch.Generator().manual_seed(seed))
 
     def rewards(self, windows, losses: np.ndarray | None = None):
         if self.random_single:

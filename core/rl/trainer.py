@@ -356,7 +356,8 @@ class Trainer:
                 final_obs[t] = (np.flatnonzero(trunc[t]), self._finite_obs(info["final_obs"][trunc[t]]))
             if self.scorer is not None and (t + 1 - sliced >= self.slice_steps or t == T - 1):
                 chunk = windows[sliced:t + 1].reshape((-1,) + windows.shape[2:])  # time-major, as flattened later
-                pending.append(self.scorer.submit(self._losses_flushed, chunk))
+                seed = self.reward_model.slice_seed()
+                pending.append((self.scorer.submit(self._losses_flushed, chunk, seed), chunk, seed))
                 sliced = t + 1
         obs = self._finite_obs(obs)
         with torch.no_grad():
@@ -369,11 +370,26 @@ class Trainer:
                     term=term, trunc=trunc, windows=windows, falls=falls, pending_losses=pending)
         return obs, roll
 
-    def _losses_flushed(self, chunk: np.ndarray) -> np.ndarray:
-        """The prior's losses on the reward thread. A thread inherits its creator's setting, so the
+    def _losses_flushed(self, chunk: np.ndarray, seed: int) -> np.ndarray:
+        """The prior's losses of one rollout slice. A thread inherits its creator's setting, so the
         worker flushes when ``run_loop`` starts it; not when anything else started it first."""
         with denormals_flushed():
-            return self.reward_model.losses(chunk)
+            return self.reward_model.losses(chunk, seed)
+
+    def _gather_losses(self, pending: list) -> np.ndarray:
+        """The slices' losses in rollout order. Once the simulation is done, its cores are free: the
+        slices the reward thread has not started yet are taken back from the end of its queue and
+        scored here, beside it, so the wait uses two cores instead of one. Each slice's noise comes
+        from its own seed, so who scores it changes nothing."""
+        out: list = [None] * len(pending)
+        for i in range(len(pending) - 1, -1, -1):
+            future, chunk, seed = pending[i]
+            if future.cancel():  # not started: it will not be, so it is ours
+                out[i] = self._losses_flushed(chunk, seed)
+        for i, (future, _, _) in enumerate(pending):
+            if out[i] is None:
+                out[i] = future.result()
+        return np.concatenate(out, axis=0)
 
     def _finite_obs(self, obs: np.ndarray) -> np.ndarray:
         """Observations with NaN/inf entries zeroed (counted per rollout): a non-finite value must
@@ -391,7 +407,7 @@ class Trainer:
         t1 = time.perf_counter()
         flat_w = roll["windows"].reshape((T * N,) + roll["windows"].shape[2:])
         if roll["pending_losses"]:
-            losses = np.concatenate([f.result() for f in roll["pending_losses"]], axis=0)
+            losses = self._gather_losses(roll["pending_losses"])
             r_prior, prior_stats = self.reward_model.rewards(flat_w, losses=losses)
         else:
             r_prior, prior_stats = self.reward_model.rewards(flat_w)
