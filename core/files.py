@@ -107,18 +107,20 @@ def folder_lock(folder: str | Path, what: str = "a job") -> Iterator[None]:
         fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         f.seek(0)
-        holder = f.read().strip() or "unknown"
+        pid, _, host = f.read().strip().partition(" ")
         f.close()
-        raise FolderBusyError(f"{folder}: another process (pid {holder}) is already running {what} here; "
+        holder = f"pid {pid or 'unknown'}" + (f" on {host}" if host else "")
+        raise FolderBusyError(f"{folder}: another process ({holder}) is already running {what} here; "
                               "wait for it or use another output folder") from None
     try:
         f.seek(0)
         f.truncate()
-        f.write(str(os.getpid()))
+        f.write(f"{os.getpid()} {socket.gethostname()}")  # the host too: a shared folder's lock may be another machine's
         f.flush()
         _remove_stale_temps(folder)
         yield
     finally:
+        f.truncate(0)  # released: no holder named (RunDir.locked tells a finished holder from a live one)
         fcntl.flock(f.fileno(), fcntl.LOCK_UN)
         f.close()
 

@@ -532,6 +532,14 @@ def test_run_dir_tells_whether_a_trainer_holds_it(tmp_path):
     assert rd.locked() is False
     with folder_lock(rd.path, "a training"):
         assert rd.locked() is True  # asking did not take it: the holder still has it
+    import os
+    import socket
+    (rd.path / ".lock").write_text(f"{os.getpid()} another-host")
+    assert rd.locked() is None  # a shared folder locked elsewhere: this kernel cannot tell
+    (rd.path / ".lock").write_text(f"{os.getpid()} {socket.gethostname()}")
+    assert rd.locked() is None  # its taker alive here but no lock entry found (btrfs): not told "stopped"
+    (rd.path / ".lock").write_text(f"999999999 {socket.gethostname()}")
+    assert rd.locked() is False  # the taker is gone
 
 
 def test_run_dir_ignores_torn_lines(tmp_path):

@@ -65,15 +65,18 @@ def test_the_cli_trains_with_denormals_flushed_on_both_threads_and_the_folder_lo
     def iterate(self, obs):
         main_thread.append(_flushes_denormals())
         real_losses = self.reward_model.losses
-        self.reward_model.losses = lambda w: (reward_thread.append(
-            (threading.current_thread() is not threading.main_thread(), _flushes_denormals())), real_losses(w))[1]
+        self.reward_model.losses = lambda w, seed=None: (reward_thread.append(
+            (threading.current_thread() is not threading.main_thread(), _flushes_denormals())), real_losses(w, seed))[1]
         return real_iterate(self, obs)
     monkeypatch.setattr(Trainer, "iterate", iterate)
     with folder_lock(cfg.out, "a test"):
         assert cli.train_main(None, cfg.to_dict()) == 2
     assert "already" in capsys.readouterr().err and not main_thread
     assert cli.train_main(None, cfg.to_dict()) == 0
-    assert main_thread == [True, True] and reward_thread and set(reward_thread) == {(True, True)}
+    # every slice flushed, on the reward thread or (the ones it had not started when the rollout
+    # ended) on the trainer's own
+    assert main_thread == [True, True] and reward_thread and all(flushed for _, flushed in reward_thread)
+    assert any(on_worker for on_worker, _ in reward_thread)
     assert not _flushes_denormals()
 
 

@@ -30,11 +30,21 @@ def test_saved_run_restores_on_a_new_machine_and_resumes(tmp_path, capsys):
     with tarfile.open(archive) as tar:
         names = sorted(tar.getnames())
     assert "speed/checkpoints/iter_000006.safetensors" in names and "speed/metrics.jsonl" in names
+    assert "speed/checkpoints/best.safetensors" in names
     assert not any("iter_000004" in n or "iter_000002" in n for n in names)
+    from core.files import folder_lock
+    with folder_lock(run.path, "a test"), pytest.raises(SystemExit, match="a trainer is running there"):
+        save_run.save(run.path, saved)  # never while it trains
 
-    # the new machine: no runs at all
+    # the new machine: a start of the run that never got to a checkpoint, kept aside, then the save
+    (there / "speed").mkdir(parents=True)
+    (there / "speed" / "log.txt").write_text("a start that was killed early")
     assert save_run.restore("speed", there, saved) == 0
+    aside = [p for p in there.iterdir() if p.name.startswith("speed.before-restore-")]
+    assert len(aside) == 1 and (aside[0] / "log.txt").read_text() == "a start that was killed early"
+    assert not [p for p in there.iterdir() if p.name.startswith(".restore-")]  # no staging left behind
     back = RunDir(there / "speed")
+    assert back.best_path.is_file()
     assert back.latest_checkpoint().name == "iter_000006.safetensors"
     assert [r["iteration"] for r in back.metrics()] == [1, 2, 3, 4, 5, 6]
     _config(cfg, there / "speed", 8)

@@ -359,7 +359,7 @@ class CheckpointsPanel(QWidget):
 
         def export():
             from core.rl.onnx_export import export_onnx
-            return export_onnx(run, out, checkpoint=str(ckpt))
+            return export_onnx(run, out, checkpoint=str(ckpt), quiet=False)  # quieting is process-wide
 
         if self.work.start(f"export {ckpt.name}", export):
             self.status.emit(f"Exporting {run.name}/{ckpt.name} to {out}…")

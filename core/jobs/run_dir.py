@@ -21,11 +21,12 @@ from __future__ import annotations
 import json
 import os
 import re
+import socket
 import time
 from pathlib import Path
 from typing import Iterator
 
-from core.files import atomic_write_text, make_folder
+from core.files import _pid_alive, atomic_write_text, make_folder
 
 CHECKPOINT_RE = re.compile(r"^iter_(\d{6,})\.safetensors$")
 BEST = "best.safetensors"
@@ -211,18 +212,27 @@ class RunDir:
         """Whether a process holds the folder's lock (``core.files.folder_lock``) now: a trainer at
         work. Read from ``/proc/locks``, which lists every flock with its file's device and inode, so
         asking never takes the lock (a trainer starting at that moment would find the folder busy).
-        None where that cannot be told (no /proc, another host's filesystem view)."""
+        None where that cannot be told: the lock was last taken on another host (a shared folder: this
+        kernel's table knows nothing of it), no /proc, or no entry for it while the process that
+        took it is still alive here (a filesystem whose device numbers /proc/locks prints otherwise,
+        such as btrfs subvolumes)."""
         lock = self.path / ".lock"
         try:
             st = lock.stat()
+            holder = lock.read_text().split()
         except OSError:
             return False  # never locked: nothing trains here
+        if len(holder) > 1 and holder[1] != socket.gethostname():
+            return None
         try:
             table = Path("/proc/locks").read_text()
         except OSError:
             return None
         dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
-        return any(len(f) > 5 and f[1] == "FLOCK" and f[5] == dev for f in (line.split() for line in table.splitlines()))
+        if any(len(f) > 5 and f[1] == "FLOCK" and f[5] == dev for f in (line.split() for line in table.splitlines())):
+            return True
+        pid = int(holder[0]) if holder and holder[0].isdigit() else 0
+        return None if pid and _pid_alive(pid) else False
 
     def status(self) -> str:
         """"new", "running" (or killed), "finished" or "failed", from the last event."""

@@ -52,9 +52,11 @@ class ExportedPolicy(nn.Module):
         return action, self.target_mid + self.target_span * action.clamp(-1.0, 1.0)
 
 
-def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str = "best") -> dict:
+def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str = "best", quiet: bool = True) -> dict:
     """Write the run's policy at ``checkpoint`` ('best', 'latest' or a file) to ``out`` (.onnx),
-    atomically; returns what it wrote (path, checkpoint, sizes)."""
+    atomically; returns what it wrote (path, checkpoint, sizes). ``quiet`` hides the exporter's
+    progress lines and warnings by changing process-wide settings for the duration: leave it off
+    on a thread beside others (the studio), whose own warnings and prints it would swallow."""
     from core.files import atomic_write_bytes
     from core.jobs.run_dir import RunDir
     from core.rl.checkpoint import load_policy
@@ -87,7 +89,7 @@ def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str = "best") 
         env.close()
     example = torch.zeros(2, int(header["obs_size"]))
     try:
-        with _quiet_exporter():
+        with _quiet_exporter() if quiet else contextlib.nullcontext():
             program = torch.onnx.export(model, (example,), None, input_names=["obs"],
                                         output_names=["action", "pd_target"],
                                         dynamic_shapes={"obs": {0: torch.export.Dim("batch")}}, dynamo=True,
@@ -110,7 +112,7 @@ def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str = "best") 
     }
     program.model.metadata_props.update({f"smp.{k}": v for k, v in meta.items()})
     buf = io.BytesIO()
-    with _quiet_exporter():
+    with _quiet_exporter() if quiet else contextlib.nullcontext():
         program.save(buf)
     atomic_write_bytes(out, buf.getvalue())  # makes the folder, or a SaveError naming it
     return {"onnx": str(out), "checkpoint": str(path), "iteration": int(header.get("iteration", 0)),

@@ -10,6 +10,8 @@ imported at the end of this module so that every built-in reward is known to ``b
 """
 from __future__ import annotations
 
+import os
+
 from typing import Callable, Protocol
 
 import numpy as np
@@ -193,7 +195,9 @@ class SMPRewardModel:
         in checkpoints) in rollout order, so a slice's losses are the same whichever thread
         computes them, and whenever."""
         g = self.inner.generator
-        return int(torch.randint(0, 2 ** 62, (1,), generator=g)) if g is not None else int(torch.seed() % 2 ** 62)
+        if g is None:  # an unseeded reward: any seed (not torch.seed(), which reseeds torch's global stream)
+            return int.from_bytes(os.urandom(8), "little") % 2 ** 62
+        return int(torch.randint(0, 2 ** 62, (1,), generator=g))
 
     def losses(self, windows, seed: int | None = None) -> np.ndarray:
         """The denoiser work for a slice of the rollout's windows, its noise from ``seed`` (from
