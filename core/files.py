@@ -115,7 +115,8 @@ def folder_lock(folder: str | Path, what: str = "a job") -> Iterator[None]:
     try:
         f.seek(0)
         f.truncate()
-        f.write(f"{os.getpid()} {socket.gethostname()}")  # the host too: a shared folder's lock may be another machine's
+        # the host too: a shared folder's lock may be another machine's
+        f.write(f"{os.getpid()} {socket.gethostname()}")
         f.flush()
         _remove_stale_temps(folder)
         yield

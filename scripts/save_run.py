@@ -96,7 +96,8 @@ def restore(name: str, runs: Path, saved: Path = SAVED) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run", help="run folder to save, or with --restore the run's name")
-    ap.add_argument("--restore", action="store_true", help="unpack the saved run into --runs (if it has no checkpoints)")
+    ap.add_argument("--restore", action="store_true",
+                    help="unpack the saved run into --runs (if it has no checkpoints)")
     ap.add_argument("--runs", default=str(ROOT / "runs" / "train"), help="where runs live (default runs/train)")
     ap.add_argument("--saved", default=str(SAVED), help="where the archives live (default resources/long_runs)")
     a = ap.parse_args(argv)

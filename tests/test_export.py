@@ -132,7 +132,8 @@ def test_train_writes_tensorboard_scalars_equal_to_its_metrics(tmp_path, capsys)
 
     cfg = tmp_path / "exp.toml"
     cfg.write_text(f'out = "{tmp_path / "run"}"\ntask = "target_speed"\nreward = "none"\nnum_envs = 4\n'
-                   f'rollout_steps = 8\niterations = 2\nthreads = 1\n[ppo]\nactor_hidden = [16]\ncritic_hidden = [16]\n')
+                   'rollout_steps = 8\niterations = 2\nthreads = 1\n[ppo]\nactor_hidden = [16]\n'
+                   'critic_hidden = [16]\n')
     assert train_main(cfg, tensorboard=True) == 0
     assert train_main(cfg, ["iterations=3"], tensorboard=True) == 0  # resumed: the board goes on with it
     rows = RunDir(tmp_path / "run").metrics()

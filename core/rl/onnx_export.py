@@ -116,7 +116,8 @@ def export_onnx(run_dir: str | Path, out: str | Path, checkpoint: str = "best", 
         program.save(buf)
     atomic_write_bytes(out, buf.getvalue())  # makes the folder, or a SaveError naming it
     return {"onnx": str(out), "checkpoint": str(path), "iteration": int(header.get("iteration", 0)),
-            "obs_size": int(header["obs_size"]), "act_size": int(header["act_size"]), "outputs": ["action", "pd_target"]}
+            "obs_size": int(header["obs_size"]), "act_size": int(header["act_size"]),
+            "outputs": ["action", "pd_target"]}
 
 
 @contextlib.contextmanager

@@ -95,10 +95,10 @@ class PPOConfig:
     """bf16 matmuls in the update where the numbers allow (not a reference setting): the critic's
     hidden layers forward and backward, and the actor's backward. Kept fp32: the actor's forward,
     whose means set the probability ratios (at std 0.02 a bf16 mean, three significant digits,
-    moves a log-ratio by ~0.05 against the clip's 0.2, and the first epoch's ratios must start at 1,
-    to fp32's rounding, against the rollout's log-probs), and the critic's output layer (values of ~50 in bf16
-    are off by ~0.2, the size of a reward). A win only where the CPU multiplies bf16 natively
-    (AVX512-BF16, AMX); elsewhere torch emulates it, slower than fp32."""
+    moves a log-ratio by ~0.05 against the clip's 0.2, and the first epoch's ratios must start at
+    1, to fp32's rounding, against the rollout's log-probs), and the critic's output layer (values
+    of ~50 in bf16 are off by ~0.2, the size of a reward). A win only where the CPU multiplies bf16
+    natively (AVX512-BF16, AMX); elsewhere torch emulates it, slower than fp32."""
 
     def __post_init__(self) -> None:
         from core.errors import ConfigError

@@ -11,7 +11,6 @@ imported at the end of this module so that every built-in reward is known to ``b
 from __future__ import annotations
 
 import os
-
 from typing import Callable, Protocol
 
 import numpy as np

@@ -73,7 +73,8 @@ class TensorBoardLog:
             try:
                 self._writer = self._make_writer(log_dir=str(self.folder), purge_step=step)
             except OSError as exc:
-                raise SaveError(f"{self.folder}: cannot write TensorBoard files there ({exc.strerror or exc})") from None
+                raise SaveError(f"{self.folder}: cannot write TensorBoard files there "
+                                f"({exc.strerror or exc})") from None
         for tag, value in row_scalars(row).items():
             self._writer.add_scalar(tag, value, global_step=step)
 
