@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     run_dst = RunDir(DEMO / "runs" / name)
     prior_rel, out_rel = str(prior_dst.relative_to(ROOT)), str(run_dst.path.relative_to(ROOT))
     try:
-        export_prior(src_prior, prior_dst)
+        if Path(src_prior).resolve() != prior_dst.resolve():  # a run trained on the demo's own prior ships it as is
+            export_prior(src_prior, prior_dst)
         header, st, rng, tensors = load_checkpoint(ckpt)
     except SMPError as exc:
         raise SystemExit(f"error: {exc}") from None
