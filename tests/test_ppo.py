@@ -202,3 +202,24 @@ def test_ppo_schedule_settings_are_checked():
         P.PPOConfig(lr_schedule="cosine")
     with pytest.raises(ConfigError, match="min_lr"):
         P.PPOConfig(min_lr=1e-2, max_lr=1e-3)
+
+
+def test_the_rollouts_means_stand_in_for_the_updates_own():
+    """A batch carrying the behaviour means (as the trainer's rollout keeps them) updates the
+    networks exactly as one without, where the update computes them itself; its KL is the same."""
+    def agent():
+        torch.manual_seed(0)
+        return P.PPO(6, 3, P.PPOConfig(actor_hidden=(32,), critic_hidden=(32,), actor_epochs=2))
+
+    g = torch.Generator().manual_seed(4)
+    a, b = agent(), agent()
+    obs = torch.randn(8, 32, 6, generator=g)  # 8 steps of 32 envs, acted on a step at a time
+    steps = [a.net.act_with_mean(o, generator=torch.Generator().manual_seed(t)) for t, o in enumerate(obs)]
+    acts, logp, _, mean = (torch.cat(x) for x in zip(*steps))
+    adv, tgt = torch.randn(256, generator=g), torch.randn(256, generator=g)
+    torch.testing.assert_close(mean, a.net.mean_action(obs.reshape(256, 6)))
+    s_own = a.update(P.Batch(obs.reshape(256, 6), acts, logp, adv, tgt), 32, torch.Generator().manual_seed(5))
+    s_kept = b.update(P.Batch(obs.reshape(256, 6), acts, logp, adv, tgt, mean_old=mean), 32,
+                      torch.Generator().manual_seed(5))
+    assert all(torch.equal(p, q) for p, q in zip(a.net.parameters(), b.net.parameters()))
+    assert s_own.kl > 0 and s_kept.kl == pytest.approx(s_own.kl, rel=1e-5)

@@ -253,12 +253,19 @@ class ActorCritic(nn.Module):
     def act(self, obs: torch.Tensor, deterministic: bool = False,
             generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(actions, log-probs, values) for a batch of raw observations."""
+        return self.act_with_mean(obs, deterministic, generator)[:3]
+
+    @torch.no_grad()
+    def act_with_mean(self, obs: torch.Tensor, deterministic: bool = False,
+                      generator: torch.Generator | None = None):
+        """(actions, log-probs, values, means): ``act`` and the means it drew around, which a
+        rollout keeps so the update need not compute them again (``Batch.mean_old``)."""
         mean = self.mean_action(obs)
         if deterministic:
             a = mean
         else:
             a = mean + self.log_std.exp() * torch.randn(mean.shape, generator=generator)
-        return a, self.log_prob(mean, a), self.value(obs)
+        return a, self.log_prob(mean, a), self.value(obs), mean
 
 
 # ==========================================================================================
@@ -334,6 +341,10 @@ class Batch:
     logp: torch.Tensor
     advantages: torch.Tensor
     targets: torch.Tensor
+    # The behaviour policy's means (for the KL statistics; the ratios use ``logp``). None: the
+    # update computes them, which is the same numbers as long as the networks and the observation
+    # normalizer have not changed since the rollout (the trainer updates the normalizer after it).
+    mean_old: torch.Tensor | None = None
 
 
 @dataclass
@@ -387,8 +398,10 @@ class PPO:
 
         # --- then the actor: clipped surrogate + action-bound penalty --------------------
         mb_size = min(b_size, cfg.actor_minibatch_envs * num_envs)
-        with torch.no_grad():
-            b_mean_old = net.mean_action(batch.obs)  # the normalizer is only updated after this update
+        b_mean_old = batch.mean_old
+        if b_mean_old is None:
+            with torch.no_grad():
+                b_mean_old = net.mean_action(batch.obs)  # the normalizer is only updated after this update
         rows = []
         for _ in range(cfg.actor_epochs):
             b_perm = torch.randperm(b_size, generator=generator)

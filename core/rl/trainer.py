@@ -335,6 +335,7 @@ class Trainer:
         b_obs = torch.zeros((T, N, self.env.obs_size))
         b_act = torch.zeros((T, N, self.env.num_actions))
         b_logp, b_val = torch.zeros((T, N)), torch.zeros((T, N))
+        b_mean = torch.zeros((T, N, self.env.num_actions))
         r_task = np.zeros((T, N))
         term, trunc = np.zeros((T, N), dtype=bool), np.zeros((T, N), dtype=bool)
         windows = np.zeros((T, N) + tuple(self.env.history.windows().shape[1:]), dtype=np.float32)
@@ -345,9 +346,9 @@ class Trainer:
         for t in range(T):
             obs = self._finite_obs(obs)
             o = torch.as_tensor(obs)
-            a, logp, v = net.act(o, generator=self.gen)
+            a, logp, v, mean = net.act_with_mean(o, generator=self.gen)
             obs, r, te, tr, info = self.env.step(a.numpy())
-            b_obs[t], b_act[t], b_logp[t], b_val[t] = o, a, logp, v
+            b_obs[t], b_act[t], b_logp[t], b_val[t], b_mean[t] = o, a, logp, v, mean
             r_task[t], windows[t] = r, info["windows"]
             term[t] = te | info["nonfinite"]  # a blown-up state is not worth bootstrapping
             trunc[t] = tr & ~info["nonfinite"]
@@ -366,7 +367,7 @@ class Trainer:
             for t, (ids, fo) in final_obs.items():
                 next_v[t, torch.as_tensor(ids)] = net.value(torch.as_tensor(fo))
         next_v[torch.as_tensor(term)] = 0.0
-        roll = dict(obs=b_obs, act=b_act, logp=b_logp, val=b_val, next_v=next_v, r_task=r_task,
+        roll = dict(obs=b_obs, act=b_act, logp=b_logp, val=b_val, mean=b_mean, next_v=next_v, r_task=r_task,
                     term=term, trunc=trunc, windows=windows, falls=falls, pending_losses=pending)
         return obs, roll
 
@@ -420,7 +421,8 @@ class Trainer:
         dones = torch.as_tensor(roll["term"] | roll["trunc"], dtype=torch.float32)
         adv, targets = compute_gae(rewards, roll["val"], roll["next_v"], dones, cfg.ppo.gamma, cfg.ppo.lam)
         batch = Batch(obs=roll["obs"].reshape(T * N, -1), actions=roll["act"].reshape(T * N, -1),
-                      logp=roll["logp"].reshape(-1), advantages=adv.reshape(-1), targets=targets.reshape(-1))
+                      logp=roll["logp"].reshape(-1), advantages=adv.reshape(-1), targets=targets.reshape(-1),
+                      mean_old=roll["mean"].reshape(T * N, -1))
         snapshot = copy.deepcopy(self.ppo.state())
         finite_inputs = bool(torch.isfinite(batch.advantages).all() and torch.isfinite(batch.targets).all())
         with torch_threads(cfg.update_threads):  # the sim's threads wait meanwhile
