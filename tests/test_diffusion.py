@@ -374,6 +374,7 @@ def test_held_pose_is_one_frame_of_the_clip_standing_still(shared_data):
     np.testing.assert_allclose(world[:, :, layout.slice("root_pos")][..., :2], 0.0, atol=1e-12)
 
 
+@pytest.mark.timeout(900)  # ~2 min on a quiet 2-core machine; past the default 300 s beside a training run
 def test_small_prior_separates_real_from_perturbed(tmp_path, shared_data):
     """Trained on walk, run and two long walks; judged on long_walk3, a clip it never saw."""
     from core.diffusion import perturb as P

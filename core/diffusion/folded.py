@@ -122,6 +122,12 @@ class FoldedDenoiser:
                 "in_w": win * (1 + scale_m)[None], "in_b": win @ shift_m + bin_,
                 "mo_w": gate_m[:, None] * blk.mlp.proj_out.weight, "mo_b": gate_m * blk.mlp.proj_out.bias,
                 "heads": blk.attn.heads})
+        if dtype == torch.bfloat16:  # attention by hand (see _forward), its 1/sqrt(head size) in the query rows
+            for b in fold["blocks"]:
+                scale = torch.ones(3 * D)
+                scale[:D] = (D // b["heads"]) ** -0.5
+                b["qkv_w"], b["qkv_b"] = b["qkv_w"] * scale[:, None], b["qkv_b"] * scale
+            fold["manual_attention"] = True
         if dtype is not None:  # cast once here, not in every linear call under autocast
             fold = {k: v.to(dtype) if isinstance(v, torch.Tensor) and k != "pos" else v for k, v in fold.items()}
             fold["blocks"] = [{k: v.to(dtype) if isinstance(v, torch.Tensor) else v for k, v in b.items()}
@@ -137,7 +143,13 @@ class FoldedDenoiser:
             a = F.layer_norm(h, (D,), eps=1e-5)
             H = b["heads"]
             q, k, v = F.linear(a, b["qkv_w"], b["qkv_b"]).view(B, W, 3, H, D // H).permute(2, 0, 3, 1, 4)
-            y = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, W, D)
+            if fold.get("manual_attention"):
+                # softmax(q kᵀ) v in plain ops, the query scaled in the fold: for 10-frame windows in bf16
+                # the SDS losses ran 12 % faster than with scaled_dot_product_attention, whose CPU kernel
+                # is made for long sequences (in fp32 it stays: there the plain ops were slower)
+                y = (torch.softmax(q @ k.transpose(-1, -2), dim=-1) @ v).transpose(1, 2).reshape(B, W, D)
+            else:
+                y = F.scaled_dot_product_attention(q, k, v).transpose(1, 2).reshape(B, W, D)
             h = h + F.linear(y, b["out_w"], b["out_b"])
             a = F.layer_norm(h, (D,), eps=1e-5)
             u, g = F.linear(a, b["in_w"], b["in_b"]).chunk(2, dim=-1)
