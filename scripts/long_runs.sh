@@ -68,10 +68,20 @@ prior() {  # $1 = prior config name
 # docs/benchmarks.md). Two chains side by side keep the default: each update would stall on the
 # other's busy core.
 UPDATE=update_threads=${UPDATE_THREADS:-0}
+trained_to() {  # true when runs/train/$1 has a checkpoint at iteration $2 or later
+    local last
+    last=$(ls runs/train/$1/checkpoints 2>/dev/null | sed -n 's/^iter_0*\([0-9][0-9]*\)\.safetensors$/\1/p' | sort -n | tail -1)
+    [ -n "$last" ] && [ "$last" -ge "$2" ]
+}
 train_run() {  # $1 = experiment name, then optional KEY=VALUE overrides for the trainer
     # a run saved in git (scripts/save_run.py) comes back first where this machine has none of it
     $py scripts/save_run.py --restore "$1" || return 1
     mkdir -p runs/train/$1
+    # a rerun chain passes the steps it finished in an earlier session: skip them without starting the
+    # trainer, which builds its envs and samples its GSI states (~24 s) before it finds nothing to do
+    local want
+    want=$(printf '%s\n' "${@:2}" | sed -n 's/^iterations=\([0-9][0-9]*\)$/\1/p' | tail -1)
+    [ -n "$want" ] && trained_to "$1" "$want" && return 0
     $py main.py train --config resources/experiments/$1.toml $UPDATE "${@:2}" >>runs/train/$1/log.txt 2>&1
 }
 frozen_prior() {  # $1 = prior run, $2 = its step: an exported (EMA-only) copy at that step for a policy's reward, once
