@@ -145,7 +145,7 @@ class FoldedDenoiser:
             q, k, v = F.linear(a, b["qkv_w"], b["qkv_b"]).view(B, W, 3, H, D // H).permute(2, 0, 3, 1, 4)
             if fold.get("manual_attention"):
                 # softmax(q kᵀ) v in plain ops, the query scaled in the fold: for 10-frame windows in bf16
-                # the SDS losses ran 12 % faster than with scaled_dot_product_attention, whose CPU kernel
+                # the SDS losses ran 6-12 % faster than with scaled_dot_product_attention, whose CPU kernel
                 # is made for long sequences (in fp32 it stays: there the plain ops were slower)
                 y = (torch.softmax(q @ k.transpose(-1, -2), dim=-1) @ v).transpose(1, 2).reshape(B, W, D)
             else:
