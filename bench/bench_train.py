@@ -1,6 +1,7 @@
 """End-to-end training throughput: PPO (+ SMP reward) samples/s against env-only stepping.
 
     python -m bench.bench_train [--envs 64] [--iters 3] [--threads 2] [--prior PATH] [--quick] [--record]
+    python -m bench.bench_train --policy CHECKPOINT [--envs 256] [--record]   # a long run's steady state
 
 Measured in one process, one after the other: (1) the env stepped with random actions, (2)
 training with reward "none" (rollout + PPO update), (3) training with the SMP reward for
@@ -49,6 +50,48 @@ def env_only(num_envs: int, steps: int, threads: int) -> tuple[float, float]:
     dt, cpu = time.perf_counter() - t, time.process_time() - c
     env.close()
     return num_envs * steps / dt, cpu / (steps / 32)
+
+
+def policy_env_only(checkpoint: str, num_envs: int, steps: int) -> tuple[float, float]:
+    """Env-only stepping in a trained policy's regime: its run's task and start states (GSI from its
+    prior), stepped with its mean actions; the policy's forward is the only work beside MuJoCo.
+    (samples/s, CPU seconds per 32-step iteration), as ``env_only``."""
+    from core.rl.checkpoint import load_policy
+    from core.rl.config import TrainerConfig
+    from core.rl.evaluate import gsi_init
+    from core.rl.trainer import build_env
+
+    net, header = load_policy(checkpoint)
+    cfg = TrainerConfig.from_dict(header["config"], checkpoint)
+    env = build_env(cfg, num_envs=num_envs, seed=0)
+    if cfg.state_init == "gsi":
+        env.state_init = gsi_init(cfg, env, 0, size=1024)
+    obs, _ = env.reset(seed=0)
+
+    def step(o):
+        with torch.no_grad():
+            return env.step(net.mean_action(torch.as_tensor(o)).clamp(-1, 1).numpy())[0]
+
+    for _ in range(64):
+        obs = step(obs)
+    t, c = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        obs = step(obs)
+    dt, cpu = time.perf_counter() - t, time.process_time() - c
+    env.close()
+    return num_envs * steps / dt, cpu / (steps / 32)
+
+
+def policy_config(checkpoint: str) -> dict:
+    """The settings of the run a checkpoint comes from, to train on from it (``init_from``)."""
+    from core.rl.checkpoint import load_policy
+
+    header = load_policy(checkpoint)[1]
+    saved = dict(header["config"])
+    for k in ("out", "name", "description", "iterations", "checkpoint_every", "num_envs", "threads",
+              "torch_threads", "init_from"):
+        saved.pop(k, None)
+    return dict(saved, init_from=str(Path(checkpoint).resolve()), start=int(header["iteration"]))
 
 
 def random_prior(folder: Path, width: int, layers: int) -> str:
@@ -102,7 +145,9 @@ def reward_wait_on_one_thread():
 
 
 def train_sps(out: Path, iters: int, fused_adam: bool = True, ppo_extra: dict | None = None,
-              shared_wait: bool = True, **kw) -> dict:
+              shared_wait: bool = True, start: int = 0, **kw) -> dict:
+    """``iters`` timed iterations after a warm-up one; ``start``: the iteration an ``init_from``
+    checkpoint is at (a branch counts its parent's iterations)."""
     from core.jobs.run_record import wall_seconds
     from core.rl.config import TrainerConfig
     from core.rl.trainer import train
@@ -111,7 +156,8 @@ def train_sps(out: Path, iters: int, fused_adam: bool = True, ppo_extra: dict | 
     rows: list[dict] = []
     cpu: list[float] = []  # the process's CPU seconds (all its threads) at the end of each iteration
     kw["ppo"] = {**kw.get("ppo", {}), **(ppo_extra or {})}
-    cfg = TrainerConfig(out=str(out), task="target_speed", iterations=iters + 1, checkpoint_every=10_000, **kw)
+    cfg = TrainerConfig(**{"task": "target_speed", **kw, "out": str(out), "iterations": start + iters + 1,
+                           "checkpoint_every": 10_000})
     with contextlib.nullcontext() if fused_adam else unfused_adam(), \
             contextlib.nullcontext() if shared_wait else reward_wait_on_one_thread():
         train(cfg, callback=lambda r: rows.append(r) or cpu.append(time.process_time()) or True)
@@ -124,6 +170,45 @@ def train_sps(out: Path, iters: int, fused_adam: bool = True, ppo_extra: dict | 
             "gsi": np.mean([r["time_gsi"] for r in rows])}
 
 
+def steady_state(a, tmp: Path, base: float, base_cpu: float, common: dict, cores: int) -> int:
+    """``--policy``: training on from a trained checkpoint with its run's settings (the regime a long
+    run spends its hours in: long episodes, GSI refreshes), timed over one GSI refresh period so the
+    refresh is paid as often as in the run, beside env-only stepping with that policy's own actions."""
+    pol, pol_cpu = policy_env_only(a.policy, a.envs, 64 * a.iters)
+    print(f"env only, the policy's actions {pol:8.0f} samples/s  ({a.policy})")
+    kw = policy_config(a.policy)
+    iters = max(a.iters, int(kw.get("gsi_every", 50)) if kw.get("state_init") == "gsi" else a.iters)
+    r = train_sps(tmp / "run", iters, **{**common, **kw})  # the policy's own settings win
+    wall = 32 * a.envs / pol
+    bound = wall / max(wall, r["cpu"] / cores)
+    print(f"ppo+smp from the policy   {r['sps']:8.0f} samples/s  ratio {r['sps'] / pol:5.2f} to its env only "
+          f"({r['sps'] / base:.2f} to random actions); rollout {r['rollout']:.2f} s, reward {r['reward']:.2f} s, "
+          f"update {r['update']:.2f} s, GSI {r['gsi']:.2f} s; CPU {r['cpu']:.2f} s, at best {bound:.2f}x", flush=True)
+    if a.record:
+        from bench.report import record, table
+
+        rows = [["env only (random actions)", f"{base:,.0f}", "", "", "", "", "", f"{base_cpu:.2f}", ""],
+                ["env only, the policy's mean actions (the baseline)", f"{pol:,.0f}", "1.00", "", "", "", "",
+                 f"{pol_cpu:.2f}", "1.00"],
+                ["ppo+smp from the policy, its run's settings", f"{r['sps']:,.0f}", f"{r['sps'] / pol:.2f}",
+                 f"{r['rollout']:.2f}", f"{r['reward']:.2f}", f"{r['update']:.2f}", f"{r['gsi']:.2f}",
+                 f"{r['cpu']:.2f}", f"{bound:.2f}"]]
+        body = table(rows, ["case", "samples/s", "ratio to the baseline", "rollout s/it", "reward s/it",
+                            "update s/it", "GSI s/it", "CPU s/it", f"best ratio on {cores} cores"])
+        body += (f"\n\nTraining on from {a.policy} (init_from) with its run's settings (prior, GSI, PPO, "
+                 f"update threads), {a.envs} envs x 32 steps, {iters} timed iterations after a warm-up: one GSI "
+                 "refresh period, so the refresh sampled ahead costs what it costs a long run. The baseline "
+                 "steps the same envs from the same kind of start states with the policy's mean actions "
+                 "(episodes as long as the training's; the policy's forward is its only other work). "
+                 "Goal: PPO+SMP >= 0.5x env only.")
+        record("train_steady", "End-to-end training in a long run's steady state: from a trained policy", body,
+               f"python -m bench.bench_train --record --policy {a.policy}"
+               + (f" --hidden {a.hidden}" if a.hidden != "1024,512" else "")
+               + (f" --iters {a.iters}" if a.iters != 3 else "")
+               + (f" --envs {a.envs}" if a.envs != 64 else ""))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--envs", type=int, default=64)
@@ -133,6 +218,8 @@ def main(argv=None) -> int:
     ap.add_argument("--prior", default="", help="a trained prior checkpoint to include")
     ap.add_argument("--quick", action="store_true", help="only the CPU-size prior")
     ap.add_argument("--hidden", default="1024,512", help="actor and critic hidden sizes (reference 1024,512)")
+    ap.add_argument("--policy", default="", help="a trained checkpoint: measure instead the steady state it trains "
+                    "in (its run's settings, long episodes) against env-only stepping with its own actions")
     ap.add_argument("--record", action="store_true", help="write the table into docs/benchmarks.md")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.torch_threads)
@@ -143,9 +230,10 @@ def main(argv=None) -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     try:
         base, base_cpu = env_only(a.envs, 64 * a.iters, a.threads)
-        env_wall = 32 * a.envs / base  # seconds per iteration of stepping alone
         print(f"env only                 {base:8.0f} samples/s  ({a.envs} envs, {a.threads} threads, "
               f"torch {a.torch_threads}, policy {hidden})")
+        if a.policy:
+            return steady_state(a, tmp, base, base_cpu, common, cores)
         cases = [("ppo, no prior", dict(reward="none"))]
         sizes = [(128, 1)] if a.quick else [(128, 1), (256, 2)]
         for w, l in sizes:
@@ -178,6 +266,7 @@ def main(argv=None) -> int:
         if a.prior:
             cases.append(("ppo+smp --prior bf16", dict(reward="smp", prior=a.prior, reward_bf16=True)))
         rows = [["env only (random actions)", f"{base:,.0f}", "1.00", "", "", "", "", f"{base_cpu:.2f}", "1.00"]]
+        env_wall = 32 * a.envs / base  # seconds per iteration of stepping alone
         for name, kw in cases:
             r = train_sps(tmp / "run", a.iters, **common, **kw)
             # With every core busy all the time, an iteration takes at least its CPU time / cores
