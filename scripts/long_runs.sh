@@ -22,6 +22,7 @@
 #          nohup scripts/long_runs.sh speed_envs256_scratch &   # target speed at 256 envs from the first
 #                                       # iteration (the demo's prior), evaluated on 128 episodes every 375
 #          nohup scripts/long_runs.sh speed_envs256_lr6e5 &   # the same branched at 200 with the actor at 6e-5
+#          nohup scripts/long_runs.sh speed_envs512 &   # that run branched at 4140 on 512 envs (16384 samples an update)
 #          nohup scripts/long_runs.sh speed_seeds_task08 &   # target speed at task 0.8 / prior 0.2 under seeds
 #          nohup scripts/long_runs.sh speed_seeds_no_prior &  # 1 and 2, and its no-prior control (3660 iterations)
 #          nohup scripts/long_runs.sh speed_baselines &   # (f): target speed without a prior, with AMP, then
@@ -157,6 +158,9 @@ case "${1:-}" in
         EPISODES=128 policy target_speed_task08_envs256_cpu iterations=$it || break; done ;;
     speed_envs256_lr6e5) for it in $(seq 375 375 12000); do   # that run branched at 200 with the actor at 6e-5
         EPISODES=128 policy target_speed_task08_envs256_lr6e5_cpu iterations=$it || break; done ;;
+    speed_envs512) $py scripts/save_run.py --restore target_speed_task08_envs256_lr6e5_cpu &&   # its branch point
+        for it in $(seq 4515 375 10140); do   # the 6e-5 run branched at 4140 on 512 envs
+        EPISODES=128 policy target_speed_task08_envs512_cpu iterations=$it || break; done ;;
     speed_seeds_task08) prior walk_jog_run_cpu && seeded target_speed_task08_cpu 1 iterations=3660 &&
         seeded target_speed_task08_cpu 2 iterations=3660 ;;   # seeds 1 and 2 beside seed 0's 3660 evaluation
     speed_seeds_no_prior) seeded target_speed_no_prior_cpu 1 iterations=3660 &&

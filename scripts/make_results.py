@@ -47,6 +47,8 @@ EXPERIMENTS = [
      "per update), actor rate 3e-5, bf16 update", "normalized_task_return", 0.918, ""),
     ("target_speed_task08_envs256_lr6e5_cpu", "Target speed, SMP, task 0.8 / prior 0.2, 256 envs: that run branched at 200 "
      "iterations, on at actor rate 6e-5", "normalized_task_return", 0.918, ""),
+    ("target_speed_task08_envs512_cpu", "Target speed, SMP, task 0.8 / prior 0.2: the 6e-5 run branched at 4140 "
+     "iterations, on at 512 envs (16384 samples per update)", "normalized_task_return", 0.918, ""),
     ("target_speed_task08_lr1e5_cpu", "Target speed, SMP, task 0.8 / prior 0.2, actor rate 1e-5",
      "normalized_task_return", 0.918, ""),
     ("target_speed_task08_std005_cpu", "Target speed, SMP, task 0.8 / prior 0.2, the reference action std 0.05",
