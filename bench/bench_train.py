@@ -170,6 +170,12 @@ def train_sps(out: Path, iters: int, fused_adam: bool = True, ppo_extra: dict | 
             "gsi": np.mean([r["time_gsi"] for r in rows])}
 
 
+def columns(ratio: str, cores: int) -> list[str]:
+    """The tables' header: per case its rate, the ratio to its baseline and where an iteration's time went."""
+    return ["case", "samples/s", ratio, "rollout s/it", "reward s/it", "update s/it", "GSI s/it", "CPU s/it",
+            f"best ratio on {cores} cores"]
+
+
 def steady_state(a, tmp: Path, base: float, base_cpu: float, common: dict, cores: int) -> int:
     """``--policy``: training on from a trained checkpoint with its run's settings (the regime a long
     run spends its hours in: long episodes, GSI refreshes), timed over one GSI refresh period so the
@@ -193,8 +199,7 @@ def steady_state(a, tmp: Path, base: float, base_cpu: float, common: dict, cores
                 ["ppo+smp from the policy, its run's settings", f"{r['sps']:,.0f}", f"{r['sps'] / pol:.2f}",
                  f"{r['rollout']:.2f}", f"{r['reward']:.2f}", f"{r['update']:.2f}", f"{r['gsi']:.2f}",
                  f"{r['cpu']:.2f}", f"{bound:.2f}"]]
-        body = table(rows, ["case", "samples/s", "ratio to the baseline", "rollout s/it", "reward s/it",
-                            "update s/it", "GSI s/it", "CPU s/it", f"best ratio on {cores} cores"])
+        body = table(rows, columns("ratio to the baseline", cores))
         body += (f"\n\nTraining on from {a.policy} (init_from) with its run's settings (prior, GSI, PPO, "
                  f"update threads), {a.envs} envs x 32 steps, {iters} timed iterations after a warm-up: one GSI "
                  "refresh period, so the refresh sampled ahead costs what it costs a long run. The baseline "
@@ -286,8 +291,7 @@ def main(argv=None) -> int:
         if a.record:
             from bench.report import record, table
 
-            body = table(rows, ["case", "samples/s", "ratio to env only", "rollout s/it", "reward s/it",
-                                "update s/it", "GSI s/it", "CPU s/it", f"best ratio on {cores} cores"])
+            body = table(rows, columns("ratio to env only", cores))
             body += (f"\n\n{a.envs} envs x 32 steps per iteration, MuJoCo on {a.threads} threads, torch "
                      f"{a.torch_threads}, policy {hidden}, {a.iters} timed iterations after a warm-up. The overlapped "
                      "reward's denoiser time is inside 'rollout'; 'reward' is what is left after the rollout; "
