@@ -176,6 +176,12 @@ def columns(ratio: str, cores: int) -> list[str]:
             f"best ratio on {cores} cores"]
 
 
+def case_row(name: str, r: dict, baseline: float, bound: float) -> list[str]:
+    """One training case's table row (``train_sps``'s result), its ratio to ``baseline`` samples/s."""
+    return [name, f"{r['sps']:,.0f}", f"{r['sps'] / baseline:.2f}", f"{r['rollout']:.2f}", f"{r['reward']:.2f}",
+            f"{r['update']:.2f}", f"{r['gsi']:.2f}", f"{r['cpu']:.2f}", f"{bound:.2f}"]
+
+
 def steady_state(a, tmp: Path, base: float, base_cpu: float, common: dict, cores: int) -> int:
     """``--policy``: training on from a trained checkpoint with its run's settings (the regime a long
     run spends its hours in: long episodes, GSI refreshes), timed over one GSI refresh period so the
@@ -196,9 +202,7 @@ def steady_state(a, tmp: Path, base: float, base_cpu: float, common: dict, cores
         rows = [["env only (random actions)", f"{base:,.0f}", "", "", "", "", "", f"{base_cpu:.2f}", ""],
                 ["env only, the policy's mean actions (the baseline)", f"{pol:,.0f}", "1.00", "", "", "", "",
                  f"{pol_cpu:.2f}", "1.00"],
-                ["ppo+smp from the policy, its run's settings", f"{r['sps']:,.0f}", f"{r['sps'] / pol:.2f}",
-                 f"{r['rollout']:.2f}", f"{r['reward']:.2f}", f"{r['update']:.2f}", f"{r['gsi']:.2f}",
-                 f"{r['cpu']:.2f}", f"{bound:.2f}"]]
+                case_row("ppo+smp from the policy, its run's settings", r, pol, bound)]
         body = table(rows, columns("ratio to the baseline", cores))
         body += (f"\n\nTraining on from {a.policy} (init_from) with its run's settings (prior, GSI, PPO, "
                  f"update threads), {a.envs} envs x 32 steps, {iters} timed iterations after a warm-up: one GSI "
@@ -281,9 +285,7 @@ def main(argv=None) -> int:
                   f"rollout {r['rollout']:.2f} s, reward {r['reward']:.2f} s, update {r['update']:.2f} s, "
                   f"GSI {r['gsi']:.2f} s; "
                   f"CPU {r['cpu']:.2f} s, so at best {bound:.2f}x on {cores} cores", flush=True)
-            rows.append([name, f"{r['sps']:,.0f}", f"{r['sps'] / base:.2f}", f"{r['rollout']:.2f}",
-                         f"{r['reward']:.2f}", f"{r['update']:.2f}", f"{r['gsi']:.2f}", f"{r['cpu']:.2f}",
-                         f"{bound:.2f}"])
+            rows.append(case_row(name, r, base, bound))
         again, again_cpu = env_only(a.envs, 64 * a.iters, a.threads)
         print(f"env only, again          {again:8.0f} samples/s  (ratios above use the first; "
               f"the box is shared, so compare the two)")
