@@ -19,8 +19,9 @@ def test_fall_diagnosis_replays_the_evaluation(tmp_path, capsys):
     tiny_prior = str(_save_tiny_prior(tmp_path / "prior.safetensors"))
     cfg = _cfg(tmp_path / "run", prior=tiny_prior, state_init="gsi", gsi_size=8, iterations=1, episode_seconds=1.0)
     train(cfg)
-    records, second = diag.diagnose(cfg.out, "latest", episodes=6)
-    ev = evaluate(cfg.out, checkpoint="latest", episodes=6, write=False)
+    # seed 3: this untrained policy's episodes end every way (falls on an arm or a thigh, blow-ups, time-outs)
+    records, second = diag.diagnose(cfg.out, "latest", episodes=6, seed=3)
+    ev = evaluate(cfg.out, checkpoint="latest", episodes=6, seed=3, write=False)
     assert len(records) == ev["episodes"] == 6 and second == 30
     assert np.mean([r["fall"] for r in records]) == pytest.approx(ev["fall_rate"])
     assert np.mean([r["return"] for r in records]) == pytest.approx(ev["normalized_task_return"])
@@ -28,8 +29,10 @@ def test_fall_diagnosis_replays_the_evaluation(tmp_path, capsys):
         assert 1 <= r["length"] <= 30 and 1.2 <= r["goal_speed"] <= 6.8
         assert all(np.isfinite(r[k]) for k in ("root_height", "root_speed", "pelvis_up_z", "max_joint_speed"))
         assert r["fall_body"] is None or (r["fall"] and r["fall_body"] not in ("left_foot", "right_foot"))
+        assert not (r["fall"] and r["blew_up"])
+    assert any(r["fall_body"] for r in records) and 0 < ev["fall_rate"] < 1, records
     out = tmp_path / "falls.json"
-    assert diag.main([cfg.out, "--checkpoint", "latest", "--episodes", "6", "--out", str(out)]) == 0
+    assert diag.main([cfg.out, "--checkpoint", "latest", "--episodes", "6", "--seed", "3", "--out", str(out)]) == 0
     assert json.loads(out.read_text()) == records
     printed = capsys.readouterr().out
     assert "6 episodes" in printed and "root_speed" in printed
